@@ -1,0 +1,308 @@
+//! Small error enums, one per kind of operation, each with `Display`.
+
+use core::fmt;
+
+/// An invalid learner, kernel or scaling parameter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConfigError {
+    /// The discount γ is not in [0, 1].
+    Discount,
+    /// The noise variance σ² is not finite and positive.
+    NoiseVariance,
+    /// The ALD threshold ν is not finite and non-negative.
+    AldThreshold,
+    /// The kernel parameters are out of range.
+    Kernel,
+    /// An input-scaling offset is not finite, or a scale is zero or not finite.
+    Scaling,
+    /// The action-kernel cross-correlation is not in [0, 1).
+    ActionKernel,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            ConfigError::Discount => "discount factor must lie in [0, 1]",
+            ConfigError::NoiseVariance => "noise variance must be finite and positive",
+            ConfigError::AldThreshold => "ALD threshold must be finite and non-negative",
+            ConfigError::Kernel => "kernel parameters are out of range",
+            ConfigError::Scaling => "input scaling needs finite offsets and finite non-zero scales",
+            ConfigError::ActionKernel => "action-kernel cross-correlation must lie in [0, 1)",
+        })
+    }
+}
+
+impl core::error::Error for ConfigError {}
+
+/// A learning step or a posterior query that could not be carried out.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LearnError {
+    /// The learner's configuration is invalid.
+    Config(ConfigError),
+    /// An input (state, reward) is NaN or infinite, before or after scaling.
+    NonFiniteInput,
+    /// `observe` was called with no episode running.
+    NoActiveEpisode,
+    /// An action index does not fit the model, or a state-value call was made on a
+    /// state-action learner (or the reverse).
+    InvalidAction,
+    /// The storage handed out buffers of inconsistent lengths.
+    Storage,
+    /// The update produced a non-finite quantity (a numerically broken configuration,
+    /// for example unscaled inputs with a tiny noise variance). The learner is unchanged.
+    NumericalFailure,
+}
+
+impl fmt::Display for LearnError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LearnError::Config(e) => write!(f, "invalid learner configuration: {e}"),
+            LearnError::NonFiniteInput => f.write_str("input contains NaN or infinite values"),
+            LearnError::NoActiveEpisode => f.write_str("no episode is running: call start_episode first"),
+            LearnError::InvalidAction => f.write_str("action index out of range or wrong learner kind"),
+            LearnError::Storage => f.write_str("storage buffers have inconsistent lengths"),
+            LearnError::NumericalFailure => {
+                f.write_str("update produced a non-finite value; check input scaling and noise variance")
+            }
+        }
+    }
+}
+
+impl core::error::Error for LearnError {}
+
+impl From<ConfigError> for LearnError {
+    fn from(e: ConfigError) -> Self {
+        LearnError::Config(e)
+    }
+}
+
+/// Which part of a model file a [`ModelError`] refers to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Section {
+    /// The fixed-size header.
+    Header,
+    /// The input scaling (offsets and scales).
+    Scaling,
+    /// The dictionary points.
+    Dictionary,
+    /// The action tags of a state-action model.
+    Actions,
+    /// The weights α.
+    Weights,
+    /// The packed Cholesky factor of the dictionary Gram matrix.
+    Cholesky,
+    /// The packed posterior covariance of the dictionary values.
+    Covariance,
+}
+
+impl fmt::Display for Section {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Section::Header => "header",
+            Section::Scaling => "input scaling",
+            Section::Dictionary => "dictionary",
+            Section::Actions => "action tags",
+            Section::Weights => "weights",
+            Section::Cholesky => "Cholesky factor",
+            Section::Covariance => "posterior covariance",
+        })
+    }
+}
+
+/// A model file that cannot be used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModelError {
+    /// Fewer bytes than the header or the declared contents need.
+    Truncated {
+        /// Bytes the file must have.
+        needed: usize,
+        /// Bytes it has.
+        found: usize,
+    },
+    /// More bytes than the declared contents.
+    TrailingBytes {
+        /// Bytes the file should have.
+        expected: usize,
+        /// Bytes it has.
+        found: usize,
+    },
+    /// The first eight bytes are not the format's magic.
+    BadMagic,
+    /// A format version this build cannot read.
+    UnsupportedVersion(u16),
+    /// An unknown scalar-type code.
+    UnknownScalar(u8),
+    /// The file's scalar type differs from the one requested.
+    ScalarMismatch {
+        /// The requested type's size in bytes.
+        expected: u8,
+        /// The file's.
+        found: u8,
+    },
+    /// The file's input dimension differs from the one requested.
+    DimensionMismatch {
+        /// The requested dimension.
+        expected: u32,
+        /// The file's.
+        found: u32,
+    },
+    /// Reserved flag bits or reserved header bytes are set.
+    UnknownFlags(u8),
+    /// An unknown kernel code.
+    UnknownKernel(u8),
+    /// Kernel parameters out of range.
+    InvalidKernel,
+    /// An empty dictionary, or an action count inconsistent with the model kind.
+    InvalidShape,
+    /// Declared sizes overflow the address space.
+    TooLarge,
+    /// The stored CRC-32 does not match the contents.
+    BadChecksum {
+        /// The stored checksum.
+        stored: u32,
+        /// The checksum of the contents.
+        computed: u32,
+    },
+    /// A NaN or infinite value.
+    NonFinite(Section),
+    /// A value outside its valid range (zero scale, action tag ≥ action count,
+    /// non-positive Cholesky pivot, negative variance).
+    OutOfRange(Section),
+    /// The request does not fit the model kind (for example a Q-value from a state-value model).
+    WrongKind,
+}
+
+impl fmt::Display for ModelError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ModelError::Truncated { needed, found } => {
+                write!(f, "model file truncated: needs {needed} bytes, has {found}")
+            }
+            ModelError::TrailingBytes { expected, found } => {
+                write!(f, "model file has trailing bytes: expected {expected}, has {found}")
+            }
+            ModelError::BadMagic => f.write_str("not a GPTD model file (bad magic)"),
+            ModelError::UnsupportedVersion(v) => write!(f, "unsupported model format version {v}"),
+            ModelError::UnknownScalar(c) => write!(f, "unknown scalar type code {c}"),
+            ModelError::ScalarMismatch { expected, found } => write!(
+                f,
+                "model stores {}-byte scalars, {}-byte scalars were requested",
+                found, expected
+            ),
+            ModelError::DimensionMismatch { expected, found } => {
+                write!(f, "model input dimension is {found}, expected {expected}")
+            }
+            ModelError::UnknownFlags(b) => write!(f, "reserved flag bits set: {b:#04x}"),
+            ModelError::UnknownKernel(c) => write!(f, "unknown kernel code {c}"),
+            ModelError::InvalidKernel => f.write_str("kernel parameters are out of range"),
+            ModelError::InvalidShape => {
+                f.write_str("invalid model shape (empty dictionary or inconsistent action count)")
+            }
+            ModelError::TooLarge => f.write_str("declared model size overflows"),
+            ModelError::BadChecksum { stored, computed } => {
+                write!(f, "checksum mismatch: stored {stored:#010x}, computed {computed:#010x}")
+            }
+            ModelError::NonFinite(s) => write!(f, "NaN or infinite value in the {s}"),
+            ModelError::OutOfRange(s) => write!(f, "value out of range in the {s}"),
+            ModelError::WrongKind => f.write_str("operation does not fit this kind of model"),
+        }
+    }
+}
+
+impl core::error::Error for ModelError {}
+
+/// A prediction from a frozen model that could not be made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PredictError {
+    /// The input contains NaN or infinite values.
+    NonFiniteInput,
+    /// The caller's scratch buffer is shorter than the dictionary.
+    ScratchTooSmall {
+        /// The length needed.
+        needed: usize,
+    },
+    /// The model carries no variance factors.
+    NoVariance,
+    /// A state-value query on a state-action model or the reverse.
+    WrongKind,
+    /// An action index ≥ the model's action count.
+    InvalidAction,
+}
+
+impl fmt::Display for PredictError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            PredictError::NonFiniteInput => f.write_str("input contains NaN or infinite values"),
+            PredictError::ScratchTooSmall { needed } => {
+                write!(f, "scratch buffer too small: {needed} values needed")
+            }
+            PredictError::NoVariance => f.write_str("model was frozen without variance factors"),
+            PredictError::WrongKind => f.write_str("query does not fit this kind of model"),
+            PredictError::InvalidAction => f.write_str("action index out of range"),
+        }
+    }
+}
+
+impl core::error::Error for PredictError {}
+
+/// Freezing a learner into a byte buffer failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FreezeError {
+    /// The output buffer is too small.
+    BufferTooSmall {
+        /// Bytes needed.
+        needed: usize,
+    },
+    /// The f64 scratch buffer is shorter than the dictionary.
+    ScratchTooSmall {
+        /// Values needed.
+        needed: usize,
+    },
+    /// The learner has an empty dictionary: there is nothing to freeze.
+    EmptyDictionary,
+    /// A weight or factor is not finite (or does not fit the output scalar type).
+    NonFinite,
+}
+
+impl fmt::Display for FreezeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            FreezeError::BufferTooSmall { needed } => {
+                write!(f, "output buffer too small: {needed} bytes needed")
+            }
+            FreezeError::ScratchTooSmall { needed } => {
+                write!(f, "scratch buffer too small: {needed} values needed")
+            }
+            FreezeError::EmptyDictionary => f.write_str("cannot freeze a learner with an empty dictionary"),
+            FreezeError::NonFinite => f.write_str("model contains values that are not finite in the output type"),
+        }
+    }
+}
+
+impl core::error::Error for FreezeError {}
+
+/// Choosing an action failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PolicyError<V, S> {
+    /// The action set is empty.
+    NoActions,
+    /// Evaluating a value or Q-value failed.
+    Value(V),
+    /// The successor model failed.
+    Successor(S),
+    /// A score (r + γV̂) is NaN or infinite.
+    NonFiniteScore,
+}
+
+impl<V: fmt::Display, S: fmt::Display> fmt::Display for PolicyError<V, S> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            PolicyError::NoActions => f.write_str("the action set is empty"),
+            PolicyError::Value(e) => write!(f, "value evaluation failed: {e}"),
+            PolicyError::Successor(e) => write!(f, "successor model failed: {e}"),
+            PolicyError::NonFiniteScore => f.write_str("an action score is NaN or infinite"),
+        }
+    }
+}
+
+impl<V: fmt::Debug + fmt::Display, S: fmt::Debug + fmt::Display> core::error::Error for PolicyError<V, S> {}

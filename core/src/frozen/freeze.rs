@@ -1,0 +1,161 @@
+//! Freezing a trained learner into the model format.
+
+use crate::error::FreezeError;
+use crate::frozen::format::{CRC, HEADER_LEN, ModelHeader, VERSION};
+use crate::kernel::{AnyKernel, Gaussian, Kernel, Polynomial};
+use crate::learner::Learner;
+use crate::linalg::{Widened, backward_solve_transposed, forward_solve, packed_len};
+use crate::sarsa::GpSarsa;
+use crate::scalar::{Real, ScalarKind};
+use crate::storage::Storage;
+
+/// What to write.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FreezeOptions {
+    /// The scalar type of the stored values (independent of the learner's own type).
+    pub scalar: ScalarKind,
+    /// Also store L and S̃ (m(m+1) values) so that the model can give posterior variances.
+    pub include_variance: bool,
+}
+
+fn widen_kernel<T: Real>(kernel: AnyKernel<T>) -> AnyKernel<f64> {
+    match kernel {
+        AnyKernel::Polynomial(k) => AnyKernel::Polynomial(Polynomial {
+            offset: k.offset.to_f64(),
+            degree: k.degree,
+            amplitude: k.amplitude.to_f64(),
+        }),
+        AnyKernel::Gaussian(k) => AnyKernel::Gaussian(Gaussian {
+            length_scale: k.length_scale.to_f64(),
+            amplitude: k.amplitude.to_f64(),
+        }),
+    }
+}
+
+/// Writes reals of one scalar kind at a moving offset, rejecting values that are not
+/// finite in the output type (an `f64` above `f32::MAX` becomes infinite in `f32`).
+struct Writer<'o> {
+    out: &'o mut [u8],
+    at: usize,
+    kind: ScalarKind,
+}
+
+impl Writer<'_> {
+    fn real(&mut self, v: f64) -> Result<(), FreezeError> {
+        let ok = match self.kind {
+            ScalarKind::F32 => {
+                let n = v as f32;
+                n.is_finite() && n.write_le(&mut self.out[self.at..])
+            }
+            ScalarKind::F64 => v.is_finite() && v.write_le(&mut self.out[self.at..]),
+        };
+        self.at += self.kind.size();
+        if ok { Ok(()) } else { Err(FreezeError::NonFinite) }
+    }
+
+    fn word(&mut self, v: u32) {
+        self.out[self.at..self.at + 4].copy_from_slice(&v.to_le_bytes());
+        self.at += 4;
+    }
+}
+
+impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D> {
+    fn frozen_header(&self, options: FreezeOptions, state_action: Option<u16>) -> ModelHeader {
+        ModelHeader {
+            version: VERSION,
+            scalar: options.scalar,
+            has_variance: options.include_variance,
+            state_action: state_action.is_some(),
+            noise: self.config().noise,
+            dimension: D as u32,
+            dictionary_len: self.len() as u32,
+            action_count: state_action.map_or(0, u32::from),
+            kernel: widen_kernel(self.kernel().to_any()),
+            action_cross: self.action_kernel().map_or(0.0, |a| a.cross.to_f64()),
+            discount: self.config().discount.to_f64(),
+        }
+    }
+
+    /// Size in bytes of the frozen model [`Learner::freeze_into`] would write.
+    pub fn frozen_len(&self, options: FreezeOptions) -> usize {
+        self.frozen_header(options, None).layout().map_or(usize::MAX, |l| l.total)
+    }
+
+    /// Writes the frozen state-value model into `out` and returns its length.
+    ///
+    /// The weights α̃ = K̃⁻¹μ̃ are computed in `f64` (two triangular solves on the widened
+    /// factor), using `scratch` (at least [`Learner::len`] values), because α̃ inherits the
+    /// conditioning of K̃ and `f32` solves would lose most of their digits.
+    pub fn freeze_into(&self, options: FreezeOptions, out: &mut [u8], scratch: &mut [f64]) -> Result<usize, FreezeError> {
+        self.freeze_tagged(options, None, out, scratch)
+    }
+
+    fn freeze_tagged(
+        &self,
+        options: FreezeOptions,
+        state_action: Option<u16>,
+        out: &mut [u8],
+        scratch: &mut [f64],
+    ) -> Result<usize, FreezeError> {
+        let m = self.len();
+        if m == 0 {
+            return Err(FreezeError::EmptyDictionary);
+        }
+        let header = self.frozen_header(options, state_action);
+        let layout = header.layout().map_err(|_| FreezeError::BufferTooSmall { needed: usize::MAX })?;
+        if out.len() < layout.total {
+            return Err(FreezeError::BufferTooSmall { needed: layout.total });
+        }
+        let alpha = scratch.get_mut(..m).ok_or(FreezeError::ScratchTooSmall { needed: m })?;
+        let b = self.buffers_for_freeze().map_err(|_| FreezeError::NonFinite)?;
+        for (a, mu) in alpha.iter_mut().zip(&b.mean[..m]) {
+            *a = mu.to_f64();
+        }
+        let factor = Widened::new(&b.cholesky[..packed_len(m)]);
+        forward_solve(&factor, m, alpha);
+        backward_solve_transposed(&factor, m, alpha);
+
+        let out = &mut out[..layout.total];
+        header.write(out);
+        let mut w = Writer { out, at: HEADER_LEN, kind: options.scalar };
+        let scaling = self.scaling();
+        for v in scaling.offset.iter().chain(&scaling.scale) {
+            w.real(v.to_f64())?;
+        }
+        for point in &b.dictionary[..m] {
+            for v in point {
+                w.real(v.to_f64())?;
+            }
+        }
+        if state_action.is_some() {
+            for tag in &b.tags[..m] {
+                w.word(u32::from(*tag));
+            }
+        }
+        for a in alpha.iter() {
+            w.real(*a)?;
+        }
+        if options.include_variance {
+            for v in b.cholesky[..packed_len(m)].iter().chain(&b.covariance[..packed_len(m)]) {
+                w.real(v.to_f64())?;
+            }
+        }
+        debug_assert_eq!(w.at, layout.checksum);
+        let crc = CRC.checksum(&w.out[..layout.checksum]);
+        w.out[layout.checksum..].copy_from_slice(&crc.to_le_bytes());
+        Ok(layout.total)
+    }
+}
+
+impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> GpSarsa<T, K, S, D> {
+    /// Size in bytes of the frozen model [`GpSarsa::freeze_into`] would write.
+    pub fn frozen_len(&self, options: FreezeOptions) -> usize {
+        self.learner().frozen_header(options, Some(self.action_count() as u16)).layout().map_or(usize::MAX, |l| l.total)
+    }
+
+    /// Writes the frozen state-action model into `out` and returns its length (see
+    /// [`Learner::freeze_into`]).
+    pub fn freeze_into(&self, options: FreezeOptions, out: &mut [u8], scratch: &mut [f64]) -> Result<usize, FreezeError> {
+        self.learner().freeze_tagged(options, Some(self.action_count() as u16), out, scratch)
+    }
+}

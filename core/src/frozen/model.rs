@@ -1,0 +1,267 @@
+//! Reading a frozen model straight from bytes (for example `include_bytes!` in flash).
+
+use crate::error::{ModelError, PredictError, Section};
+use crate::frozen::format::{CHECKSUM_LEN, CRC, Layout, ModelHeader};
+use crate::kernel::{ActionKernel, AnyKernel, Gaussian, InputScaling, Kernel, Polynomial, pair_statistic_le};
+use crate::linalg::{LeRows, PackedRows, backward_solve_transposed, forward_solve, quadratic_form};
+use crate::scalar::Real;
+
+/// A validated model borrowing its bytes: the dictionary, weights and factors are read in
+/// place on every query, never copied. Only the header and the 2·D scaling values are
+/// decoded into the struct.
+#[derive(Clone, Copy, Debug)]
+pub struct FrozenModel<'a, T: Real, const D: usize> {
+    header: ModelHeader,
+    kernel: AnyKernel<T>,
+    action_kernel: ActionKernel<T>,
+    scaling: InputScaling<T, D>,
+    dictionary: &'a [u8],
+    actions: &'a [u8],
+    weights: &'a [u8],
+    cholesky: &'a [u8],
+    covariance: &'a [u8],
+}
+
+fn values<T: Real>(bytes: &[u8]) -> impl Iterator<Item = T> + '_ {
+    bytes.chunks_exact(T::BYTES).map(|raw| T::read_le(raw).unwrap_or(T::ZERO))
+}
+
+fn all_finite<T: Real>(bytes: &[u8], section: Section) -> Result<(), ModelError> {
+    if values::<T>(bytes).all(|v| v.is_finite()) { Ok(()) } else { Err(ModelError::NonFinite(section)) }
+}
+
+fn narrow<T: Real>(kernel: AnyKernel<f64>) -> AnyKernel<T> {
+    match kernel {
+        AnyKernel::Polynomial(k) => AnyKernel::Polynomial(Polynomial {
+            offset: T::from_f64(k.offset),
+            degree: k.degree,
+            amplitude: T::from_f64(k.amplitude),
+        }),
+        AnyKernel::Gaussian(k) => AnyKernel::Gaussian(Gaussian {
+            length_scale: T::from_f64(k.length_scale),
+            amplitude: T::from_f64(k.amplitude),
+        }),
+    }
+}
+
+impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
+    /// Validates `bytes` completely and wraps them.
+    ///
+    /// Checks, in order: header (magic, version, scalar code, flags, shape, kernel), that the
+    /// scalar type is `T` and the dimension is `D`, the exact length, the CRC-32, then every
+    /// stored value: all finite, scales non-zero, action tags below the action count, Cholesky
+    /// pivots positive and covariance diagonal non-negative. Any failure is a [`ModelError`].
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, ModelError> {
+        let header = ModelHeader::parse(bytes)?;
+        if header.scalar != T::KIND {
+            return Err(ModelError::ScalarMismatch { expected: T::KIND.code(), found: header.scalar.code() });
+        }
+        if header.dimension as usize != D {
+            return Err(ModelError::DimensionMismatch { expected: D as u32, found: header.dimension });
+        }
+        let layout: Layout = header.layout()?;
+        if bytes.len() < layout.total {
+            return Err(ModelError::Truncated { needed: layout.total, found: bytes.len() });
+        }
+        if bytes.len() > layout.total {
+            return Err(ModelError::TrailingBytes { expected: layout.total, found: bytes.len() });
+        }
+        let body = &bytes[..layout.checksum];
+        let raw = &bytes[layout.checksum..layout.checksum + CHECKSUM_LEN];
+        let stored = u32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]);
+        let computed = CRC.checksum(body);
+        if stored != computed {
+            return Err(ModelError::BadChecksum { stored, computed });
+        }
+
+        let scaling_bytes = &bytes[layout.scaling..layout.dictionary];
+        all_finite::<T>(scaling_bytes, Section::Scaling)?;
+        let mut scaling = InputScaling::<T, D>::identity();
+        for (i, v) in values::<T>(&scaling_bytes[..D * T::BYTES]).enumerate() {
+            scaling.offset[i] = v;
+        }
+        for (i, v) in values::<T>(&scaling_bytes[D * T::BYTES..]).enumerate() {
+            scaling.scale[i] = v;
+        }
+        scaling.validate().map_err(|_| ModelError::OutOfRange(Section::Scaling))?;
+
+        let dictionary = &bytes[layout.dictionary..layout.actions];
+        all_finite::<T>(dictionary, Section::Dictionary)?;
+        let actions = &bytes[layout.actions..layout.weights];
+        let tags_ok = actions
+            .chunks_exact(4)
+            .all(|raw| u32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]) < header.action_count);
+        if !tags_ok {
+            return Err(ModelError::OutOfRange(Section::Actions));
+        }
+        let weights = &bytes[layout.weights..layout.cholesky];
+        all_finite::<T>(weights, Section::Weights)?;
+        let cholesky = &bytes[layout.cholesky..layout.covariance];
+        let covariance = &bytes[layout.covariance..layout.checksum];
+        if header.has_variance {
+            all_finite::<T>(cholesky, Section::Cholesky)?;
+            all_finite::<T>(covariance, Section::Covariance)?;
+            let m = header.dictionary_len as usize;
+            let l = LeRows::new(cholesky);
+            let s = LeRows::new(covariance);
+            if (0..m).any(|i| PackedRows::<T>::diagonal(&l, i) <= T::ZERO) {
+                return Err(ModelError::OutOfRange(Section::Cholesky));
+            }
+            if (0..m).any(|i| PackedRows::<T>::diagonal(&s, i) < T::ZERO) {
+                return Err(ModelError::OutOfRange(Section::Covariance));
+            }
+        }
+        let kernel = narrow::<T>(header.kernel);
+        kernel.validate().map_err(|_| ModelError::InvalidKernel)?;
+        let action_kernel = ActionKernel { cross: T::from_f64(header.action_cross) };
+        Ok(FrozenModel {
+            header,
+            kernel,
+            action_kernel,
+            scaling,
+            dictionary,
+            actions,
+            weights,
+            cholesky,
+            covariance,
+        })
+    }
+
+    /// The decoded header.
+    pub fn header(&self) -> &ModelHeader {
+        &self.header
+    }
+
+    /// The state kernel, in `T`.
+    pub fn kernel(&self) -> &AnyKernel<T> {
+        &self.kernel
+    }
+
+    /// The input scaling.
+    pub fn scaling(&self) -> &InputScaling<T, D> {
+        &self.scaling
+    }
+
+    /// Dictionary size m.
+    pub fn len(&self) -> usize {
+        self.header.dictionary_len as usize
+    }
+
+    /// Always false: a valid model has at least one dictionary point.
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    fn row_bytes(&self) -> impl Iterator<Item = &'a [u8]> {
+        self.dictionary.chunks_exact(D * T::BYTES)
+    }
+
+    fn tag(&self, i: usize) -> u32 {
+        self.actions
+            .get(4 * i..4 * i + 4)
+            .map(|raw| u32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]))
+            .unwrap_or(0)
+    }
+
+    fn scaled(&self, x: &[T; D]) -> Result<[T; D], PredictError> {
+        let mut s = [T::ZERO; D];
+        if self.scaling.apply(x, &mut s) { Ok(s) } else { Err(PredictError::NonFiniteInput) }
+    }
+
+    /// k(x̃_i, s) for every dictionary point, with the action factor for `action`.
+    fn kernel_terms<'s>(&'s self, s: &'s [T; D], action: Option<u32>) -> impl Iterator<Item = T> + 's {
+        let stat = self.kernel.statistic();
+        self.row_bytes().enumerate().map(move |(i, row)| {
+            let k = self.kernel.from_statistic(pair_statistic_le(stat, s, row));
+            match action {
+                Some(a) => {
+                    let tag = self.tag(i);
+                    if tag == a { k } else { k * self.action_kernel.cross }
+                }
+                None => k,
+            }
+        })
+    }
+
+    fn mean_of(&self, s: &[T; D], action: Option<u32>) -> T {
+        let mut acc = [T::ZERO; 4];
+        for (i, (k, w)) in self.kernel_terms(s, action).zip(values::<T>(self.weights)).enumerate() {
+            acc[i % 4] += w * k;
+        }
+        (acc[0] + acc[1]) + (acc[2] + acc[3])
+    }
+
+    /// Posterior mean V̂(x) of a state-value model: m kernel evaluations, no scratch memory.
+    pub fn value(&self, x: &[T; D]) -> Result<T, PredictError> {
+        if self.header.state_action {
+            return Err(PredictError::WrongKind);
+        }
+        let s = self.scaled(x)?;
+        Ok(self.mean_of(&s, None))
+    }
+
+    /// Posterior mean Q̂(x, action) of a state-action model.
+    pub fn q_value(&self, x: &[T; D], action: usize) -> Result<T, PredictError> {
+        if !self.header.state_action {
+            return Err(PredictError::WrongKind);
+        }
+        if action >= self.header.action_count as usize {
+            return Err(PredictError::InvalidAction);
+        }
+        let s = self.scaled(x)?;
+        Ok(self.mean_of(&s, Some(action as u32)))
+    }
+
+    fn variance_of(&self, s: &[T; D], action: Option<u32>, scratch: &mut [T]) -> Result<T, PredictError> {
+        if !self.header.has_variance {
+            return Err(PredictError::NoVariance);
+        }
+        let m = self.len();
+        let buf = scratch.get_mut(..m).ok_or(PredictError::ScratchTooSmall { needed: m })?;
+        for (b, k) in buf.iter_mut().zip(self.kernel_terms(s, action)) {
+            *b = k;
+        }
+        let self_k = self.kernel.from_statistic(crate::kernel::pair_statistic(self.kernel.statistic(), s, s));
+        let l = LeRows::new(self.cholesky);
+        forward_solve::<T, _>(&l, m, buf);
+        let delta = self_k - crate::linalg::dot(buf, buf);
+        backward_solve_transposed::<T, _>(&l, m, buf);
+        let spread = quadratic_form::<T, _>(&LeRows::new(self.covariance), m, buf);
+        Ok((delta.max_of(T::ZERO) + spread).max_of(T::ZERO))
+    }
+
+    /// Posterior variance P(x) of a state-value model; needs a scratch slice of at least m
+    /// values and about 1.5·m² multiply-adds.
+    pub fn variance(&self, x: &[T; D], scratch: &mut [T]) -> Result<T, PredictError> {
+        if self.header.state_action {
+            return Err(PredictError::WrongKind);
+        }
+        let s = self.scaled(x)?;
+        self.variance_of(&s, None, scratch)
+    }
+
+    /// Posterior variance of Q(x, action) of a state-action model (scratch ≥ m values).
+    pub fn q_variance(&self, x: &[T; D], action: usize, scratch: &mut [T]) -> Result<T, PredictError> {
+        if !self.header.state_action {
+            return Err(PredictError::WrongKind);
+        }
+        if action >= self.header.action_count as usize {
+            return Err(PredictError::InvalidAction);
+        }
+        let s = self.scaled(x)?;
+        self.variance_of(&s, Some(action as u32), scratch)
+    }
+
+    /// Weight α_i of dictionary point `i`.
+    pub fn weight(&self, i: usize) -> Option<T> {
+        self.weights.get(i * T::BYTES..).and_then(T::read_le)
+    }
+
+    /// Dictionary point `i` (scaled coordinate `j`).
+    pub fn dictionary_value(&self, i: usize, j: usize) -> Option<T> {
+        if j >= D {
+            return None;
+        }
+        self.dictionary.get((i * D + j) * T::BYTES..).and_then(T::read_le)
+    }
+}

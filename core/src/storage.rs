@@ -1,0 +1,195 @@
+//! Where a learner's big buffers live.
+//!
+//! A learner with capacity M keeps the dictionary (M×D), two packed M×M triangles (the
+//! Cholesky factor of the Gram matrix and the posterior covariance of the dictionary values)
+//! and a few length-M vectors. [`ArrayStorage`] holds them in fixed-size arrays whose sizes
+//! are const generics checked at compile time, so a learner can be a `static` and its
+//! construction is a `const fn` that never touches the stack. Any other owner (for example
+//! heap vectors on a host) implements [`Storage`] by handing out [`BuffersMut`], whose
+//! constructor checks every length once, so the learner never indexes out of bounds.
+
+use crate::linalg::packed_len;
+use crate::scalar::Real;
+
+/// Number of length-M vectors a learner needs.
+pub const VECTOR_COUNT: usize = 8;
+
+/// Read-only views of a learner's buffers.
+pub struct Buffers<'a, T, const D: usize> {
+    pub(crate) dictionary: &'a [[T; D]],
+    pub(crate) tags: &'a [u16],
+    pub(crate) cholesky: &'a [T],
+    pub(crate) covariance: &'a [T],
+    pub(crate) mean: &'a [T],
+    pub(crate) weights: &'a [T],
+}
+
+/// Mutable views of a learner's buffers, with lengths checked against one capacity.
+pub struct BuffersMut<'a, T, const D: usize> {
+    pub(crate) dictionary: &'a mut [[T; D]],
+    pub(crate) tags: &'a mut [u16],
+    pub(crate) cholesky: &'a mut [T],
+    pub(crate) covariance: &'a mut [T],
+    pub(crate) mean: &'a mut [T],
+    pub(crate) gain: &'a mut [T],
+    pub(crate) previous: &'a mut [T],
+    pub(crate) weights: &'a mut [T],
+    pub(crate) row: &'a mut [T],
+    pub(crate) kvec: &'a mut [T],
+    pub(crate) coeffs: &'a mut [T],
+    pub(crate) product: &'a mut [T],
+}
+
+impl<'a, T: Real, const D: usize> BuffersMut<'a, T, D> {
+    /// Bundles caller-owned buffers for a learner of capacity `capacity`.
+    ///
+    /// `dictionary` and `tags` need `capacity` entries, `cholesky` and `covariance`
+    /// `capacity·(capacity+1)/2`, and each of the [`VECTOR_COUNT`] vectors `capacity`.
+    /// Returns `None` if any length differs. Fresh buffers must be zero-filled.
+    pub fn new(
+        capacity: usize,
+        dictionary: &'a mut [[T; D]],
+        tags: &'a mut [u16],
+        cholesky: &'a mut [T],
+        covariance: &'a mut [T],
+        vectors: [&'a mut [T]; VECTOR_COUNT],
+    ) -> Option<Self> {
+        let packed = packed_len(capacity);
+        let ok = capacity >= 1
+            && capacity <= usize::from(u16::MAX)
+            && dictionary.len() == capacity
+            && tags.len() == capacity
+            && cholesky.len() == packed
+            && covariance.len() == packed
+            && vectors.iter().all(|v| v.len() == capacity);
+        if !ok {
+            return None;
+        }
+        let [mean, gain, previous, weights, row, kvec, coeffs, product] = vectors;
+        Some(BuffersMut {
+            dictionary,
+            tags,
+            cholesky,
+            covariance,
+            mean,
+            gain,
+            previous,
+            weights,
+            row,
+            kvec,
+            coeffs,
+            product,
+        })
+    }
+}
+
+impl<'a, T: Real, const D: usize> Buffers<'a, T, D> {
+    /// Read-only counterpart of [`BuffersMut::new`]; same length rules.
+    pub fn new(
+        capacity: usize,
+        dictionary: &'a [[T; D]],
+        tags: &'a [u16],
+        cholesky: &'a [T],
+        covariance: &'a [T],
+        vectors: [&'a [T]; VECTOR_COUNT],
+    ) -> Option<Self> {
+        let packed = packed_len(capacity);
+        let ok = capacity >= 1
+            && capacity <= usize::from(u16::MAX)
+            && dictionary.len() == capacity
+            && tags.len() == capacity
+            && cholesky.len() == packed
+            && covariance.len() == packed
+            && vectors.iter().all(|v| v.len() == capacity);
+        if !ok {
+            return None;
+        }
+        let [mean, _gain, _previous, weights, ..] = vectors;
+        Some(Buffers { dictionary, tags, cholesky, covariance, mean, weights })
+    }
+}
+
+/// An owner of a learner's buffers.
+pub trait Storage<T: Real, const D: usize> {
+    /// Read-only views; `None` only if the implementation's lengths are inconsistent.
+    fn buffers(&self) -> Option<Buffers<'_, T, D>>;
+    /// Mutable views; `None` only if the implementation's lengths are inconsistent.
+    fn buffers_mut(&mut self) -> Option<BuffersMut<'_, T, D>>;
+}
+
+/// Fixed-size storage for a learner of capacity `M` on inputs of dimension `D`.
+///
+/// `P` must equal `M·(M+1)/2` (write it as `{ gptd_core::packed_len(M) }`); this, `M ≥ 1`,
+/// `D ≥ 1` and `M ≤ 65535` are checked at compile time.
+///
+/// ```
+/// use gptd_core::{packed_len, ArrayStorage};
+/// static STORAGE: std::sync::Mutex<ArrayStorage<f32, 88, 64, { packed_len(64) }>> =
+///     std::sync::Mutex::new(ArrayStorage::new());
+/// ```
+///
+/// A wrong packed size is a compile error, not a run-time surprise:
+///
+/// ```compile_fail
+/// use gptd_core::ArrayStorage;
+/// let storage: ArrayStorage<f32, 4, 8, 35> = ArrayStorage::new(); // 8·9/2 = 36
+/// # let _ = storage;
+/// ```
+pub struct ArrayStorage<T, const D: usize, const M: usize, const P: usize> {
+    dictionary: [[T; D]; M],
+    tags: [u16; M],
+    cholesky: [T; P],
+    covariance: [T; P],
+    vectors: [[T; M]; VECTOR_COUNT],
+}
+
+impl<T: Real, const D: usize, const M: usize, const P: usize> ArrayStorage<T, D, M, P> {
+    /// Zero-filled storage; usable in `static` initialisers.
+    pub const fn new() -> Self {
+        const {
+            assert!(M >= 1, "dictionary capacity M must be at least 1");
+            assert!(D >= 1, "input dimension D must be at least 1");
+            assert!(M <= u16::MAX as usize, "dictionary capacity M must fit in u16");
+            assert!(P == M * (M + 1) / 2, "P must equal packed_len(M) = M(M+1)/2");
+        }
+        ArrayStorage {
+            dictionary: [[T::ZERO; D]; M],
+            tags: [0; M],
+            cholesky: [T::ZERO; P],
+            covariance: [T::ZERO; P],
+            vectors: [[T::ZERO; M]; VECTOR_COUNT],
+        }
+    }
+}
+
+impl<T: Real, const D: usize, const M: usize, const P: usize> Default for ArrayStorage<T, D, M, P> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<T: Real, const D: usize, const M: usize, const P: usize> Storage<T, D> for ArrayStorage<T, D, M, P> {
+    fn buffers(&self) -> Option<Buffers<'_, T, D>> {
+        let [v0, v1, v2, v3, v4, v5, v6, v7] = &self.vectors;
+        Buffers::new(
+            M,
+            &self.dictionary,
+            &self.tags,
+            &self.cholesky,
+            &self.covariance,
+            [v0, v1, v2, v3, v4, v5, v6, v7],
+        )
+    }
+
+    fn buffers_mut(&mut self) -> Option<BuffersMut<'_, T, D>> {
+        let [v0, v1, v2, v3, v4, v5, v6, v7] = &mut self.vectors;
+        BuffersMut::new(
+            M,
+            &mut self.dictionary,
+            &mut self.tags,
+            &mut self.cholesky,
+            &mut self.covariance,
+            [v0, v1, v2, v3, v4, v5, v6, v7],
+        )
+    }
+}

@@ -1,0 +1,158 @@
+//! f32 against f64 on a scaled 88-dimensional synthetic workload (the arm's state size):
+//! states near a 5-dimensional latent manifold plus 1e-3 noise, a stand-in for the arm's
+//! highly correlated coordinates, with the paper's kernel (xᵀy + 1)³.
+
+mod common;
+
+use common::VecStorage;
+use gptd_core::{
+    FreezeOptions, FrozenModel, Learner, LearnerConfig, Next, NoiseModel, Polynomial, Real, ScalarKind,
+};
+use rand_core::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+const D: usize = 88;
+const LATENT: usize = 5;
+
+struct Workload {
+    episodes: Vec<(Vec<[f64; D]>, Vec<f64>, bool)>,
+    probes: Vec<[f64; D]>,
+}
+
+fn gaussian(rng: &mut Xoshiro256PlusPlus) -> f64 {
+    // Box–Muller from two uniforms in (0, 1].
+    let u1 = ((rng.next_u64() >> 11) as f64 + 1.0) / (1u64 << 53) as f64;
+    let u2 = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+fn workload(seed: u64, episodes: usize) -> Workload {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    let mut basis = [[0.0; LATENT]; D];
+    for row in basis.iter_mut() {
+        for v in row.iter_mut() {
+            *v = gaussian(&mut rng) / (D as f64).sqrt();
+        }
+    }
+    let embed = |z: &[f64; LATENT], rng: &mut Xoshiro256PlusPlus| {
+        let mut x = [0.0; D];
+        for (xi, row) in x.iter_mut().zip(&basis) {
+            *xi = row.iter().zip(z).map(|(a, b)| a * b).sum::<f64>() * 1.3 / (LATENT as f64).sqrt()
+                + 1e-3 * gaussian(rng);
+        }
+        x
+    };
+    let mut out = Vec::new();
+    let mut probes = Vec::new();
+    for e in 0..episodes {
+        let mut z = [0.0; LATENT];
+        for v in z.iter_mut() {
+            *v = gaussian(&mut rng) * 0.7;
+        }
+        let terminal = e % 2 == 0;
+        let len = 3 + (rng.next_u32() % 8) as usize;
+        let mut states = vec![embed(&z, &mut rng)];
+        let mut rewards = vec![];
+        for t in 0..len {
+            if terminal && t + 1 == len {
+                rewards.push(10.0);
+            } else {
+                for v in z.iter_mut() {
+                    *v += 0.25 * gaussian(&mut rng);
+                }
+                rewards.push(-1.0 - 0.05 * z[0].abs());
+                states.push(embed(&z, &mut rng));
+            }
+        }
+        if e % 3 == 0 {
+            probes.push(states[states.len() / 2]);
+        }
+        out.push((states, rewards, terminal));
+    }
+    Workload { episodes: out, probes }
+}
+
+fn train<T: Real>(w: &Workload, noise: NoiseModel, sigma2: f64, nu: f64) -> Learner<T, Polynomial<T>, VecStorage<T, D>, D> {
+    let config = LearnerConfig {
+        discount: T::ONE,
+        noise_variance: T::from_f64(sigma2),
+        ald_threshold: T::from_f64(nu),
+        noise,
+    };
+    let mut l = Learner::new(Polynomial::paper(), config, VecStorage::new(600));
+    let cast = |x: &[f64; D]| x.map(T::from_f64);
+    for (states, rewards, _) in &w.episodes {
+        l.start_episode(&cast(&states[0])).unwrap();
+        for (t, r) in rewards.iter().enumerate() {
+            let next = states.get(t + 1).map(cast);
+            match &next {
+                Some(x) => l.observe(T::from_f64(*r), Next::State(x)).unwrap(),
+                None => l.observe(T::from_f64(*r), Next::Terminal).unwrap(),
+            };
+        }
+        l.end_episode();
+    }
+    l
+}
+
+fn compare(noise: NoiseModel, sigma2: f64, nu_rel: f64) {
+    let w = workload(7, 60);
+    let transitions: usize = w.episodes.iter().map(|e| e.1.len()).sum();
+    assert!(transitions >= 200, "a few hundred transitions, got {transitions}");
+    let k_mean = w.probes.iter().map(|x| (x.iter().map(|v| v * v).sum::<f64>() + 1.0).powi(3)).sum::<f64>()
+        / w.probes.len() as f64;
+    assert!((5.0..40.0).contains(&k_mean), "scaled inputs give k(x,x) in the paper's well-posed range, got {k_mean}");
+    let nu = nu_rel * k_mean;
+    let mut l64 = train::<f64>(&w, noise, sigma2, nu);
+    let mut l32 = train::<f32>(&w, noise, sigma2, nu);
+    assert_eq!(l32.stats().guard_activations, 0, "no numerical guard may fire in f32");
+    let (mut max_err, mut max_mean, mut max_var_err, mut max_var) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for x in &w.probes {
+        let p64 = l64.posterior(x).unwrap();
+        let p32 = l32.posterior(&x.map(|v| v as f32)).unwrap();
+        assert!(p32.variance >= 0.0, "negative f32 variance");
+        max_err = max_err.max((f64::from(p32.mean) - p64.mean).abs());
+        max_mean = max_mean.max(p64.mean.abs());
+        max_var_err = max_var_err.max((f64::from(p32.variance) - p64.variance).abs());
+        max_var = max_var.max(p64.variance);
+    }
+    let mean_rel = max_err / max_mean;
+    let var_rel = max_var_err / max_var;
+    eprintln!(
+        "{noise:?} σ²={sigma2} ν/k={nu_rel}: m64={} m32={} mean rel err {mean_rel:.2e}, var rel err {var_rel:.2e}",
+        l64.len(),
+        l32.len()
+    );
+    assert!(mean_rel <= 1e-3, "f32 relative mean error {mean_rel:e}");
+    assert!(var_rel <= 1e-2, "f32 relative variance error {var_rel:e}");
+    for i in 0..l32.len() {
+        assert!(l32.dictionary_variance(i).unwrap() >= 0.0);
+    }
+
+    // A model frozen from the f32 learner (weights solved in f64) evaluated in f32.
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
+    let mut bytes = vec![0u8; l32.frozen_len(options)];
+    let mut scratch = vec![0.0f64; l32.len()];
+    l32.freeze_into(options, &mut bytes, &mut scratch).unwrap();
+    let model = FrozenModel::<f32, D>::parse(&bytes).unwrap();
+    let mut work = vec![0.0f32; model.len()];
+    let mut frozen_err = 0.0f64;
+    for x in &w.probes {
+        let x32 = x.map(|v| v as f32);
+        frozen_err = frozen_err.max((f64::from(model.value(&x32).unwrap()) - l64.posterior(x).unwrap().mean).abs());
+        assert!(model.variance(&x32, &mut work).unwrap() >= 0.0);
+    }
+    assert!(frozen_err / max_mean <= 1e-3, "frozen f32 mean error {:e}", frozen_err / max_mean);
+}
+
+#[test]
+fn f32_value_form_tracks_f64_deterministic() {
+    compare(NoiseModel::Deterministic, 0.1, 1e-3);
+    compare(NoiseModel::Deterministic, 1.0, 1e-2);
+}
+
+#[test]
+fn f32_value_form_tracks_f64_monte_carlo() {
+    compare(NoiseModel::MonteCarlo, 0.1, 1e-3);
+    compare(NoiseModel::MonteCarlo, 1.0, 1e-2);
+}

@@ -1,0 +1,287 @@
+//! Freezing and loading: round trips against the learner, typed errors for every kind of
+//! malformed file, and a fuzz run of 100,000+ random and mutated byte strings.
+
+mod common;
+
+use common::{VecStorage, random_episodes, uniform_points};
+use gptd_core::frozen::format::{HEADER_LEN, ModelHeader};
+use gptd_core::{
+    ActionKernel, FreezeError, FreezeOptions, FrozenModel, GpSarsa, Learner, LearnerConfig, ModelError, Next,
+    NextPair, NoiseModel, Polynomial, ScalarKind, Section,
+};
+use rand_core::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+const D: usize = 4;
+type L64 = Learner<f64, Polynomial<f64>, VecStorage<f64, D>, D>;
+
+fn config(noise: NoiseModel) -> LearnerConfig<f64> {
+    LearnerConfig { discount: 0.95, noise_variance: 0.2, ald_threshold: 1e-3, noise }
+}
+
+fn trained() -> L64 {
+    let mut l: L64 = Learner::new(Polynomial { offset: 1.0, degree: 3, amplitude: 0.5 }, config(NoiseModel::Deterministic), VecStorage::new(40));
+    l.set_scaling(gptd_core::InputScaling::new([0.1, -0.2, 0.0, 0.3], [1.5, 0.8, 1.0, 2.0]).unwrap()).unwrap();
+    for e in random_episodes::<D>(5, 10, 6, 0.3) {
+        l.start_episode(&e.states[0]).unwrap();
+        for t in 0..e.transitions() {
+            match e.states.get(t + 1) {
+                Some(x) => l.observe(e.rewards[t], Next::State(x)).unwrap(),
+                None => l.observe(e.rewards[t], Next::Terminal).unwrap(),
+            };
+        }
+    }
+    l
+}
+
+fn freeze(l: &L64, scalar: ScalarKind, include_variance: bool) -> Vec<u8> {
+    let options = FreezeOptions { scalar, include_variance };
+    let mut out = vec![0u8; l.frozen_len(options)];
+    let mut scratch = vec![0.0; l.len()];
+    let n = l.freeze_into(options, &mut out, &mut scratch).unwrap();
+    assert_eq!(n, out.len());
+    out
+}
+
+fn sarsa_model() -> Vec<u8> {
+    let mut q: GpSarsa<f32, Polynomial<f32>, VecStorage<f32, D>, D> = GpSarsa::new(
+        Polynomial::paper(),
+        ActionKernel { cross: 0.25 },
+        3,
+        LearnerConfig { discount: 1.0, noise_variance: 0.3, ald_threshold: 1e-2, noise: NoiseModel::MonteCarlo },
+        VecStorage::new(30),
+    );
+    for (i, e) in random_episodes::<D>(9, 6, 5, 0.3).iter().enumerate() {
+        let cast = |x: &[f64; D]| x.map(|v| v as f32);
+        q.start_episode(&cast(&e.states[0]), i % 3).unwrap();
+        for t in 0..e.transitions() {
+            match e.states.get(t + 1) {
+                Some(x) => q.observe(e.rewards[t] as f32, NextPair::Pair(&cast(x), (t + i) % 3)).unwrap(),
+                None => q.observe(e.rewards[t] as f32, NextPair::Terminal).unwrap(),
+            };
+        }
+    }
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
+    let mut out = vec![0u8; q.frozen_len(options)];
+    q.freeze_into(options, &mut out, &mut [0.0; 30]).unwrap();
+    // The frozen Q-values agree with the learner's.
+    let model = FrozenModel::<f32, D>::parse(&out).unwrap();
+    for x in uniform_points::<D>(1, 5, 1.0) {
+        let x = x.map(|v| v as f32);
+        for a in 0..3 {
+            let (m, l) = (model.q_value(&x, a).unwrap(), q.q_value(&x, a).unwrap());
+            assert!((m - l).abs() <= 1e-3 * (1.0 + l.abs()), "frozen Q {m} vs learner {l}");
+        }
+    }
+    out
+}
+
+#[test]
+fn frozen_f64_model_reproduces_the_learner() {
+    let mut l = trained();
+    let bytes = freeze(&l, ScalarKind::F64, true);
+    let model = FrozenModel::<f64, D>::parse(&bytes).unwrap();
+    assert_eq!(model.len(), l.len());
+    let mut scratch = vec![0.0; model.len()];
+    for x in uniform_points::<D>(2, 30, 1.2) {
+        let p = l.posterior(&x).unwrap();
+        let v = model.value(&x).unwrap();
+        assert!((v - p.mean).abs() <= 1e-9 * (1.0 + p.mean.abs()), "{v} vs {}", p.mean);
+        let var = model.variance(&x, &mut scratch).unwrap();
+        assert!((var - p.variance).abs() <= 1e-9 * (1.0 + p.variance), "{var} vs {}", p.variance);
+    }
+    let h = ModelHeader::parse(&bytes).unwrap();
+    assert_eq!((h.dimension, h.dictionary_len, h.scalar), (D as u32, l.len() as u32, ScalarKind::F64));
+}
+
+#[test]
+fn frozen_f32_mean_only_model_is_close_and_small() {
+    let mut l = trained();
+    let bytes = freeze(&l, ScalarKind::F32, false);
+    let m = l.len();
+    assert_eq!(bytes.len(), HEADER_LEN + (2 * D + m * D + m) * 4 + 4);
+    let model = FrozenModel::<f32, D>::parse(&bytes).unwrap();
+    let (mut max_err, mut max_value) = (0.0f64, 0.0f64);
+    for x in uniform_points::<D>(3, 30, 1.2) {
+        let p = l.posterior(&x).unwrap();
+        let v = model.value(&x.map(|v| v as f32)).unwrap();
+        max_err = max_err.max((f64::from(v) - p.mean).abs());
+        max_value = max_value.max(p.mean.abs());
+    }
+    // f32 rounding of inputs, dictionary and weights costs parts in 1e5 of the value range
+    // here, amplified by the cancellation in Σ α_i k_i (this kernel is barely regularised:
+    // σ²/k(x,x) ≈ 1e-3). The spec measured 1e-5 to 5e-4 for such frozen f32 means.
+    assert!(max_err / max_value <= 2e-4, "frozen f32 relative error {:e}", max_err / max_value);
+    assert_eq!(model.variance(&[0.0; D], &mut [0.0; 64]), Err(gptd_core::PredictError::NoVariance));
+    assert_eq!(model.q_value(&[0.0; D], 0), Err(gptd_core::PredictError::WrongKind));
+    assert_eq!(model.value(&[f32::NAN, 0.0, 0.0, 0.0]), Err(gptd_core::PredictError::NonFiniteInput));
+}
+
+#[test]
+fn freezing_reports_small_buffers_and_empty_learners() {
+    let l = trained();
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
+    let needed = l.frozen_len(options);
+    assert_eq!(l.freeze_into(options, &mut vec![0; needed - 1], &mut [0.0; 64]), Err(FreezeError::BufferTooSmall { needed }));
+    assert_eq!(l.freeze_into(options, &mut vec![0; needed], &mut [0.0; 2]), Err(FreezeError::ScratchTooSmall { needed: l.len() }));
+    let empty: L64 = Learner::new(Polynomial::paper(), config(NoiseModel::Deterministic), VecStorage::new(4));
+    assert_eq!(empty.freeze_into(options, &mut vec![0; 4096], &mut [0.0; 4]), Err(FreezeError::EmptyDictionary));
+}
+
+/// Recomputes the trailing CRC so that a deliberate edit reaches the content checks.
+fn reseal(bytes: &mut [u8]) {
+    let n = bytes.len();
+    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&bytes[..n - 4]);
+    bytes[n - 4..].copy_from_slice(&crc.to_le_bytes());
+}
+
+#[test]
+fn malformed_files_give_typed_errors() {
+    let l = trained();
+    let good = freeze(&l, ScalarKind::F32, true);
+    let parse = |b: &[u8]| FrozenModel::<f32, D>::parse(b).map(|_| ());
+    assert_eq!(parse(&good), Ok(()));
+    assert_eq!(parse(&good[..10]), Err(ModelError::Truncated { needed: HEADER_LEN, found: 10 }));
+    assert!(matches!(parse(&good[..good.len() - 1]), Err(ModelError::Truncated { .. })));
+    let mut longer = good.clone();
+    longer.push(0);
+    assert!(matches!(parse(&longer), Err(ModelError::TrailingBytes { .. })));
+    let mut bad = good.clone();
+    bad[0] ^= 1;
+    assert_eq!(parse(&bad), Err(ModelError::BadMagic));
+    let mut bad = good.clone();
+    bad[8] = 2;
+    assert_eq!(parse(&bad), Err(ModelError::UnsupportedVersion(2)));
+    let mut bad = good.clone();
+    bad[10] = 3;
+    assert_eq!(parse(&bad), Err(ModelError::UnknownScalar(3)));
+    assert_eq!(FrozenModel::<f64, D>::parse(&good).map(|_| ()), Err(ModelError::ScalarMismatch { expected: 8, found: 4 }));
+    assert_eq!(
+        FrozenModel::<f32, 5>::parse(&good).map(|_| ()),
+        Err(ModelError::DimensionMismatch { expected: 5, found: D as u32 })
+    );
+    let mut bad = good.clone();
+    bad[11] |= 0x80;
+    assert_eq!(parse(&bad), Err(ModelError::UnknownFlags(bad[11])));
+    let mut bad = good.clone();
+    bad[24] = 9;
+    assert_eq!(parse(&bad), Err(ModelError::UnknownKernel(9)));
+    let mut bad = good.clone();
+    bad[28..32].copy_from_slice(&0u32.to_le_bytes());
+    assert_eq!(parse(&bad), Err(ModelError::InvalidKernel));
+    let mut bad = good.clone();
+    bad[16..20].copy_from_slice(&0u32.to_le_bytes());
+    assert_eq!(parse(&bad), Err(ModelError::InvalidShape));
+    let mut bad = good.clone();
+    bad[16..20].copy_from_slice(&60000u32.to_le_bytes());
+    assert!(matches!(parse(&bad), Err(ModelError::Truncated { .. })));
+    let mut bad = good.clone();
+    let last = bad.len() - 6;
+    bad[last] ^= 0x10;
+    assert!(matches!(parse(&bad), Err(ModelError::BadChecksum { .. })));
+
+    // Content checks, reached by resealing the checksum after the edit.
+    let layout = ModelHeader::parse(&good).unwrap().layout().unwrap();
+    let put = |at: usize, v: f32| {
+        let mut b = good.clone();
+        b[at..at + 4].copy_from_slice(&v.to_le_bytes());
+        reseal(&mut b);
+        b
+    };
+    assert_eq!(parse(&put(layout.scaling + 4, f32::NAN)), Err(ModelError::NonFinite(Section::Scaling)));
+    assert_eq!(parse(&put(layout.scaling + 4 * D, 0.0)), Err(ModelError::OutOfRange(Section::Scaling)));
+    assert_eq!(parse(&put(layout.dictionary + 8, f32::INFINITY)), Err(ModelError::NonFinite(Section::Dictionary)));
+    assert_eq!(parse(&put(layout.weights, f32::NAN)), Err(ModelError::NonFinite(Section::Weights)));
+    assert_eq!(parse(&put(layout.cholesky, f32::NEG_INFINITY)), Err(ModelError::NonFinite(Section::Cholesky)));
+    assert_eq!(parse(&put(layout.cholesky, -1.0)), Err(ModelError::OutOfRange(Section::Cholesky)));
+    assert_eq!(parse(&put(layout.covariance, f32::NAN)), Err(ModelError::NonFinite(Section::Covariance)));
+    assert_eq!(parse(&put(layout.covariance, -1.0)), Err(ModelError::OutOfRange(Section::Covariance)));
+
+    let sarsa = sarsa_model();
+    let sl = ModelHeader::parse(&sarsa).unwrap().layout().unwrap();
+    let mut bad = sarsa.clone();
+    bad[sl.actions..sl.actions + 4].copy_from_slice(&3u32.to_le_bytes());
+    reseal(&mut bad);
+    assert_eq!(FrozenModel::<f32, D>::parse(&bad).map(|_| ()), Err(ModelError::OutOfRange(Section::Actions)));
+}
+
+/// 100,000+ random and mutated inputs: the parser must never panic, and every input it
+/// accepts must answer queries without panicking.
+#[test]
+fn parser_fuzz_never_panics() {
+    let l = trained();
+    let seeds = [freeze(&l, ScalarKind::F32, true), freeze(&l, ScalarKind::F32, false), freeze(&l, ScalarKind::F64, true), sarsa_model()];
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(0x5eed);
+    let mut kinds = std::collections::HashSet::new();
+    let mut accepted = 0usize;
+    let cases = 120_000;
+    for case in 0..cases {
+        let base = &seeds[case % seeds.len()];
+        let mut bytes = base.clone();
+        match rng.next_u32() % 8 {
+            0 => {
+                let n = (rng.next_u32() % 600) as usize;
+                bytes = (0..n).map(|_| rng.next_u32() as u8).collect();
+                if n >= 8 && rng.next_u32() % 2 == 0 {
+                    bytes[..8].copy_from_slice(b"GPTDMODL");
+                }
+            }
+            1 => bytes.truncate((rng.next_u32() as usize) % (base.len() + 1)),
+            2 => {
+                for _ in 0..1 + rng.next_u32() % 8 {
+                    let i = rng.next_u32() as usize % bytes.len();
+                    bytes[i] ^= 1 << (rng.next_u32() % 8);
+                }
+            }
+            3 => {
+                let i = rng.next_u32() as usize % HEADER_LEN;
+                bytes[i] = rng.next_u32() as u8;
+                reseal(&mut bytes);
+            }
+            4 => {
+                for _ in 0..1 + rng.next_u32() % 4 {
+                    let i = rng.next_u32() as usize % bytes.len();
+                    bytes[i] = rng.next_u32() as u8;
+                }
+                reseal(&mut bytes);
+            }
+            5 => {
+                let i = HEADER_LEN + (rng.next_u32() as usize % (bytes.len() - HEADER_LEN - 4)) / 4 * 4;
+                let special = [f32::NAN, f32::INFINITY, -1.0, 0.0, 1e30, -1e-30][rng.next_u32() as usize % 6];
+                bytes[i..i + 4].copy_from_slice(&special.to_le_bytes());
+                reseal(&mut bytes);
+            }
+            6 => {
+                let extra = 1 + rng.next_u32() as usize % 64;
+                bytes.extend((0..extra).map(|_| rng.next_u32() as u8));
+            }
+            _ => {
+                let at = 12 + 4 * (rng.next_u32() as usize % 3);
+                bytes[at..at + 4].copy_from_slice(&rng.next_u32().to_le_bytes());
+                reseal(&mut bytes);
+            }
+        }
+        let _ = ModelHeader::parse(&bytes);
+        match FrozenModel::<f32, D>::parse(&bytes) {
+            Ok(model) => {
+                accepted += 1;
+                let x = [0.3f32, -0.1, 0.2, 0.5];
+                let mut scratch = [0.0f32; 64];
+                let _ = model.value(&x);
+                let _ = model.variance(&x, &mut scratch);
+                let _ = model.q_value(&x, 1);
+                let _ = model.q_variance(&x, 0, &mut scratch);
+            }
+            Err(e) => {
+                kinds.insert(std::mem::discriminant(&e));
+                let _ = e.to_string();
+            }
+        }
+        if let Ok(model) = FrozenModel::<f64, D>::parse(&bytes) {
+            accepted += 1;
+            let _ = model.value(&[0.0; D]);
+        }
+    }
+    assert!(accepted > 1000, "some mutations are harmless and must still parse ({accepted})");
+    assert!(kinds.len() >= 14, "the fuzz run must reach most error kinds, reached {}", kinds.len());
+}

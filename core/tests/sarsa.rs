@@ -1,0 +1,62 @@
+//! GPSARSA against the batch GP posterior over state-action pairs with the product kernel.
+
+mod common;
+
+use common::*;
+use gptd_core::{ActionKernel, Gaussian, GpSarsa, Kernel, LearnerConfig, NextPair, NoiseModel};
+use nalgebra::DVector;
+
+const D: usize = 3;
+
+#[test]
+fn gpsarsa_equals_batch_posterior_over_pairs() {
+    let kx = Gaussian { length_scale: 0.9, amplitude: 1.5 };
+    let ka = ActionKernel { cross: 0.3 };
+    let actions = 3usize;
+    let episodes = random_episodes::<D>(17, 8, 5, 0.3);
+    // Deterministic action sequence per episode.
+    let action_of = |e: usize, t: usize| (3 * e + t) % actions;
+    for noise in [NoiseModel::MonteCarlo, NoiseModel::Deterministic] {
+        for gamma in [1.0, 0.9] {
+            let config = LearnerConfig { discount: gamma, noise_variance: 0.1, ald_threshold: 0.0, noise };
+            let mut q: GpSarsa<f64, _, VecStorage<f64, D>, D> = GpSarsa::new(kx, ka, actions as u16, config, VecStorage::new(128));
+            let mut pairs: Vec<(Vec<f64>, usize)> = vec![];
+            for (ei, e) in episodes.iter().enumerate() {
+                q.start_episode(&e.states[0], action_of(ei, 0)).unwrap();
+                pairs.push((e.states[0].to_vec(), action_of(ei, 0)));
+                for t in 0..e.transitions() {
+                    match e.states.get(t + 1) {
+                        Some(x) => {
+                            q.observe(e.rewards[t], NextPair::Pair(x, action_of(ei, t + 1))).unwrap();
+                            pairs.push((x.to_vec(), action_of(ei, t + 1)));
+                        }
+                        None => {
+                            q.observe(e.rewards[t], NextPair::Terminal).unwrap();
+                        }
+                    }
+                }
+                q.end_episode();
+            }
+            assert_eq!(q.learner().len(), pairs.len());
+            let k = |a: &(Vec<f64>, usize), b: &(Vec<f64>, usize)| kx.eval(&a.0, &b.0) * ka.eval(a.1 as u16, b.1 as u16);
+            let n = pairs.len();
+            let gram_k = nalgebra::DMatrix::from_fn(n, n, |i, j| k(&pairs[i], &pairs[j]));
+            let h = transition_matrix(&episodes, gamma);
+            let (alpha, c) = batch_posterior(&h, &gram_k, &noise_covariance(&h, 0.1, noise), &rewards(&episodes));
+            for x in uniform_points::<D>(23, 8, 1.0) {
+                for a in 0..actions {
+                    let z = (x.to_vec(), a);
+                    let kz = DVector::from_iterator(n, pairs.iter().map(|p| k(p, &z)));
+                    let mean = kz.dot(&alpha);
+                    let var = k(&z, &z) - (kz.transpose() * &c * &kz)[(0, 0)];
+                    let p = q.posterior(&x, a).unwrap();
+                    assert!((p.mean - mean).abs() <= 1e-9 * (1.0 + mean.abs()), "{noise:?} γ={gamma}: {} vs {mean}", p.mean);
+                    assert!((p.variance - var).abs() <= 1e-9 * (1.0 + var.abs()));
+                    let fast = q.q_value_by_weights(&x, a).unwrap();
+                    assert!((fast - mean).abs() <= 1e-8 * (1.0 + mean.abs()));
+                }
+            }
+            assert!(q.q_value(&[0.0; D], actions).is_err(), "an out-of-range action is an error");
+        }
+    }
+}

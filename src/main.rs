@@ -1,0 +1,3 @@
+fn main() -> anyhow::Result<()> {
+    host_sim::cli::run()
+}
