@@ -271,10 +271,23 @@ pub fn pair_statistic_le<T: Real>(stat: PairStatistic, x: &[T], row: &[u8]) -> T
 
 #[inline(always)]
 fn lanes_le<T: Real>(x: &[T], row: &[u8], term: impl Fn(T, T) -> T) -> T {
+    let read = |raw: &[u8]| T::read_le(raw).unwrap_or(T::ZERO);
+    let n = x.len().min(row.len() / T::BYTES);
+    let (x, row) = (&x[..n], &row[..n * T::BYTES]);
     let mut acc = [T::ZERO; 4];
-    for (i, (a, raw)) in x.iter().zip(row.chunks_exact(T::BYTES)).enumerate() {
-        let b = T::read_le(raw).unwrap_or(T::ZERO);
-        acc[i % 4] += term(*a, b);
+    let mut xc = x.chunks_exact(4);
+    let mut rc = row.chunks_exact(4 * T::BYTES);
+    for (a, r) in (&mut xc).zip(&mut rc) {
+        let (r0, rest) = r.split_at(T::BYTES);
+        let (r1, rest) = rest.split_at(T::BYTES);
+        let (r2, r3) = rest.split_at(T::BYTES);
+        acc[0] += term(a[0], read(r0));
+        acc[1] += term(a[1], read(r1));
+        acc[2] += term(a[2], read(r2));
+        acc[3] += term(a[3], read(r3));
+    }
+    for (k, (a, raw)) in xc.remainder().iter().zip(rc.remainder().chunks_exact(T::BYTES)).enumerate() {
+        acc[k] += term(*a, read(raw));
     }
     (acc[0] + acc[1]) + (acc[2] + acc[3])
 }

@@ -44,6 +44,64 @@ fn narrow<T: Real>(kernel: AnyKernel<f64>) -> AnyKernel<T> {
     }
 }
 
+/// Validates a model file completely without committing to a scalar type or dimension:
+/// header, exact length, CRC-32, and every stored value (finite; scales non-zero; action tags
+/// below the action count; Cholesky pivots positive; covariance diagonal non-negative).
+/// [`FrozenModel::parse`] runs the same checks; this is for tools that only inspect files.
+pub fn validate(bytes: &[u8]) -> Result<(ModelHeader, Layout), ModelError> {
+    let header = ModelHeader::parse(bytes)?;
+    let layout = header.layout()?;
+    if bytes.len() < layout.total {
+        return Err(ModelError::Truncated { needed: layout.total, found: bytes.len() });
+    }
+    if bytes.len() > layout.total {
+        return Err(ModelError::TrailingBytes { expected: layout.total, found: bytes.len() });
+    }
+    let raw = &bytes[layout.checksum..layout.checksum + CHECKSUM_LEN];
+    let stored = u32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]);
+    let computed = CRC.checksum(&bytes[..layout.checksum]);
+    if stored != computed {
+        return Err(ModelError::BadChecksum { stored, computed });
+    }
+    match header.scalar {
+        crate::scalar::ScalarKind::F32 => check_values::<f32>(bytes, &header, &layout)?,
+        crate::scalar::ScalarKind::F64 => check_values::<f64>(bytes, &header, &layout)?,
+    }
+    Ok((header, layout))
+}
+
+fn check_values<T: Real>(bytes: &[u8], header: &ModelHeader, layout: &Layout) -> Result<(), ModelError> {
+    let scaling = &bytes[layout.scaling..layout.dictionary];
+    all_finite::<T>(scaling, Section::Scaling)?;
+    let d = header.dimension as usize;
+    if values::<T>(&scaling[d * T::BYTES..]).any(|s| s == T::ZERO) {
+        return Err(ModelError::OutOfRange(Section::Scaling));
+    }
+    all_finite::<T>(&bytes[layout.dictionary..layout.actions], Section::Dictionary)?;
+    let tags_ok = bytes[layout.actions..layout.weights]
+        .chunks_exact(4)
+        .all(|raw| u32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]) < header.action_count);
+    if !tags_ok {
+        return Err(ModelError::OutOfRange(Section::Actions));
+    }
+    all_finite::<T>(&bytes[layout.weights..layout.cholesky], Section::Weights)?;
+    if header.has_variance {
+        let cholesky = &bytes[layout.cholesky..layout.covariance];
+        let covariance = &bytes[layout.covariance..layout.checksum];
+        all_finite::<T>(cholesky, Section::Cholesky)?;
+        all_finite::<T>(covariance, Section::Covariance)?;
+        let m = header.dictionary_len as usize;
+        let (l, s) = (LeRows::new(cholesky), LeRows::new(covariance));
+        if (0..m).any(|i| PackedRows::<T>::diagonal(&l, i) <= T::ZERO) {
+            return Err(ModelError::OutOfRange(Section::Cholesky));
+        }
+        if (0..m).any(|i| PackedRows::<T>::diagonal(&s, i) < T::ZERO) {
+            return Err(ModelError::OutOfRange(Section::Covariance));
+        }
+    }
+    Ok(())
+}
+
 impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
     /// Validates `bytes` completely and wraps them.
     ///
@@ -59,23 +117,8 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
         if header.dimension as usize != D {
             return Err(ModelError::DimensionMismatch { expected: D as u32, found: header.dimension });
         }
-        let layout: Layout = header.layout()?;
-        if bytes.len() < layout.total {
-            return Err(ModelError::Truncated { needed: layout.total, found: bytes.len() });
-        }
-        if bytes.len() > layout.total {
-            return Err(ModelError::TrailingBytes { expected: layout.total, found: bytes.len() });
-        }
-        let body = &bytes[..layout.checksum];
-        let raw = &bytes[layout.checksum..layout.checksum + CHECKSUM_LEN];
-        let stored = u32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]);
-        let computed = CRC.checksum(body);
-        if stored != computed {
-            return Err(ModelError::BadChecksum { stored, computed });
-        }
-
+        let layout = validate(bytes)?.1;
         let scaling_bytes = &bytes[layout.scaling..layout.dictionary];
-        all_finite::<T>(scaling_bytes, Section::Scaling)?;
         let mut scaling = InputScaling::<T, D>::identity();
         for (i, v) in values::<T>(&scaling_bytes[..D * T::BYTES]).enumerate() {
             scaling.offset[i] = v;
@@ -83,34 +126,11 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
         for (i, v) in values::<T>(&scaling_bytes[D * T::BYTES..]).enumerate() {
             scaling.scale[i] = v;
         }
-        scaling.validate().map_err(|_| ModelError::OutOfRange(Section::Scaling))?;
-
         let dictionary = &bytes[layout.dictionary..layout.actions];
-        all_finite::<T>(dictionary, Section::Dictionary)?;
         let actions = &bytes[layout.actions..layout.weights];
-        let tags_ok = actions
-            .chunks_exact(4)
-            .all(|raw| u32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]) < header.action_count);
-        if !tags_ok {
-            return Err(ModelError::OutOfRange(Section::Actions));
-        }
         let weights = &bytes[layout.weights..layout.cholesky];
-        all_finite::<T>(weights, Section::Weights)?;
         let cholesky = &bytes[layout.cholesky..layout.covariance];
         let covariance = &bytes[layout.covariance..layout.checksum];
-        if header.has_variance {
-            all_finite::<T>(cholesky, Section::Cholesky)?;
-            all_finite::<T>(covariance, Section::Covariance)?;
-            let m = header.dictionary_len as usize;
-            let l = LeRows::new(cholesky);
-            let s = LeRows::new(covariance);
-            if (0..m).any(|i| PackedRows::<T>::diagonal(&l, i) <= T::ZERO) {
-                return Err(ModelError::OutOfRange(Section::Cholesky));
-            }
-            if (0..m).any(|i| PackedRows::<T>::diagonal(&s, i) < T::ZERO) {
-                return Err(ModelError::OutOfRange(Section::Covariance));
-            }
-        }
         let kernel = narrow::<T>(header.kernel);
         kernel.validate().map_err(|_| ModelError::InvalidKernel)?;
         let action_kernel = ActionKernel { cross: T::from_f64(header.action_cross) };
