@@ -1,0 +1,229 @@
+//! Typed errors of the arm simulator: configuration, activations, states and stepping.
+//!
+//! Nothing in the simulator panics on bad input; every failure is one of these enums,
+//! each with a `Display` that names the offending compartment, node, index or substep.
+
+use thiserror::Error;
+
+/// An [`ArmConfig`](super::ArmConfig) that cannot be turned into a model.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ConfigError {
+    /// N = 0: the arm needs at least one compartment.
+    #[error("the arm needs at least one compartment (N = 0)")]
+    NoCompartments,
+    /// A per-node or per-pair table has the wrong number of entries.
+    #[error("{what} has {got} entries, expected {expected}")]
+    WrongLength {
+        /// Which table.
+        what: &'static str,
+        /// Entries required for this N.
+        expected: usize,
+        /// Entries given.
+        got: usize,
+    },
+    /// A node mass is zero, negative or not finite.
+    #[error("node {node} has invalid mass {mass} (must be positive and finite)")]
+    BadMass {
+        /// Pair-major node index.
+        node: usize,
+        /// The offending mass.
+        mass: f64,
+    },
+    /// A scalar parameter is outside its admissible range.
+    #[error("parameter `{name}` = {value} is invalid: {reason}")]
+    BadParameter {
+        /// Parameter name as in [`ArmConfig`](super::ArmConfig).
+        name: &'static str,
+        /// The offending value.
+        value: f64,
+        /// What is required.
+        reason: &'static str,
+    },
+    /// The decision interval is not an integer number of time steps (within 1e-9 relative).
+    #[error(
+        "decision interval {interval} is not an integer number of time steps dt = {dt} \
+         (ratio {ratio}); choose dt = interval / k"
+    )]
+    NonIntegerSubsteps {
+        /// Decision interval.
+        interval: f64,
+        /// Time step.
+        dt: f64,
+        /// interval / dt.
+        ratio: f64,
+    },
+    /// The linear stability estimate says the explicit integrator is unstable at this dt.
+    #[error(
+        "dt = {dt} exceeds the estimated stability limit {limit:.6} of {integrator} for this arm \
+         (fastest mode rate {rate:.6} per time unit)"
+    )]
+    UnstableTimeStep {
+        /// Requested time step.
+        dt: f64,
+        /// Estimated largest stable time step.
+        limit: f64,
+        /// Estimated fastest eigenvalue magnitude.
+        rate: f64,
+        /// Integrator name.
+        integrator: &'static str,
+    },
+    /// A rest compartment has zero or negative signed area (nodes out of order or collapsed).
+    #[error("compartment {compartment} of the rest geometry has non-positive signed area {area}")]
+    DegenerateGeometry {
+        /// Compartment index, 1..=N.
+        compartment: usize,
+        /// Its signed area.
+        area: f64,
+    },
+    /// A combination of options that the simulator does not support.
+    #[error("unsupported configuration: {0}")]
+    Unsupported(&'static str),
+}
+
+/// An activation vector that is not valid for the arm.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ActivationError {
+    /// The vector does not have 3N + 2 entries.
+    #[error("activation vector has {got} entries, expected {expected} (= 3N + 2)")]
+    WrongLength {
+        /// 3N + 2.
+        expected: usize,
+        /// Entries given.
+        got: usize,
+    },
+    /// An entry is NaN or outside [0, 1]; values are never clipped.
+    #[error("activation {index} = {value} is outside [0, 1]")]
+    OutOfRange {
+        /// Index into the vector.
+        index: usize,
+        /// The offending value (may be NaN).
+        value: f64,
+    },
+    /// [`Activations::named`](super::Activations::named) got a name it does not know.
+    #[error("unknown action name `{name}`; known: {known}")]
+    UnknownName {
+        /// The name asked for.
+        name: String,
+        /// Comma-separated list of known names.
+        known: String,
+    },
+}
+
+/// An [`ArmState`](super::ArmState) that the model refuses to integrate.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum StateError {
+    /// Wrong number of nodes (or vector entries) for this arm.
+    #[error("state has {got} {what}, expected {expected}")]
+    WrongLength {
+        /// "nodes" or "vector entries".
+        what: &'static str,
+        /// Required count.
+        expected: usize,
+        /// Given count.
+        got: usize,
+    },
+    /// A coordinate, velocity, the base angle or the base angular velocity is NaN or infinite.
+    #[error("state value {what} is not finite ({value})")]
+    NonFinite {
+        /// Which value, e.g. "node 7 vy" or "base angle".
+        what: String,
+        /// The offending value.
+        value: f64,
+    },
+    /// A compartment's signed area has the opposite sign of its rest area (or is zero).
+    #[error("compartment {compartment} is inverted (signed area {area}, rest area {rest_area})")]
+    InvertedCompartment {
+        /// Compartment index, 1..=N.
+        compartment: usize,
+        /// Current signed area.
+        area: f64,
+        /// Rest area.
+        rest_area: f64,
+    },
+    /// With a rotating base, base node positions/velocities disagree with (angle, omega).
+    #[error(
+        "base node {node} is inconsistent with the base angle/angular velocity by {mismatch:e}"
+    )]
+    InconsistentBase {
+        /// 0 (dorsal) or 1 (ventral).
+        node: usize,
+        /// Largest coordinate mismatch.
+        mismatch: f64,
+    },
+    /// With a fixed base, a base node has a non-zero velocity or a non-zero base omega.
+    #[error("the base is fixed but node {node} (or the base) has non-zero velocity")]
+    MovingFixedBase {
+        /// 0 or 1, or 2 for the base angular velocity.
+        node: usize,
+    },
+}
+
+/// A failure during [`ArmModel::step`](super::ArmModel::step). Never silent, never a panic.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SimError {
+    /// The input state is invalid.
+    #[error("invalid input state: {0}")]
+    State(#[from] StateError),
+    /// The activation vector is invalid.
+    #[error("invalid activations: {0}")]
+    Activation(#[from] ActivationError),
+    /// A stop condition names a circle that was not passed in.
+    #[error("stop condition refers to circle {index}, but only {count} circles were given")]
+    NoSuchCircle {
+        /// Requested index.
+        index: usize,
+        /// Circles given.
+        count: usize,
+    },
+    /// NaN or infinity appeared in the integrated state.
+    #[error("non-finite value at node {node} after substep {substep} (t = {time})")]
+    NonFinite {
+        /// Node index (pair-major), or 2N+2 for the base angle/omega.
+        node: usize,
+        /// 1-based substep index within the decision interval.
+        substep: usize,
+        /// Time since the start of the interval.
+        time: f64,
+    },
+    /// A compartment turned inside out (signed area changed sign).
+    #[error(
+        "compartment {compartment} inverted after substep {substep} (t = {time}): signed area {area}"
+    )]
+    InvertedCompartment {
+        /// Compartment index, 1..=N.
+        compartment: usize,
+        /// 1-based substep index.
+        substep: usize,
+        /// Time since the start of the interval.
+        time: f64,
+        /// Signed area.
+        area: f64,
+    },
+    /// |A/A0 − 1| exceeded the configured tolerance.
+    #[error(
+        "area error {error:e} of compartment {compartment} after substep {substep} (t = {time}) \
+         exceeds the tolerance {tolerance:e}"
+    )]
+    AreaTolerance {
+        /// Compartment index, 1..=N.
+        compartment: usize,
+        /// 1-based substep index.
+        substep: usize,
+        /// Time since the start of the interval.
+        time: f64,
+        /// |A/A0 − 1|.
+        error: f64,
+        /// Configured tolerance.
+        tolerance: f64,
+    },
+    /// The implicit integrator met a singular (or non-finite) iteration matrix.
+    #[error("singular iteration matrix in substep {substep} (pivot {pivot} at unknown {unknown})")]
+    SingularMatrix {
+        /// 1-based substep index.
+        substep: usize,
+        /// Row of the failing pivot.
+        unknown: usize,
+        /// The pivot value.
+        pivot: f64,
+    },
+}

@@ -1,0 +1,42 @@
+//! The `octo` command line.
+
+use clap::{Parser, Subcommand};
+
+pub mod eval;
+pub mod reproduce;
+pub mod simulate;
+pub mod train;
+
+/// Train, evaluate and freeze GPTD controllers for a simulated octopus arm.
+#[derive(Debug, Parser)]
+#[command(name = "octo", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Train on a task, evaluate on its test states, freeze the controller; writes runs/<name>/.
+    Train(train::TrainArgs),
+    /// Evaluate a frozen model on a task's test states.
+    Eval(eval::EvalArgs),
+    /// Validate a model file and print its header.
+    Inspect(eval::InspectArgs),
+    /// Run all four tasks over several seeds and write a Markdown report against the paper.
+    Reproduce(reproduce::ReproduceArgs),
+    /// Advance the arm simulator from a preset's initial state and print the final state.
+    Simulate(simulate::SimulateArgs),
+}
+
+/// Parses the process arguments and runs the chosen subcommand.
+pub fn run() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match &cli.command {
+        Command::Train(args) => train::run(args),
+        Command::Eval(args) => eval::run_eval(args),
+        Command::Inspect(args) => eval::run_inspect(args),
+        Command::Reproduce(args) => reproduce::run(args),
+        Command::Simulate(args) => simulate::run(args),
+    }
+}

@@ -1,0 +1,189 @@
+//! `octo reproduce`: all four tasks over several seeds, and a Markdown report against the
+//! paper's results.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, ensure};
+use clap::Args;
+
+use super::train::{Bar, cancel_flag};
+use crate::pipeline::{Summary, TrainJob, execute};
+use crate::plot::{Series, curve_svg};
+use crate::run::write_file;
+use crate::task::{BUILTIN_TASKS, TaskSpec};
+use crate::train::{Method, TrainSettings};
+
+/// What the paper reports per task: success target, episodes to reach it, dictionary size.
+struct PaperResult {
+    target: f64,
+    episodes: usize,
+    dictionary: Option<usize>,
+    note: &'static str,
+}
+
+const PAPER: [PaperResult; 4] = [
+    PaperResult { target: 1.0, episodes: 10, dictionary: Some(200), note: "100 % after 10 episodes" },
+    PaperResult { target: 1.0, episodes: 20, dictionary: Some(350), note: "100 % after 20 episodes" },
+    PaperResult { target: 0.99, episodes: 270, dictionary: Some(600), note: "99 % after 270 episodes" },
+    PaperResult { target: 0.40, episodes: 1000, dictionary: None, note: "peak ≈ 40 % after ≈ 1000 episodes" },
+];
+
+/// Reproduce the paper's four experiments.
+#[derive(Debug, Args)]
+pub struct ReproduceArgs {
+    /// Seeds per task (1, 2, …, S).
+    #[arg(long, default_value_t = 1)]
+    pub seeds: u64,
+    /// Output directory for the report, curves and run directories.
+    #[arg(long, default_value = "docs/reproduce")]
+    pub out: PathBuf,
+    /// Only these tasks (default: all four).
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<String>,
+    /// Learning algorithm.
+    #[arg(long, value_enum, default_value_t = Method::Opi)]
+    pub method: Method,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+}
+
+fn stat(values: &[f64], fmt: impl Fn(f64) -> String) -> String {
+    if values.is_empty() {
+        return "–".into();
+    }
+    let mut v = values.to_vec();
+    let m = median(&mut v);
+    if v.len() == 1 { fmt(m) } else { format!("{} ({}–{})", fmt(m), fmt(v[0]), fmt(v[v.len() - 1])) }
+}
+
+fn episodes_to(s: &Summary, target: f64) -> Option<usize> {
+    if target >= 1.0 {
+        s.episodes_to_100
+    } else if target >= 0.99 {
+        s.episodes_to_99
+    } else {
+        None
+    }
+}
+
+/// Runs `octo reproduce`.
+pub fn run(args: &ReproduceArgs) -> Result<()> {
+    ensure!(args.seeds >= 1, "--seeds must be at least 1");
+    let tasks: Vec<String> =
+        if args.tasks.is_empty() { BUILTIN_TASKS.iter().map(|s| s.to_string()).collect() } else { args.tasks.clone() };
+    let runs_root = args.out.join("runs");
+    let started = std::time::Instant::now();
+    let mut report = String::new();
+    let _ = writeln!(report, "# Reproducing Engel, Szabo & Volkinshtein (NIPS 2005)\n");
+    let _ = writeln!(
+        report,
+        "Command: `cargo run --release -- reproduce --seeds {} --method {}`; {} seed(s) per task, \
+         medians with ranges over seeds. Success rates are greedy-policy rates on each task's 100 fixed \
+         test start states; \"episodes to target\" is the first evaluated training episode at which the \
+         paper's target rate was reached.\n",
+        args.seeds,
+        args.method.name(),
+        args.seeds
+    );
+    let _ = writeln!(
+        report,
+        "| task | paper | target | episodes to target | final success | best success | final dictionary (paper) | time to goal (s) | wall time (s) |"
+    );
+    let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|");
+    let mut sections = String::new();
+    for name in &tasks {
+        let task = TaskSpec::builtin(name)?;
+        let index = BUILTIN_TASKS.iter().position(|t| t == name).context("unknown task")?;
+        let paper = &PAPER[index];
+        let mut summaries = Vec::new();
+        let mut curves = Vec::new();
+        for seed in 1..=args.seeds {
+            let settings = TrainSettings::from_task(&task, args.method, seed);
+            let job = TrainJob {
+                task: task.clone(),
+                settings,
+                runs_root: runs_root.clone(),
+                name: format!("{}-{}-seed{}", name, args.method.name(), seed),
+                reproducible: false,
+            };
+            let mut bar = Bar::new(job.settings.episodes, &format!("{name} s{seed}"), args.quiet);
+            let result = execute(&job, &mut bar, cancel_flag());
+            bar.finish();
+            let (dir, summary) = result?;
+            let csv = std::fs::read_to_string(dir.join("curve.csv"))?;
+            let points: Vec<(f64, f64, f64)> = csv
+                .lines()
+                .skip(1)
+                .filter_map(|l| {
+                    let f: Vec<&str> = l.split(',').collect();
+                    Some((f.first()?.parse().ok()?, f.get(1)?.parse().ok()?, f.get(2)?.parse().ok()?))
+                })
+                .collect();
+            curves.push((format!("seed {seed}"), points));
+            summaries.push(summary);
+        }
+        let to_target: Vec<f64> = summaries.iter().filter_map(|s| episodes_to(s, paper.target)).map(|e| e as f64).collect();
+        let reached = format!("{}/{} seeds", to_target.len(), summaries.len());
+        let pct = |v: f64| format!("{:.0} %", 100.0 * v);
+        let int = |v: f64| format!("{v:.0}");
+        let finals: Vec<f64> = summaries.iter().map(|s| s.final_success_rate).collect();
+        let bests: Vec<f64> = summaries.iter().map(|s| s.best_success_rate).collect();
+        let dicts: Vec<f64> = summaries.iter().map(|s| s.final_dictionary_size as f64).collect();
+        let times: Vec<f64> = summaries.iter().map(|s| s.final_mean_time_to_goal_s).collect();
+        let walls: Vec<f64> = summaries.iter().map(|s| s.wall_s).collect();
+        let target = if paper.target < 0.99 { format!("peak ≥ {}", pct(paper.target)) } else { pct(paper.target) };
+        let episodes_cell = if paper.target < 0.99 {
+            format!("n/a (best {})", stat(&bests, pct))
+        } else {
+            format!("{} ({reached}; paper {})", stat(&to_target, int), paper.episodes)
+        };
+        let _ = writeln!(
+            report,
+            "| {name} | {} | {target} | {episodes_cell} | {} | {} | {} ({}) | {} | {} |",
+            paper.note,
+            stat(&finals, pct),
+            stat(&bests, pct),
+            stat(&dicts, int),
+            paper.dictionary.map_or("–".into(), |d| format!("≈ {d}")),
+            stat(&times, |v| format!("{v:.2}")),
+            stat(&walls, |v| format!("{v:.0}")),
+        );
+        let series: Vec<Series<'_>> = curves.iter().map(|(l, p)| Series { label: l, points: p }).collect();
+        let svg = curve_svg(&format!("{name} ({})", args.method.name()), &series, task.episode.duration)?;
+        let file = format!("curve-{name}.svg");
+        write_file(&args.out.join(&file), svg.as_bytes())?;
+        let _ = writeln!(sections, "\n## {name}\n\n{}\n\n![{name} learning curves]({file})\n", task.description);
+        let _ = writeln!(
+            sections,
+            "Goal ({:.3}, {:.3}) radius {:.3} m, contact: {:?}; {} actions; {} training episodes, evaluation every {}.\n",
+            task.goal.circle.x,
+            task.goal.circle.y,
+            task.goal.circle.radius,
+            task.goal.contact,
+            task.actions.len(),
+            task.training.episodes,
+            task.training.eval_every
+        );
+        let first = &summaries[0];
+        let _ = writeln!(
+            sections,
+            "Arm picture of seed 1's learned policy: [policy.svg](runs/{}-{}-seed1/policy.svg).",
+            name,
+            args.method.name()
+        );
+        let _ = writeln!(sections, "Seed 1: final dictionary {}, learner guards fired {}.", first.final_dictionary_size, first.learner.guard_activations);
+    }
+    let _ = writeln!(report, "{sections}");
+    let _ = writeln!(report, "Total wall time: {:.0} s on this machine.", started.elapsed().as_secs_f64());
+    write_file(&args.out.join("report.md"), report.as_bytes())?;
+    println!("report written to {}", args.out.join("report.md").display());
+    Ok(())
+}

@@ -1,0 +1,307 @@
+//! `octo simulate`: advance the arm from a preset's initial state and print the final state.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use serde_json::json;
+
+use crate::arm::{
+    ACTION_NAMES, Activations, ArmConfig, ArmModel, ArmState, BaseMode, Circle, Preset,
+};
+use crate::render::{RenderOptions, trajectory_svg};
+
+/// Arguments of `octo simulate`.
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// Model preset: `rl-competition` (Java simulator) or `paper-si` (SI, Yekutieli et al.).
+    #[arg(long, value_parser = clap::value_parser!(Preset))]
+    pub preset: Preset,
+    /// Integrator time step (default: the preset's own, 0.2 for rl-competition); must divide
+    /// the decision interval.
+    #[arg(long)]
+    pub dt: Option<f64>,
+    /// Base: `fixed` or `rotating` (default rotating, as in the Java simulator).
+    #[arg(long, default_value = "rotating", value_parser = clap::value_parser!(BaseMode))]
+    pub base: BaseMode,
+    /// Gravity constant g (default: 0.01 for rl-competition, 0 for paper-si).
+    #[arg(long)]
+    pub gravity: Option<f64>,
+    /// Number of decision intervals to advance.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub steps: u64,
+    /// Named activation pattern held for every step.
+    #[arg(long, conflicts_with = "activations", required_unless_present = "activations",
+          value_parser = clap::builder::PossibleValuesParser::new(ACTION_NAMES))]
+    pub action: Option<String>,
+    /// Explicit activations "a_ccw,a_cw,d1,t1,v1,…,dN,tN,vN" (3N + 2 values in [0, 1]).
+    #[arg(long, allow_hyphen_values = true)]
+    pub activations: Option<String>,
+    /// Print the final state as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the whole trajectory to FILE (one row per frame, the initial state first):
+    /// `.csv` gives CSV, `.jsonl`/`.json` JSON lines.
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
+    /// Draw the trajectory as an SVG picture into FILE.
+    #[arg(long, value_name = "FILE")]
+    pub svg: Option<PathBuf>,
+    /// Record (and draw) K evenly spaced frames per decision interval instead of one; the
+    /// physics is unchanged (activations are held for the whole interval either way).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    pub frames: u64,
+    /// Circle "x,y,r" drawn in the SVG and checked for contact (repeatable; first = goal).
+    #[arg(long, value_name = "X,Y,R", allow_hyphen_values = true)]
+    pub circle: Vec<String>,
+}
+
+fn parse_floats(s: &str, what: &str) -> Result<Vec<f64>> {
+    s.split(',')
+        .map(|t| {
+            t.trim()
+                .parse::<f64>()
+                .with_context(|| format!("{what}: `{}` is not a number", t.trim()))
+        })
+        .collect()
+}
+
+/// One row of a recorded trajectory.
+struct Row {
+    step: u64,
+    time: f64,
+    energy: f64,
+    area_error: f64,
+    state: ArmState,
+}
+
+/// Writes `contents` to a temporary file next to `path` and renames it over `path`, so a
+/// reader never sees a half-written file.
+fn write_atomically(path: &Path, contents: &[u8]) -> Result<()> {
+    let name = path
+        .file_name()
+        .with_context(|| format!("{} is not a file path", path.display()))?
+        .to_string_lossy();
+    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+    let result = (|| -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(contents)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn record(path: &Path, rows: &[Row]) -> Result<()> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let mut out = String::new();
+    match ext.as_str() {
+        "csv" => {
+            let n = rows.first().map_or(0, |r| r.state.nodes().len());
+            out.push_str("step,time,energy,max_area_error,base_angle,base_omega");
+            for k in 0..n {
+                let tag = if k % 2 == 0 { 'u' } else { 'l' };
+                let i = k / 2;
+                for c in ["x", "y", "vx", "vy"] {
+                    out.push_str(&format!(",{tag}{i}_{c}"));
+                }
+            }
+            out.push('\n');
+            for r in rows {
+                out.push_str(&format!(
+                    "{},{:e},{:e},{:e},{:e},{:e}",
+                    r.step,
+                    r.time,
+                    r.energy,
+                    r.area_error,
+                    r.state.base_angle(),
+                    r.state.base_omega()
+                ));
+                for v in r.state.to_vector() {
+                    out.push_str(&format!(",{v:e}"));
+                }
+                out.push('\n');
+            }
+        }
+        "jsonl" | "json" => {
+            for r in rows {
+                let line = json!({
+                    "step": r.step,
+                    "time": r.time,
+                    "energy": r.energy,
+                    "max_area_error": r.area_error,
+                    "base_angle": r.state.base_angle(),
+                    "base_omega": r.state.base_omega(),
+                    "nodes": r.state.nodes(),
+                });
+                out.push_str(&line.to_string());
+                out.push('\n');
+            }
+        }
+        other => bail!("--record: unknown file extension `{other}` (use .csv, .jsonl or .json)"),
+    }
+    write_atomically(path, out.as_bytes())
+}
+
+/// Runs `octo simulate`.
+pub fn run(args: &SimulateArgs) -> Result<()> {
+    let mut config = ArmConfig::preset(args.preset, args.base);
+    if let Some(dt) = args.dt {
+        config = config.with_dt(dt);
+    }
+    if let Some(g) = args.gravity {
+        config = config.with_gravity(g);
+    }
+    let model = ArmModel::new(config.clone()).context("invalid simulator configuration")?;
+    // Frames split each interval into equal parts integrated back to back: the same substeps.
+    let framed = if args.frames > 1 {
+        let sub = model.substeps_per_decision() as u64;
+        if !sub.is_multiple_of(args.frames) {
+            bail!(
+                "--frames {} does not divide the {} substeps of a decision interval",
+                args.frames,
+                sub
+            );
+        }
+        let part = config.decision_interval / args.frames as f64;
+        ArmModel::new(config.with_decision_interval(part)).context("invalid frame split")?
+    } else {
+        model.clone()
+    };
+    let n = model.compartments();
+    let act = match (&args.action, &args.activations) {
+        (Some(name), _) => Activations::named(name, n)?,
+        (None, Some(list)) => {
+            Activations::for_compartments(n, parse_floats(list, "--activations")?)?
+        }
+        (None, None) => bail!("give --action NAME or --activations LIST"),
+    };
+    let mut circles = Vec::new();
+    for c in &args.circle {
+        let v = parse_floats(c, "--circle")?;
+        if v.len() != 3 || !v[2].is_finite() || v[2] < 0.0 {
+            bail!("--circle expects `x,y,r` with r ≥ 0, got `{c}`");
+        }
+        circles.push(Circle::new(v[0], v[1], v[2]));
+    }
+    let mut state = model.initial_state();
+    let (mut energy, mut area_error, mut substeps) = (0.0, 0.0f64, 0usize);
+    let mut rows = vec![Row {
+        step: 0,
+        time: 0.0,
+        energy: 0.0,
+        area_error: 0.0,
+        state: state.clone(),
+    }];
+    let mut first_contacts: Vec<Option<(u64, f64)>> = vec![None; circles.len()];
+    let mut ws = framed.workspace();
+    let frame_len = framed.decision_interval();
+    for k in 1..=args.steps {
+        for f in 0..args.frames {
+            let r = framed
+                .step_with(&state, &act, &circles, &Default::default(), &mut ws)
+                .with_context(|| format!("simulation failed in decision interval {k}"))?;
+            energy += r.energy;
+            area_error = area_error.max(r.max_area_error);
+            substeps += r.substeps;
+            let start = (k - 1) as f64 * model.decision_interval() + f as f64 * frame_len;
+            for (slot, c) in first_contacts.iter_mut().zip(&r.contacts) {
+                if slot.is_none()
+                    && let Some(e) = c.any
+                {
+                    *slot = Some((k, start + e.time));
+                }
+            }
+            state = r.state;
+            rows.push(Row {
+                step: k,
+                time: start + frame_len,
+                energy: r.energy,
+                area_error: r.max_area_error,
+                state: state.clone(),
+            });
+        }
+    }
+    if let Some(path) = &args.record {
+        record(path, &rows)?;
+    }
+    if let Some(path) = &args.svg {
+        let states: Vec<ArmState> = rows.iter().map(|r| r.state.clone()).collect();
+        let opts = RenderOptions {
+            title: Some(format!(
+                "{} · {} · {} × {} {}",
+                args.preset,
+                args.action.as_deref().unwrap_or("custom activations"),
+                args.steps,
+                model.decision_interval(),
+                if args.preset == Preset::PaperSi {
+                    "s"
+                } else {
+                    "time units"
+                }
+            )),
+            ..RenderOptions::default()
+        };
+        write_atomically(
+            path,
+            trajectory_svg(&model, &states, &circles, &opts).as_bytes(),
+        )?;
+    }
+    let tip = state.tip();
+    if args.json {
+        let out = json!({
+            "preset": args.preset.name(),
+            "nodes": state.nodes(),
+            "base_angle": state.base_angle(),
+            "base_omega": state.base_omega(),
+            "tip": tip,
+            "max_area_error": area_error,
+            "energy": energy,
+            "substeps": substeps,
+            "contacts": first_contacts.iter().map(|c| c.map(|(k, t)| json!({"step": k, "time": t}))).collect::<Vec<_>>(),
+        });
+        println!("{out}");
+    } else {
+        println!(
+            "{} after {} steps ({} substeps of dt = {}):",
+            args.preset,
+            args.steps,
+            substeps,
+            model.dt()
+        );
+        println!(
+            "  base angle {:.6} rad, base omega {:.6e}",
+            state.base_angle(),
+            state.base_omega()
+        );
+        println!("  dorsal tip ({:.6}, {:.6})", tip[0], tip[1]);
+        println!("  max area error {area_error:.3e}, muscle energy {energy:.6e}");
+        println!("  node   x            y            vx           vy");
+        for (k, nd) in state.nodes().iter().enumerate() {
+            let tag = if k % 2 == 0 { 'u' } else { 'l' };
+            println!(
+                "  {tag}{:<4} {:>12.6} {:>12.6} {:>12.4e} {:>12.4e}",
+                k / 2,
+                nd[0],
+                nd[1],
+                nd[2],
+                nd[3]
+            );
+        }
+        for (i, c) in first_contacts.iter().enumerate() {
+            match c {
+                Some((k, t)) => println!("  circle {i}: first contact in step {k} at t = {t}"),
+                None => println!("  circle {i}: no contact"),
+            }
+        }
+    }
+    Ok(())
+}

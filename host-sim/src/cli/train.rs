@@ -1,0 +1,182 @@
+//! `octo train`: the main job.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::pipeline::{TrainJob, execute};
+use crate::run::interrupted_runs;
+use crate::task::TaskSpec;
+use crate::train::{CurvePoint, Method, Noise, Progress, TrainSettings};
+
+/// Train, evaluate and freeze a controller; writes `runs/<name>/`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Built-in task: fixed-zero-g, fixed-gravity, rotating-gravity, rotating-obstacle.
+    #[arg(long, default_value = "fixed-zero-g", conflicts_with = "task_file")]
+    pub task: String,
+    /// Load the task from a TOML file instead (see tasks/ for the built-in ones).
+    #[arg(long)]
+    pub task_file: Option<PathBuf>,
+    /// Learning algorithm.
+    #[arg(long, value_enum, default_value_t = Method::Opi)]
+    pub method: Method,
+    /// Seed of exploration and start-state draws.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Training episodes (task default if omitted).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Evaluate on the test states after every k-th episode (task default if omitted).
+    #[arg(long)]
+    pub eval_every: Option<usize>,
+    /// Number of test states (task default, 100, if omitted).
+    #[arg(long)]
+    pub test_states: Option<usize>,
+    /// ε₀ of the exploration schedule.
+    #[arg(long)]
+    pub epsilon0: Option<f64>,
+    /// N½ of the exploration schedule.
+    #[arg(long)]
+    pub n_half: Option<f64>,
+    /// Kernel amplitude a of a·(xᵀy + 1)³.
+    #[arg(long)]
+    pub kernel_amplitude: Option<f64>,
+    /// Noise variance σ².
+    #[arg(long)]
+    pub noise_variance: Option<f64>,
+    /// ALD threshold ν.
+    #[arg(long)]
+    pub ald_threshold: Option<f64>,
+    /// Dictionary capacity M.
+    #[arg(long)]
+    pub capacity: Option<usize>,
+    /// GPTD noise model (default: deterministic for lookahead methods, monte-carlo for sarsa).
+    #[arg(long, value_enum)]
+    pub noise: Option<Noise>,
+    /// Directory holding run directories.
+    #[arg(long, default_value = "runs")]
+    pub runs_dir: PathBuf,
+    /// Run directory name (default `<task>-<method>-seed<seed>`).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Write wall-clock columns as 0, so the same seed gives byte-identical files.
+    #[arg(long)]
+    pub reproducible: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl TrainArgs {
+    /// The task and settings these arguments describe.
+    pub fn job(&self) -> Result<TrainJob> {
+        let mut task = match &self.task_file {
+            Some(path) => TaskSpec::load(path)?,
+            None => TaskSpec::builtin(&self.task)?,
+        };
+        if let Some(n) = self.test_states {
+            if n == 0 {
+                bail!("--test-states must be at least 1");
+            }
+            task.test_states.count = n;
+        }
+        let mut s = TrainSettings::from_task(&task, self.method, self.seed);
+        macro_rules! set {
+            ($($field:ident),*) => { $( if let Some(v) = self.$field { s.$field = v; } )* };
+        }
+        set!(episodes, eval_every, epsilon0, n_half, kernel_amplitude, noise_variance, ald_threshold, capacity, noise);
+        let name = self.name.clone().unwrap_or_else(|| format!("{}-{}-seed{}", task.name, self.method.name(), self.seed));
+        Ok(TrainJob { task, settings: s, runs_root: self.runs_dir.clone(), name, reproducible: self.reproducible })
+    }
+}
+
+/// An indicatif bar over training episodes, hidden when quiet or not on a terminal.
+pub struct Bar {
+    bar: ProgressBar,
+}
+
+impl Bar {
+    /// A bar for `total` episodes with a label.
+    pub fn new(total: usize, label: &str, quiet: bool) -> Bar {
+        let bar = ProgressBar::new(total as u64);
+        if quiet || !std::io::stderr().is_terminal() {
+            bar.set_draw_target(ProgressDrawTarget::hidden());
+        }
+        bar.set_style(
+            ProgressStyle::with_template("{prefix:>18} [{bar:30}] {pos}/{len} episodes {msg} ({elapsed})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        bar.set_prefix(label.to_string());
+        Bar { bar }
+    }
+
+    /// Removes the bar.
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+impl Progress for Bar {
+    fn episode(&mut self, done: usize, _total: usize, point: Option<&CurvePoint>) {
+        self.bar.set_position(done as u64);
+        if let Some(p) = point {
+            self.bar.set_message(format!("success {:.0}%, dictionary {}", 100.0 * p.success_rate, p.dictionary_size));
+        }
+    }
+}
+
+/// The process-wide Ctrl-C flag: the first Ctrl-C asks training to stop after the current
+/// episode (the run directory is then left marked incomplete).
+pub fn cancel_flag() -> &'static AtomicBool {
+    static FLAG: AtomicBool = AtomicBool::new(false);
+    static INSTALL: std::sync::Once = std::sync::Once::new();
+    INSTALL.call_once(|| {
+        let _ = ctrlc::set_handler(|| FLAG.store(true, Ordering::SeqCst));
+    });
+    &FLAG
+}
+
+/// Runs `octo train`.
+pub fn run(args: &TrainArgs) -> Result<()> {
+    let job = args.job()?;
+    for stale in interrupted_runs(&job.runs_root) {
+        eprintln!("note: {} is an interrupted run (incomplete; safe to delete)", stale.display());
+    }
+    let mut bar = Bar::new(job.settings.episodes, &job.task.name, args.quiet);
+    let result = execute(&job, &mut bar, cancel_flag());
+    bar.finish();
+    let (dir, s) = result?;
+    let pct = |r: f64| format!("{:.0}%", 100.0 * r);
+    let eps = |e: Option<usize>| e.map_or("never".to_string(), |e| e.to_string());
+    println!("run written to {}", dir.display());
+    println!(
+        "task {} · method {} · seed {} · {} episodes in {:.1} s",
+        s.task, s.method, s.seed, s.episodes, s.wall_s
+    );
+    println!(
+        "success: final {} · best {} · reached 90% at {} · 99% at {} · 100% at {} (episodes)",
+        pct(s.final_success_rate),
+        pct(s.best_success_rate),
+        eps(s.episodes_to_90),
+        eps(s.episodes_to_99),
+        eps(s.episodes_to_100)
+    );
+    println!(
+        "mean time to goal {:.2} s · dictionary {} · shipped f32 model {} bytes: success {}, first decisions agree {}/{} ({} ties)",
+        s.final_mean_time_to_goal_s,
+        s.final_dictionary_size,
+        s.shipped_model.bytes,
+        pct(s.shipped_model.success_rate),
+        s.shipped_model.first_decisions_agreeing,
+        s.shipped_model.test_states,
+        s.shipped_model.first_decisions_tied
+    );
+    println!("files: curve.csv curve.svg policy.svg summary.json model.gptd model-f64.gptd test-states.json task.toml episodes.csv");
+    Ok(())
+}

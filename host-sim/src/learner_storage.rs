@@ -1,0 +1,49 @@
+//! Heap storage for `gptd-core` learners, so that host learners of any capacity never sit
+//! on a thread's stack (a 1000-point learner on 88-dimensional states is about 9 MB in f64).
+
+use gptd_core::storage::VECTOR_COUNT;
+use gptd_core::{Buffers, BuffersMut, Real, Storage, packed_len};
+
+/// Learner buffers in boxed slices, sized once at construction.
+pub struct HeapStorage<T, const D: usize> {
+    capacity: usize,
+    dictionary: Box<[[T; D]]>,
+    tags: Box<[u16]>,
+    cholesky: Box<[T]>,
+    covariance: Box<[T]>,
+    vectors: [Box<[T]>; VECTOR_COUNT],
+}
+
+impl<T: Real, const D: usize> HeapStorage<T, D> {
+    /// Zero-filled storage for a dictionary of up to `capacity` points (1 ≤ capacity ≤ 65535).
+    pub fn new(capacity: usize) -> Self {
+        let zeros = |n: usize| vec![T::ZERO; n].into_boxed_slice();
+        HeapStorage {
+            capacity,
+            dictionary: vec![[T::ZERO; D]; capacity].into_boxed_slice(),
+            tags: vec![0; capacity].into_boxed_slice(),
+            cholesky: zeros(packed_len(capacity)),
+            covariance: zeros(packed_len(capacity)),
+            vectors: std::array::from_fn(|_| zeros(capacity)),
+        }
+    }
+}
+
+impl<T: Real, const D: usize> Storage<T, D> for HeapStorage<T, D> {
+    fn buffers(&self) -> Option<Buffers<'_, T, D>> {
+        let vectors = std::array::from_fn(|i| &*self.vectors[i]);
+        Buffers::new(self.capacity, &self.dictionary, &self.tags, &self.cholesky, &self.covariance, vectors)
+    }
+
+    fn buffers_mut(&mut self) -> Option<BuffersMut<'_, T, D>> {
+        let [a, b, c, d, e, f, g, h] = &mut self.vectors;
+        BuffersMut::new(
+            self.capacity,
+            &mut self.dictionary,
+            &mut self.tags,
+            &mut self.cholesky,
+            &mut self.covariance,
+            [a, b, c, d, e, f, g, h],
+        )
+    }
+}

@@ -1,0 +1,152 @@
+//! `octo simulate` argument handling and trajectory recording.
+
+use clap::Parser;
+use host_sim::cli::simulate::{SimulateArgs, run};
+
+#[derive(Debug, Parser)]
+struct Wrapper {
+    #[command(flatten)]
+    args: SimulateArgs,
+}
+
+fn parse(args: &[&str]) -> Result<SimulateArgs, clap::Error> {
+    Wrapper::try_parse_from(std::iter::once("simulate").chain(args.iter().copied())).map(|w| w.args)
+}
+
+#[test]
+fn flags_are_validated() {
+    assert!(
+        parse(&[
+            "--preset",
+            "rl-competition",
+            "--steps",
+            "2",
+            "--action",
+            "all-dorsal"
+        ])
+        .is_ok()
+    );
+    assert!(parse(&["--preset", "java", "--steps", "2", "--action", "zero"]).is_err());
+    assert!(parse(&["--preset", "paper-si", "--steps", "0", "--action", "zero"]).is_err());
+    assert!(
+        parse(&["--preset", "paper-si", "--steps", "1"]).is_err(),
+        "an action is required"
+    );
+    assert!(parse(&["--preset", "paper-si", "--steps", "1", "--action", "wave"]).is_err());
+    assert!(
+        parse(&[
+            "--preset",
+            "paper-si",
+            "--steps",
+            "1",
+            "--action",
+            "zero",
+            "--activations",
+            "0"
+        ])
+        .is_err()
+    );
+    assert!(
+        parse(&[
+            "--preset", "paper-si", "--steps", "1", "--action", "zero", "--base", "spinning"
+        ])
+        .is_err()
+    );
+    // Values that parse but are wrong for the model are run-time errors, not panics.
+    let a = parse(&[
+        "--preset",
+        "rl-competition",
+        "--steps",
+        "1",
+        "--activations",
+        "0,0,0.5",
+    ])
+    .unwrap();
+    assert!(run(&a).unwrap_err().to_string().contains("expected 32"));
+    let mut v = vec!["0"; 32];
+    v[3] = "1.5";
+    let list = v.join(",");
+    let a = parse(&[
+        "--preset",
+        "rl-competition",
+        "--steps",
+        "1",
+        "--activations",
+        &list,
+    ])
+    .unwrap();
+    assert!(run(&a).unwrap_err().to_string().contains("outside [0, 1]"));
+    let a = parse(&[
+        "--preset",
+        "rl-competition",
+        "--steps",
+        "1",
+        "--dt",
+        "0.3",
+        "--action",
+        "zero",
+    ])
+    .unwrap();
+    assert!(format!("{:#}", run(&a).unwrap_err()).contains("integer number"));
+}
+
+#[test]
+fn records_csv_and_json_lines_atomically() {
+    let dir = tempfile::tempdir().unwrap();
+    for ext in ["csv", "jsonl"] {
+        let file = dir.path().join(format!("traj.{ext}"));
+        let svg = dir.path().join("traj.svg");
+        let f = file.to_str().unwrap();
+        let s = svg.to_str().unwrap();
+        let a = parse(&[
+            "--preset",
+            "rl-competition",
+            "--steps",
+            "3",
+            "--action",
+            "all-transverse",
+            "--json",
+            "--record",
+            f,
+            "--svg",
+            s,
+            "--circle",
+            "9.4,0,0.5",
+        ])
+        .unwrap();
+        run(&a).unwrap();
+        let text = std::fs::read_to_string(&file).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        if ext == "csv" {
+            assert_eq!(lines.len(), 1 + 4, "header + initial state + 3 steps");
+            assert_eq!(lines[0].split(',').count(), 6 + 88);
+            assert_eq!(lines[4].split(',').count(), 6 + 88);
+        } else {
+            assert_eq!(lines.len(), 4);
+            let v: serde_json::Value = serde_json::from_str(lines[3]).unwrap();
+            assert_eq!(v["step"], 3);
+            assert_eq!(v["nodes"].as_array().unwrap().len(), 22);
+        }
+        let pic = std::fs::read_to_string(&svg).unwrap();
+        assert!(pic.starts_with("<svg") && pic.trim_end().ends_with("</svg>"));
+        // No temporary file is left behind.
+        let names: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
+    }
+    let bad = dir.path().join("traj.txt");
+    let a = parse(&[
+        "--preset",
+        "rl-competition",
+        "--steps",
+        "1",
+        "--action",
+        "zero",
+        "--record",
+        bad.to_str().unwrap(),
+    ])
+    .unwrap();
+    assert!(run(&a).unwrap_err().to_string().contains("extension"));
+}
