@@ -1,0 +1,168 @@
+//! The task as a reinforcement-learning environment: one decision interval of the simulator,
+//! its reward, and whether it ended the episode.
+
+use anyhow::{Result, ensure};
+use gptd_core::InputScaling;
+
+use crate::arm::{Activations, ArmModel, ArmState, Circle, ContactPart, SimError, StepOptions, StopCondition, Workspace};
+use crate::task::TaskSpec;
+
+/// Kernel input dimension: 22 nodes × (x, y, vx, vy) for the paper's 10-compartment arm.
+pub const STATE_DIM: usize = 88;
+
+/// A raw kernel input (the 88 node coordinates and velocities, pair-major).
+pub type Features = [f64; STATE_DIM];
+
+/// How a decision interval ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// The episode goes on.
+    Running,
+    /// The goal was reached `time` seconds into the interval (terminal).
+    Goal {
+        /// Seconds since the start of the interval.
+        time: f64,
+    },
+    /// The obstacle was touched (terminal).
+    Obstacle {
+        /// Seconds since the start of the interval.
+        time: f64,
+    },
+    /// The simulation failed (terminal); the state is the one the step started from.
+    Failure(SimError),
+}
+
+impl Outcome {
+    /// True if the episode ends here.
+    pub fn is_terminal(&self) -> bool {
+        !matches!(self, Outcome::Running)
+    }
+}
+
+/// One simulated decision interval.
+#[derive(Debug, Clone)]
+pub struct Transition {
+    /// The state after the interval (or at the contact that ended it).
+    pub state: ArmState,
+    /// The reward, energy penalty included.
+    pub reward: f64,
+    /// Muscle energy expended.
+    pub energy: f64,
+    /// How it ended.
+    pub outcome: Outcome,
+}
+
+/// A task bound to its simulator and action table.
+pub struct Environment {
+    task: TaskSpec,
+    model: ArmModel,
+    actions: Vec<Activations>,
+    circles: Vec<Circle>,
+    options: StepOptions,
+    scaling: InputScaling<f64, STATE_DIM>,
+}
+
+impl Environment {
+    /// Builds the simulator for `task` and checks that it has the paper's 88-dimensional state.
+    pub fn new(task: TaskSpec) -> Result<Environment> {
+        let model = task.arm_model()?;
+        ensure!(
+            4 * model.node_count() == STATE_DIM,
+            "the learner expects a 10-compartment arm (88 state variables), this task has {} compartments",
+            model.compartments()
+        );
+        let n = model.compartments();
+        let actions = task.actions.iter().map(|a| a.activations(n)).collect::<Result<Vec<_>>>()?;
+        let circles = task.circles();
+        let mut stop_at = vec![StopCondition { circle: 0, part: task.goal.contact }];
+        if task.obstacle.is_some() {
+            stop_at.push(StopCondition { circle: 1, part: ContactPart::Any });
+        }
+        let [cx, cy] = model.base_center();
+        let (ps, vs) = (task.features.position_scale, task.features.velocity_scale);
+        let offset = std::array::from_fn(|i| match i % 4 {
+            0 => cx,
+            1 => cy,
+            _ => 0.0,
+        });
+        let scale = std::array::from_fn(|i| if i % 4 < 2 { ps } else { vs });
+        let scaling = InputScaling::new(offset, scale).map_err(|e| anyhow::anyhow!("feature scaling: {e}"))?;
+        Ok(Environment { task, model, actions, circles, options: StepOptions { stop_at }, scaling })
+    }
+
+    /// The task.
+    pub fn task(&self) -> &TaskSpec {
+        &self.task
+    }
+
+    /// The simulator.
+    pub fn model(&self) -> &ArmModel {
+        &self.model
+    }
+
+    /// Number of actions.
+    pub fn action_count(&self) -> usize {
+        self.actions.len()
+    }
+
+    /// The goal (index 0) and obstacle circles.
+    pub fn circles(&self) -> &[Circle] {
+        &self.circles
+    }
+
+    /// The fixed kernel input scaling of this task.
+    pub fn scaling(&self) -> InputScaling<f64, STATE_DIM> {
+        self.scaling
+    }
+
+    /// A scratch workspace for [`Environment::step`].
+    pub fn workspace(&self) -> Workspace {
+        self.model.workspace()
+    }
+
+    /// The kernel input of a state.
+    pub fn features(&self, state: &ArmState) -> Features {
+        let mut x = [0.0; STATE_DIM];
+        for (chunk, node) in x.chunks_exact_mut(4).zip(state.nodes()) {
+            chunk.copy_from_slice(node);
+        }
+        x
+    }
+
+    /// True if the state already touches the goal (or the obstacle): such a state cannot start
+    /// an episode meaningfully.
+    pub fn in_contact(&self, state: &ArmState) -> bool {
+        let nodes = state.nodes();
+        let goal = match self.task.goal.contact {
+            ContactPart::Any => crate::arm::contact::arm_touches(nodes, &self.circles[0]),
+            ContactPart::Tip => crate::arm::contact::tip_touches(nodes, &self.circles[0]),
+        };
+        goal || self.circles.get(1).is_some_and(|o| crate::arm::contact::arm_touches(nodes, o))
+    }
+
+    /// Simulates `action` for one full decision interval without stopping at contacts (for
+    /// random exploration runs that may pass through the goal). Failures are errors.
+    pub fn step_free(&self, state: &ArmState, action: usize, ws: &mut Workspace) -> Result<ArmState, SimError> {
+        let act = &self.actions[action % self.actions.len()];
+        self.model.step_with(state, act, &self.circles, &StepOptions::default(), ws).map(|r| r.state)
+    }
+
+    /// Simulates `action` (an index below [`Environment::action_count`]) from `state` for
+    /// one decision interval.
+    pub fn step(&self, state: &ArmState, action: usize, ws: &mut Workspace) -> Result<Transition> {
+        let r = &self.task.rewards;
+        let act = self.actions.get(action).ok_or_else(|| anyhow::anyhow!("action {action} out of range"))?;
+        Ok(match self.model.step_with(state, act, &self.circles, &self.options, ws) {
+            Ok(report) => {
+                let penalty = r.energy_penalty * report.energy;
+                let (outcome, base) = match report.stopped {
+                    Some(stop) if stop.condition.circle == 0 => (Outcome::Goal { time: stop.time }, r.goal),
+                    Some(stop) => (Outcome::Obstacle { time: stop.time }, r.obstacle),
+                    None => (Outcome::Running, r.step),
+                };
+                Transition { state: report.state, reward: base - penalty, energy: report.energy, outcome }
+            }
+            Err(e) => Transition { state: state.clone(), reward: r.failure, energy: 0.0, outcome: Outcome::Failure(e) },
+        })
+    }
+}

@@ -1,0 +1,70 @@
+//! Learning-curve pictures in the style of the paper's Figures 4 and 5: success rate (solid,
+//! left axis) and mean time to goal (dashed, right axis) against training episodes.
+
+use anyhow::{Result, anyhow};
+use plotters::prelude::*;
+
+/// One curve of a chart: (episode, success rate in [0, 1], mean time to goal in s).
+pub struct Series<'a> {
+    /// Legend label.
+    pub label: &'a str,
+    /// The points.
+    pub points: &'a [(f64, f64, f64)],
+}
+
+const COLOURS: [RGBColor; 6] =
+    [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189), RGBColor(255, 127, 14), RGBColor(23, 190, 207)];
+
+/// An SVG chart of one or more learning curves. `max_time` is the episode duration.
+pub fn curve_svg(title: &str, series: &[Series<'_>], max_time: f64) -> Result<String> {
+    let mut svg = String::new();
+    let max_episode = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).fold(1.0f64, f64::max);
+    {
+        let root = SVGBackend::with_string(&mut svg, (720, 420)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .right_y_label_area_size(56)
+            .build_cartesian_2d(0f64..max_episode, 0f64..100f64)
+            .map_err(|e| anyhow!("{e}"))?
+            .set_secondary_coord(0f64..max_episode, 0f64..max_time);
+        chart
+            .configure_mesh()
+            .x_desc("training episodes")
+            .y_desc("success rate (%), solid")
+            .light_line_style(WHITE.mix(0.0))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        chart.configure_secondary_axes().y_desc("mean time to goal (s), dashed").draw().map_err(|e| anyhow!("{e}"))?;
+        for (i, s) in series.iter().enumerate() {
+            let colour = COLOURS[i % COLOURS.len()];
+            chart
+                .draw_series(LineSeries::new(s.points.iter().map(|p| (p.0, 100.0 * p.1)), colour.stroke_width(2)))
+                .map_err(|e| anyhow!("{e}"))?
+                .label(s.label)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+            chart
+                .draw_secondary_series(DashedLineSeries::new(
+                    s.points.iter().map(|p| (p.0, p.2)),
+                    6,
+                    4,
+                    colour.stroke_width(1),
+                ))
+                .map_err(|e| anyhow!("{e}"))?;
+        }
+        if series.len() > 1 || !series.first().is_some_and(|s| s.label.is_empty()) {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .position(SeriesLabelPosition::LowerRight)
+                .draw()
+                .map_err(|e| anyhow!("{e}"))?;
+        }
+        root.present().map_err(|e| anyhow!("{e}"))?;
+    }
+    Ok(svg)
+}

@@ -1,0 +1,363 @@
+//! The paper's tasks as data: arm preset, goal and obstacle geometry, action table, rewards,
+//! episode timing, kernel input scaling, test-state protocol and training defaults.
+//!
+//! Every built-in task is a TOML file under `tasks/` at the repository root, compiled into the
+//! binary; `--task-file` loads an edited copy. Unknown keys are errors, so a typo cannot
+//! silently fall back to a default.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail, ensure};
+use serde::{Deserialize, Serialize};
+
+use crate::arm::{Activations, ArmConfig, ArmModel, BaseMode, Circle, ContactPart, Preset};
+
+/// The built-in tasks, in the paper's order.
+pub const BUILTIN_TASKS: [&str; 4] = ["fixed-zero-g", "fixed-gravity", "rotating-gravity", "rotating-obstacle"];
+
+const BUILTIN_SOURCES: [(&str, &str); 4] = [
+    ("fixed-zero-g", include_str!("../../tasks/fixed-zero-g.toml")),
+    ("fixed-gravity", include_str!("../../tasks/fixed-gravity.toml")),
+    ("rotating-gravity", include_str!("../../tasks/rotating-gravity.toml")),
+    ("rotating-obstacle", include_str!("../../tasks/rotating-obstacle.toml")),
+];
+
+/// A complete task definition.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSpec {
+    /// Short name (`fixed-zero-g`, …).
+    pub name: String,
+    /// One-line description.
+    pub description: String,
+    /// Which arm, base and gravity.
+    pub arm: ArmSpec,
+    /// The goal region.
+    pub goal: GoalSpec,
+    /// An optional obstacle: touching it with any part of the arm ends the episode.
+    #[serde(default)]
+    pub obstacle: Option<CircleSpec>,
+    /// Reward structure.
+    pub rewards: RewardSpec,
+    /// Episode timing.
+    pub episode: EpisodeSpec,
+    /// The discrete action set.
+    pub actions: Vec<ActionSpec>,
+    /// Fixed kernel input scaling.
+    pub features: FeatureSpec,
+    /// How the 100 evaluation start states are made.
+    pub test_states: TestStateSpec,
+    /// Training defaults for this task.
+    pub training: TrainingSpec,
+}
+
+/// The simulated arm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmSpec {
+    /// Simulator preset.
+    pub preset: Preset,
+    /// Fixed or rotating base.
+    pub base: BaseMode,
+    /// Gravity constant in the preset's units (m/s² for `paper-si`).
+    pub gravity: f64,
+    /// Optional integrator time step override.
+    #[serde(default)]
+    pub dt: Option<f64>,
+}
+
+/// A circle in the arm's plane.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CircleSpec {
+    /// Centre x.
+    pub x: f64,
+    /// Centre y.
+    pub y: f64,
+    /// Radius.
+    pub radius: f64,
+}
+
+impl CircleSpec {
+    /// As a simulator circle.
+    pub fn circle(&self) -> Circle {
+        Circle::new(self.x, self.y, self.radius)
+    }
+}
+
+/// The goal and what must touch it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalSpec {
+    /// The goal circle.
+    #[serde(flatten)]
+    pub circle: CircleSpec,
+    /// `any` (any part of the arm) or `tip` (either tip node).
+    pub contact: ContactPart,
+}
+
+/// Rewards per decision interval.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RewardSpec {
+    /// Reward of a non-goal step (the paper: −1).
+    pub step: f64,
+    /// Reward of the step that reaches the goal (the paper: +10); the episode ends.
+    pub goal: f64,
+    /// Reward of the step that touches the obstacle (the paper: −2); the episode ends.
+    pub obstacle: f64,
+    /// Reward of a step whose simulation fails (an inverted compartment, an area error
+    /// beyond tolerance); the episode ends. Such failures are counted and reported.
+    pub failure: f64,
+    /// Subtracted per unit of muscle energy expended in the interval.
+    pub energy_penalty: f64,
+}
+
+/// Episode timing.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeSpec {
+    /// Longest episode in seconds (the paper: 4 s).
+    pub duration: f64,
+    /// Time between decisions in seconds (the paper: 0.4 s).
+    pub decision_interval: f64,
+}
+
+impl EpisodeSpec {
+    /// Decisions per full-length episode.
+    pub fn max_decisions(&self) -> usize {
+        (self.duration / self.decision_interval).round() as usize
+    }
+}
+
+/// Activations of one compartment row: the same value everywhere, or one per compartment
+/// (base to tip).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Pattern {
+    /// Same activation in every compartment.
+    Uniform(f64),
+    /// One activation per compartment.
+    PerCompartment(Vec<f64>),
+}
+
+impl Default for Pattern {
+    fn default() -> Self {
+        Pattern::Uniform(0.0)
+    }
+}
+
+impl Pattern {
+    fn value(&self, i: usize) -> f64 {
+        match self {
+            Pattern::Uniform(v) => *v,
+            Pattern::PerCompartment(v) => v.get(i).copied().unwrap_or(f64::NAN),
+        }
+    }
+
+    fn check_len(&self, n: usize) -> Result<()> {
+        if let Pattern::PerCompartment(v) = self {
+            ensure!(v.len() == n, "pattern has {} values, the arm has {n} compartments", v.len());
+        }
+        Ok(())
+    }
+}
+
+/// One discrete action: a fixed activation pattern held for a decision interval.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActionSpec {
+    /// Name shown in logs and pictures.
+    pub name: String,
+    /// Counter-clockwise base torque activation.
+    #[serde(default)]
+    pub ccw: f64,
+    /// Clockwise base torque activation.
+    #[serde(default)]
+    pub cw: f64,
+    /// Dorsal longitudinal muscles.
+    #[serde(default)]
+    pub dorsal: Pattern,
+    /// Transverse muscles.
+    #[serde(default)]
+    pub transverse: Pattern,
+    /// Ventral longitudinal muscles.
+    #[serde(default)]
+    pub ventral: Pattern,
+}
+
+impl ActionSpec {
+    /// The simulator activation vector for an arm of `n` compartments.
+    pub fn activations(&self, n: usize) -> Result<Activations> {
+        for (row, p) in [("dorsal", &self.dorsal), ("transverse", &self.transverse), ("ventral", &self.ventral)] {
+            p.check_len(n).with_context(|| format!("action `{}`, {row}", self.name))?;
+        }
+        let mut values = vec![self.ccw, self.cw];
+        for i in 0..n {
+            values.extend([self.dorsal.value(i), self.transverse.value(i), self.ventral.value(i)]);
+        }
+        Activations::new(values).with_context(|| format!("action `{}`", self.name))
+    }
+}
+
+/// Fixed kernel input scaling: positions relative to the base centre times
+/// `position_scale`, velocities times `velocity_scale`. Constants, not data statistics, so
+/// the kernel stays stationary while the dictionary grows.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FeatureSpec {
+    /// Multiplies node coordinates relative to the base centre.
+    pub position_scale: f64,
+    /// Multiplies node velocities.
+    pub velocity_scale: f64,
+}
+
+/// The evaluation start states: a long random-action run from the initial configuration,
+/// sampled at random decision times (seeded).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TestStateSpec {
+    /// Number of test states (the paper: 100).
+    pub count: usize,
+    /// Decisions of the random run (actions uniform over the task's action set).
+    pub run_decisions: usize,
+    /// Decisions skipped at the start of the run, so the states are not all near the initial one.
+    pub warmup_decisions: usize,
+    /// Seed of the run and of the sampling.
+    pub seed: u64,
+}
+
+/// Training defaults (every one can be overridden on the command line).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingSpec {
+    /// Training episodes.
+    pub episodes: usize,
+    /// Evaluate after every k-th episode.
+    pub eval_every: usize,
+    /// ε₀ of ε = ε₀·N½/(N½ + N_goals).
+    pub epsilon0: f64,
+    /// N½: successes that halve ε.
+    pub n_half: f64,
+    /// Polynomial kernel amplitude a in a·(xᵀy + 1)³ (sets the prior value variance).
+    pub kernel_amplitude: f64,
+    /// Noise variance σ².
+    pub noise_variance: f64,
+    /// ALD threshold ν, relative to the typical prior variance a·k(x, x).
+    pub ald_threshold: f64,
+    /// Dictionary capacity M.
+    pub capacity: usize,
+}
+
+impl TaskSpec {
+    /// A built-in task by name.
+    pub fn builtin(name: &str) -> Result<TaskSpec> {
+        let Some((_, source)) = BUILTIN_SOURCES.iter().find(|(n, _)| *n == name) else {
+            bail!("unknown task `{name}` (built-in tasks: {})", BUILTIN_TASKS.join(", "));
+        };
+        let task = Self::from_toml(source).with_context(|| format!("built-in task `{name}`"))?;
+        Ok(task)
+    }
+
+    /// Loads and validates a task file.
+    pub fn load(path: &Path) -> Result<TaskSpec> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading task file {}", path.display()))?;
+        Self::from_toml(&text).with_context(|| format!("task file {}", path.display()))
+    }
+
+    /// Parses and validates TOML.
+    pub fn from_toml(text: &str) -> Result<TaskSpec> {
+        let task: TaskSpec = toml::from_str(text)?;
+        task.validate()?;
+        Ok(task)
+    }
+
+    /// Checks ranges and consistency (the arm is built to check the action table).
+    pub fn validate(&self) -> Result<()> {
+        ensure!(!self.actions.is_empty(), "the action set is empty");
+        ensure!(self.actions.len() <= u16::MAX as usize, "too many actions");
+        let e = &self.episode;
+        ensure!(e.duration > 0.0 && e.decision_interval > 0.0, "episode times must be positive");
+        let ratio = e.duration / e.decision_interval;
+        ensure!((ratio - ratio.round()).abs() < 1e-9 && ratio >= 1.0, "episode duration must be a whole number of decisions");
+        let g = &self.goal.circle;
+        ensure!(g.radius > 0.0 && g.x.is_finite() && g.y.is_finite(), "the goal needs a finite centre and a positive radius");
+        if let Some(o) = &self.obstacle {
+            ensure!(o.radius > 0.0 && o.x.is_finite() && o.y.is_finite(), "the obstacle needs a finite centre and a positive radius");
+        }
+        let r = &self.rewards;
+        for v in [r.step, r.goal, r.obstacle, r.failure, r.energy_penalty] {
+            ensure!(v.is_finite(), "rewards must be finite");
+        }
+        ensure!(r.energy_penalty >= 0.0, "the energy penalty must be non-negative");
+        let f = &self.features;
+        ensure!(f.position_scale > 0.0 && f.velocity_scale > 0.0, "feature scales must be positive");
+        let t = &self.test_states;
+        ensure!(t.count >= 1 && t.run_decisions > t.warmup_decisions, "test-state run must be longer than its warm-up");
+        let tr = &self.training;
+        ensure!(tr.eval_every >= 1, "eval_every must be at least 1");
+        ensure!((0.0..=1.0).contains(&tr.epsilon0) && tr.n_half >= 0.0, "ε₀ in [0, 1], N½ ≥ 0");
+        ensure!(tr.kernel_amplitude > 0.0 && tr.noise_variance > 0.0 && tr.ald_threshold >= 0.0, "kernel amplitude and noise variance positive, ν ≥ 0");
+        ensure!((1..=u16::MAX as usize).contains(&tr.capacity), "capacity must be in 1..=65535");
+        let model = self.arm_model()?;
+        for a in &self.actions {
+            a.activations(model.compartments())?;
+        }
+        Ok(())
+    }
+
+    /// The simulator configuration for this task.
+    pub fn arm_config(&self) -> ArmConfig {
+        let mut config = ArmConfig::preset(self.arm.preset, self.arm.base)
+            .with_gravity(self.arm.gravity)
+            .with_decision_interval(self.episode.decision_interval);
+        if let Some(dt) = self.arm.dt {
+            config = config.with_dt(dt);
+        } else if self.arm.preset == Preset::PaperSi {
+            // Keep the preset's substep count per 0.4 s when the interval changes.
+            let default = ArmConfig::preset(Preset::PaperSi, self.arm.base);
+            config = config.with_dt(default.dt * self.episode.decision_interval / default.decision_interval);
+        }
+        config
+    }
+
+    /// The validated simulator.
+    pub fn arm_model(&self) -> Result<ArmModel> {
+        ArmModel::new(self.arm_config()).context("invalid arm configuration")
+    }
+
+    /// The circles passed to the simulator: the goal first, then the obstacle if any.
+    pub fn circles(&self) -> Vec<Circle> {
+        let mut c = vec![self.goal.circle.circle()];
+        if let Some(o) = &self.obstacle {
+            c.push(o.circle());
+        }
+        c
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtin_tasks_load_and_validate() {
+        for name in BUILTIN_TASKS {
+            let t = TaskSpec::builtin(name).unwrap();
+            assert_eq!(t.name, name);
+            assert_eq!(t.episode.max_decisions(), 10);
+        }
+        assert!(TaskSpec::builtin("nope").is_err());
+    }
+
+    #[test]
+    fn bad_task_files_are_rejected_with_a_reason() {
+        let good = BUILTIN_SOURCES[0].1;
+        let typo = good.replacen("energy_penalty", "energy_penalt", 1);
+        assert!(TaskSpec::from_toml(&typo).is_err(), "unknown keys must be errors");
+        let bad_activation = good.replacen("dorsal = 1.0", "dorsal = 1.5", 1);
+        assert_ne!(bad_activation, good);
+        let err = TaskSpec::from_toml(&bad_activation).unwrap_err();
+        assert!(format!("{err:#}").contains("action"), "{err:#}");
+    }
+}
