@@ -19,10 +19,10 @@ pub enum PairStatistic {
 
 /// A positive-definite kernel on scaled inputs.
 pub trait Kernel<T: Real>: Copy {
-    /// Which pair statistic [`Kernel::from_statistic`] expects.
+    /// Which pair statistic [`Kernel::of_statistic`] expects.
     fn statistic(&self) -> PairStatistic;
     /// The kernel value for a pair whose statistic is `s`.
-    fn from_statistic(&self, s: T) -> T;
+    fn of_statistic(&self, s: T) -> T;
     /// The same kernel as a runtime-tagged value (used when freezing a model).
     fn to_any(&self) -> AnyKernel<T>;
     /// Checks that the parameters describe a valid positive-definite kernel.
@@ -31,7 +31,7 @@ pub trait Kernel<T: Real>: Copy {
     /// k(x, y) for two scaled inputs of equal length.
     #[inline]
     fn eval(&self, x: &[T], y: &[T]) -> T {
-        self.from_statistic(pair_statistic(self.statistic(), x, y))
+        self.of_statistic(pair_statistic(self.statistic(), x, y))
     }
 }
 
@@ -62,7 +62,7 @@ impl<T: Real> Kernel<T> for Polynomial<T> {
         PairStatistic::Dot
     }
     #[inline]
-    fn from_statistic(&self, s: T) -> T {
+    fn of_statistic(&self, s: T) -> T {
         self.amplitude * (s + self.offset).powu(self.degree)
     }
     fn to_any(&self) -> AnyKernel<T> {
@@ -93,7 +93,7 @@ impl<T: Real> Kernel<T> for Gaussian<T> {
         PairStatistic::SquaredDistance
     }
     #[inline]
-    fn from_statistic(&self, s: T) -> T {
+    fn of_statistic(&self, s: T) -> T {
         let l = self.length_scale;
         self.amplitude * (-(s / (l * l + l * l))).exp()
     }
@@ -127,10 +127,10 @@ impl<T: Real> Kernel<T> for AnyKernel<T> {
         }
     }
     #[inline]
-    fn from_statistic(&self, s: T) -> T {
+    fn of_statistic(&self, s: T) -> T {
         match self {
-            AnyKernel::Polynomial(k) => k.from_statistic(s),
-            AnyKernel::Gaussian(k) => k.from_statistic(s),
+            AnyKernel::Polynomial(k) => k.of_statistic(s),
+            AnyKernel::Gaussian(k) => k.of_statistic(s),
         }
     }
     fn to_any(&self) -> AnyKernel<T> {

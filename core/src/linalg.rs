@@ -204,6 +204,8 @@ pub fn symmetric_rank1_downdate<T: Real>(s: &mut [T], m: usize, v: &[T], inv_s: 
 }
 
 #[cfg(test)]
+// Dense reference loops read like the matrix formulas they check.
+#[allow(clippy::needless_range_loop)]
 mod tests {
     use super::*;
 

@@ -192,7 +192,7 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
     fn kernel_terms<'s>(&'s self, s: &'s [T; D], action: Option<u32>) -> impl Iterator<Item = T> + 's {
         let stat = self.kernel.statistic();
         self.row_bytes().enumerate().map(move |(i, row)| {
-            let k = self.kernel.from_statistic(pair_statistic_le(stat, s, row));
+            let k = self.kernel.of_statistic(pair_statistic_le(stat, s, row));
             match action {
                 Some(a) => {
                     let tag = self.tag(i);
@@ -241,7 +241,7 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
         for (b, k) in buf.iter_mut().zip(self.kernel_terms(s, action)) {
             *b = k;
         }
-        let self_k = self.kernel.from_statistic(crate::kernel::pair_statistic(self.kernel.statistic(), s, s));
+        let self_k = self.kernel.of_statistic(crate::kernel::pair_statistic(self.kernel.statistic(), s, s));
         let l = LeRows::new(self.cholesky);
         forward_solve::<T, _>(&l, m, buf);
         let delta = self_k - crate::linalg::dot(buf, buf);
