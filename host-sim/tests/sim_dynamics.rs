@@ -80,8 +80,13 @@ fn invalid_configurations_are_rejected() {
         BaseMode::Fixed,
     );
     assert_eq!(ArmModel::new(si).unwrap_err(), ConfigError::NoCompartments);
-    // Explicit RK4 on the stiff SI arm at the preset's dt is refused by the stability estimate.
+    // The exact area constraint needs the implicit Euler projection.
     let si = ArmConfig::preset(Preset::PaperSi, BaseMode::Fixed).with_integrator(Integrator::Rk4);
+    assert!(matches!(ArmModel::new(si), Err(ConfigError::Unsupported(_))));
+    // Explicit RK4 on the stiff SI arm (with the penalty law) at the preset's dt is refused by
+    // the stability estimate.
+    let mut si = ArmConfig::preset(Preset::PaperSi, BaseMode::Fixed).with_integrator(Integrator::Rk4);
+    si.pressure = PressureLaw::LinearPenalty { bulk_modulus: 1e9 };
     assert!(matches!(
         ArmModel::new(si),
         Err(ConfigError::UnstableTimeStep { .. })

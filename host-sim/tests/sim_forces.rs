@@ -46,9 +46,15 @@ fn internal_forces_sum_to_zero_with_zero_torque() {
     }
 }
 
-/// Pressure-only configuration: every muscle constant zero.
+/// Pressure-only configuration: every muscle constant zero. The SI arm's default exact area
+/// constraint has no force law of its own (its multiplier is computed by the integrator, along
+/// ∇A by construction), so the SI check uses the optional linear penalty law.
 fn pressure_only(preset: Preset) -> ArmConfig {
     let mut c = internal_only(preset);
+    if preset == Preset::PaperSi {
+        c.pressure = PressureLaw::LinearPenalty { bulk_modulus: 1e9 };
+        c = c.with_integrator(Integrator::Ros2);
+    }
     c.muscles.strength = match c.muscles.strength {
         MuscleStrength::JavaGeometric { .. } => MuscleStrength::JavaGeometric {
             active: 0.0,

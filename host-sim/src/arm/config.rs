@@ -84,6 +84,14 @@ pub enum Integrator {
     /// The 2-stage L-stable linearly implicit Rosenbrock (W-)method ROS2 of Verwer et al. 1999,
     /// γ = 1 + 1/√2, on the velocity-reduced banded system.
     Ros2,
+    /// Linearly implicit (Rosenbrock–)Euler on the velocity-reduced banded system, with the
+    /// constant-area constraint enforced exactly: a velocity-level Lagrange step through the
+    /// implicit iteration matrix, then a Gauss–Newton projection of the positions onto the
+    /// rest areas. L-stable, first order; needs [`PressureLaw::Constraint`].
+    ImplicitEuler,
+    /// [`Integrator::ImplicitEuler`] with Richardson extrapolation (two half steps against
+    /// one full step, then re-projection): second order, still L-stable.
+    ExtrapolatedEuler,
 }
 
 impl Integrator {
@@ -92,6 +100,8 @@ impl Integrator {
         match self {
             Integrator::Rk4 => "RK4",
             Integrator::Ros2 => "ROS2",
+            Integrator::ImplicitEuler => "implicit Euler",
+            Integrator::ExtrapolatedEuler => "extrapolated implicit Euler",
         }
     }
 }
@@ -132,6 +142,12 @@ pub struct MuscleParams {
     pub strength: MuscleStrength,
     /// Rest length over initial length λmin = ℓrest/L0; the spring part is zero below it.
     pub lambda_min: f64,
+    /// Viscous resistance of each compartment's tissue to shear, as a dashpot (no spring) on
+    /// both diagonals with the damping of the compartment's longitudinal muscle times this
+    /// ratio. 0 (Java): the compartment is a four-bar linkage whose shear is resisted only at
+    /// second order. See the `paper-si` notes for why the SI arm needs it.
+    #[serde(default)]
+    pub shear_damping_ratio: f64,
 }
 
 /// Force that keeps each compartment's area constant.
@@ -144,6 +160,9 @@ pub enum PressureLaw {
         /// `pressure` constant Pc.
         coefficient: f64,
     },
+    /// Exact constant area (the muscular hydrostat's incompressibility): the pressure is the
+    /// Lagrange multiplier of A = A0, computed by [`Integrator::ImplicitEuler`]; no stiffness.
+    Constraint,
     /// Linear penalty: 3-D pressure p = B·(A − A0)/A0 acting on the compartment's depth,
     /// corner force −p·depth·∂A/∂x_k; potential ½·B·depth·(A − A0)²/A0.
     LinearPenalty {
@@ -407,7 +426,11 @@ pub mod paper_si {
     pub const DAMPING: f64 = 8.0e3;
     /// ℓrest / L0.
     pub const LAMBDA_MIN: f64 = 0.4;
-    /// Area penalty B (N/m²): ≈ 1e4 × the largest active stress, so |A/A0 − 1| stays ≲ 1e-4.
+    /// Tissue shear dashpots: none (Y05, Java and the paper have no diagonal elements). The
+    /// option exists for experiments; it did not improve convergence.
+    pub const SHEAR_DAMPING_RATIO: f64 = 0.0;
+    /// Area penalty B (N/m²) for the optional [`PressureLaw::LinearPenalty`] with ROS2
+    /// (the default is the exact constraint).
     pub const BULK_MODULUS: f64 = 1.0e9;
     /// Base torque per unit (a_ccw − a_cw) (N·m). With [`ANGULAR_DAMPING`] a full ccw
     /// decision turns the base by ≈ 0.47 rad (steady ω ≈ 1.2 rad/s): 90° in about 3–4 of the
@@ -418,8 +441,10 @@ pub mod paper_si {
     pub const ANGULAR_DAMPING: f64 = 1.0e-3;
     /// Decision interval (s).
     pub const DECISION_INTERVAL: f64 = 0.4;
-    /// Default substeps per decision (dt = 0.25 ms; see the README notes on convergence).
-    pub const SUBSTEPS: usize = 1600;
+    /// Default substeps per decision: dt = 0.125 ms. The arm's drag-limited motions reach
+    /// ≈ 1 m/s (distal segments turn at tens of rad/s), so first-order accuracy needs sub-ms
+    /// steps; see the README notes on convergence and speed.
+    pub const SUBSTEPS: usize = 3200;
     /// Default area tolerance.
     pub const AREA_TOLERANCE: f64 = 0.01;
 }
@@ -461,6 +486,7 @@ impl ArmConfig {
                     damping: c::MUSCLE_DAMPING,
                 },
                 lambda_min: c::MUSCLE_MIN_LENGTH,
+                shear_damping_ratio: 0.0,
             },
             pressure: PressureLaw::JavaSqrt {
                 coefficient: c::PRESSURE,
@@ -538,10 +564,9 @@ impl ArmConfig {
                     damping: c::DAMPING,
                 },
                 lambda_min: c::LAMBDA_MIN,
+                shear_damping_ratio: c::SHEAR_DAMPING_RATIO,
             },
-            pressure: PressureLaw::LinearPenalty {
-                bulk_modulus: c::BULK_MODULUS,
-            },
+            pressure: PressureLaw::Constraint,
             drag: DragModel::Segment {
                 fluid_density: c::SEA_DENSITY,
                 tangential: c::C_TANGENTIAL,
@@ -558,7 +583,7 @@ impl ArmConfig {
                 angular_damping: c::ANGULAR_DAMPING,
                 wrap_angle: false,
             },
-            integrator: Integrator::Ros2,
+            integrator: Integrator::ImplicitEuler,
             dt: c::DECISION_INTERVAL / c::SUBSTEPS as f64,
             decision_interval: c::DECISION_INTERVAL,
             area_tolerance: c::AREA_TOLERANCE,

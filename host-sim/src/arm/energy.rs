@@ -55,6 +55,8 @@ impl ArmModel {
                     4.0 / 3.0 * c.pressure_coef.sqrt() * da.powf(1.5)
                 }
                 Pressure::Linear => c.pressure_coef * (area - c.rest_area).powi(2),
+                // An exact constraint stores no energy.
+                Pressure::Constraint => 0.0,
             };
         }
         for (k, n) in nodes.iter().enumerate() {

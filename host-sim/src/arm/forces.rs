@@ -59,6 +59,7 @@ impl ArmModel {
                     signum(area) * signum(pf) * pf.abs().sqrt()
                 }
                 Pressure::Linear => c.pressure_coef * (area - c.rest_area),
+                Pressure::Constraint => 0.0,
             };
             let list = [pd, pdt, ptv, pv];
             let idx = c.corners;
@@ -118,6 +119,17 @@ impl ArmModel {
                         add(out, k, f);
                     }
                 }
+            }
+        }
+        for m in &self.dampers {
+            let (p1, p2) = (nodes[m.n1], nodes[m.n2]);
+            let (dx, dy) = (p2[0] - p1[0], p2[1] - p1[1]);
+            let len = (dx * dx + dy * dy).sqrt();
+            if len > 0.0 {
+                let (nx, ny) = (dx / len, dy / len);
+                let force = ((p1[2] - p2[2]) * nx + (p1[3] - p2[3]) * ny) * m.k_damp;
+                add(out, m.n1, (force * nx, force * ny));
+                add(out, m.n2, (-force * nx, -force * ny));
             }
         }
         match self.gravity {

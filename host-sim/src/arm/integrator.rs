@@ -15,7 +15,7 @@ use super::model::ArmModel;
 /// γ of ROS2 (Verwer, Spee, Blom & Hundsdorfer 1999): 1 + 1/√2, which makes it L-stable.
 const ROS2_GAMMA: f64 = 1.0 + std::f64::consts::FRAC_1_SQRT_2;
 /// Half-bandwidth of the iteration matrix: a node pair couples with its neighbours only.
-const BANDWIDTH: usize = 7;
+pub(crate) const BANDWIDTH: usize = 7;
 
 /// Scratch memory for stepping one model, reused across substeps and calls so the hot loop
 /// never allocates. Create one per thread with [`ArmModel::workspace`].
@@ -35,16 +35,17 @@ pub struct Workspace {
     pub(crate) q: Vec<f64>,
     pub(crate) u: Vec<f64>,
     kq1: Vec<f64>,
-    kv1: Vec<f64>,
+    pub(crate) kv1: Vec<f64>,
     kv2: Vec<f64>,
     rq2: Vec<f64>,
     q2: Vec<f64>,
     u2: Vec<f64>,
-    kx: Vec<f64>,
-    k_band: Band,
-    c_band: Band,
-    s_band: Band,
+    pub(crate) kx: Vec<f64>,
+    pub(crate) k_band: Band,
+    pub(crate) c_band: Band,
+    pub(crate) s_band: Band,
     pub(crate) proj: super::projection::ProjectionScratch,
+    pub(crate) constraint: super::constrained::ConstraintScratch,
 }
 
 /// Outcome of one substep.
@@ -104,6 +105,7 @@ impl ArmModel {
             c_band: Band::new(nd, BANDWIDTH),
             s_band: Band::new(nd, BANDWIDTH),
             proj: super::projection::ProjectionScratch::new(self.n, nd),
+            constraint: super::constrained::ConstraintScratch::new(self.n, nd),
         }
     }
 
@@ -126,7 +128,7 @@ impl ArmModel {
                     ws.y[o + 4 * (k - 2)..o + 4 * (k - 2) + 4].copy_from_slice(n);
                 }
             }
-            Integrator::Ros2 => {
+            Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler => {
                 let o = if rot {
                     ws.q[0] = theta;
                     ws.u[0] = omega;
@@ -151,7 +153,7 @@ impl ArmModel {
         match (self.base.mode, self.config.integrator) {
             (BaseMode::Fixed, _) => (0.0, 0.0),
             (BaseMode::Rotating, Integrator::Rk4) => (ws.y[0], ws.y[1]),
-            (BaseMode::Rotating, Integrator::Ros2) => (ws.q[0], ws.u[0]),
+            (BaseMode::Rotating, Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler) => (ws.q[0], ws.u[0]),
         }
     }
 
@@ -177,7 +179,7 @@ impl ArmModel {
 
     /// Writes node states for ROS2's (q, u) into `nodes`.
     #[inline]
-    fn nodes_from_qu(&self, q: &[f64], u: &[f64], pinned: &[[f64; 4]; 2], nodes: &mut [[f64; 4]]) {
+    pub(crate) fn nodes_from_qu(&self, q: &[f64], u: &[f64], pinned: &[[f64; 4]; 2], nodes: &mut [[f64; 4]]) {
         let o = if self.base.mode == BaseMode::Rotating {
             let b = self.base_nodes(q[0], u[0]);
             nodes[0] = b[0];
@@ -203,7 +205,7 @@ impl ArmModel {
                 } = ws;
                 self.nodes_from_y(y, pinned, nodes);
             }
-            Integrator::Ros2 => {
+            Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler => {
                 let Workspace {
                     q,
                     u,
@@ -281,7 +283,7 @@ impl ArmModel {
 
     /// Generalised forces Q (free nodes: node force; θ: base torque) into `out`.
     #[inline]
-    fn generalised(&self, forces: &[[f64; 2]], torque: f64, out: &mut [f64]) {
+    pub(crate) fn generalised(&self, forces: &[[f64; 2]], torque: f64, out: &mut [f64]) {
         let o = if self.base.mode == BaseMode::Rotating {
             out[0] = torque;
             1
@@ -297,7 +299,7 @@ impl ArmModel {
 
     /// Generalised mass of unknown i.
     #[inline]
-    fn gen_mass(&self, i: usize) -> f64 {
+    pub(crate) fn gen_mass(&self, i: usize) -> f64 {
         if self.base.mode == BaseMode::Rotating {
             if i == 0 {
                 self.base.inertia
@@ -446,6 +448,8 @@ impl ArmModel {
                 steps: 1,
             },
             Integrator::Ros2 => self.ros2_adaptive(ws, act, h, 0),
+            Integrator::ImplicitEuler => self.implicit_euler_substep(ws, act, h),
+            Integrator::ExtrapolatedEuler => self.extrapolated_substep(ws, act, h),
         }
     }
 
@@ -463,7 +467,7 @@ impl ArmModel {
                     .position(|c| c.iter().any(|v| !v.is_finite()))
                     .map(|p| p + 2)
             }
-            Integrator::Ros2 => {
+            Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler => {
                 let o = usize::from(rot);
                 if rot && !(ws.q[0].is_finite() && ws.u[0].is_finite()) {
                     return Some(self.node_count());

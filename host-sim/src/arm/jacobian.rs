@@ -117,7 +117,7 @@ impl ArmModel {
         c_band.clear();
         let (_, off) = self.dofs();
         let lambda_min = self.lambda_min;
-        for m in &self.muscles {
+        for m in self.muscles.iter().chain(&self.dampers) {
             let (p1, p2) = (nodes[m.n1], nodes[m.n2]);
             let (dx, dy) = (p2[0] - p1[0], p2[1] - p1[1]);
             let len = (dx * dx + dy * dy).sqrt();
@@ -299,8 +299,17 @@ mod tests {
     }
 
     fn check(base: BaseMode) {
-        let cfg = ArmConfig::preset(Preset::PaperSi, base).with_gravity(9.8);
-        assert_eq!(cfg.integrator, Integrator::Ros2);
+        let exact = ArmConfig::preset(Preset::PaperSi, base).with_gravity(9.8);
+        assert_eq!(exact.integrator, Integrator::ImplicitEuler);
+        let mut penalty = exact.clone().with_integrator(Integrator::Ros2);
+        penalty.pressure = super::super::config::PressureLaw::LinearPenalty { bulk_modulus: 1e9 };
+        for cfg in [exact, penalty] {
+            check_config(cfg, base);
+        }
+    }
+
+    fn check_config(cfg: ArmConfig, base: BaseMode) {
+        let _ = base;
         let m = ArmModel::new(cfg).unwrap();
         let (nd, off) = m.dofs();
         let mut ws = m.workspace();

@@ -27,6 +27,7 @@
 pub mod activation;
 mod band;
 pub mod config;
+mod constrained;
 pub mod contact;
 mod energy;
 pub mod error;

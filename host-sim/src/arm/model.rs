@@ -55,6 +55,8 @@ pub(crate) struct Base {
 pub(crate) enum Pressure {
     Sqrt,
     Linear,
+    /// Exact constraint: no force term; enforced by the integrator.
+    Constraint,
 }
 
 /// Drag law after precomputation.
@@ -91,6 +93,9 @@ pub struct ArmModel {
     pub(crate) inv_mass: Vec<f64>,
     pub(crate) weight: Vec<f64>,
     pub(crate) muscles: Vec<Muscle>,
+    /// Tissue shear dashpots (diagonals d–tv and dt–v of each compartment): `Muscle`s with
+    /// zero spring constants; empty for the Java preset.
+    pub(crate) dampers: Vec<Muscle>,
     pub(crate) comps: Vec<Compartment>,
     pub(crate) base: Base,
     pub(crate) pressure: Pressure,
@@ -238,6 +243,7 @@ impl ArmModel {
                     positive("pressure.bulk_modulus", bulk_modulus)?;
                     0.5 * bulk_modulus * depth / area
                 }
+                PressureLaw::Constraint => 0.0,
             };
             comps.push(Compartment {
                 corners,
@@ -324,9 +330,37 @@ impl ArmModel {
             push(tv, v, act + 2, false)?;
         }
 
+        let shear = config.muscles.shear_damping_ratio;
+        non_negative("muscles.shear_damping_ratio", shear)?;
+        let mut dampers = Vec::new();
+        if shear > 0.0 {
+            for i in 1..=n {
+                let (d, dt, tv, v) = (2 * (i - 1), 2 * i, 2 * i + 1, 2 * (i - 1) + 1);
+                // The longitudinal muscles are the 1st and 3rd of the compartment's three.
+                let beta = -0.5 * (muscles[3 * (i - 1)].k_damp + muscles[3 * (i - 1) + 2].k_damp) * shear;
+                for (n1, n2) in [(d, tv), (dt, v)] {
+                    let l0 = dist(pos(n1), pos(n2));
+                    positive("rest diagonal length", l0)?;
+                    dampers.push(Muscle {
+                        n1,
+                        n2,
+                        act: 0,
+                        k_act: 0.0,
+                        k_pas: 0.0,
+                        // The longitudinal damping constant is per unit ℓ̇; the diagonal
+                        // dashpot gets the same force per unit length change.
+                        k_damp: -beta,
+                        l0,
+                        inv_l0: 1.0 / l0,
+                    });
+                }
+            }
+        }
+
         let pressure = match config.pressure {
             PressureLaw::JavaSqrt { .. } => Pressure::Sqrt,
             PressureLaw::LinearPenalty { .. } => Pressure::Linear,
+            PressureLaw::Constraint => Pressure::Constraint,
         };
         let drag = match config.drag {
             DragModel::None => Drag::None,
@@ -412,6 +446,13 @@ impl ArmModel {
         };
         let initial_angle = rad[1].atan2(rad[0]);
 
+        if matches!(config.integrator, Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler) != (pressure == Pressure::Constraint) {
+            return Err(ConfigError::Unsupported(
+                "the exact area constraint and the implicit Euler integrator go together: \
+                 the constraint needs the integrator's projection, and the integrator has no \
+                 other way to keep areas",
+            ));
+        }
         if config.integrator == Integrator::Ros2 && pressure == Pressure::Sqrt {
             return Err(ConfigError::Unsupported(
                 "ROS2 needs a differentiable pressure law; the Java square-root law is \
@@ -433,6 +474,7 @@ impl ArmModel {
             inv_mass,
             weight,
             muscles,
+            dampers,
             comps,
             base,
             pressure,

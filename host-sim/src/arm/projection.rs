@@ -25,8 +25,8 @@ const POSITION_ITERATIONS: usize = 2;
 /// Scratch for the projection.
 #[derive(Debug, Clone)]
 pub(crate) struct ProjectionScratch {
-    grad: Vec<[[f64; 2]; 4]>,
-    theta_grad: Vec<f64>,
+    pub(crate) grad: Vec<[[f64; 2]; 4]>,
+    pub(crate) theta_grad: Vec<f64>,
     rhs: Vec<f64>,
     diag: Vec<f64>,
     off: Vec<f64>,
@@ -55,7 +55,7 @@ impl ProjectionScratch {
 
 impl ArmModel {
     /// Gradients of all areas at `ws.nodes`; returns nothing, fills `ws.proj`.
-    fn area_gradients(&self, ws: &mut Workspace) {
+    pub(crate) fn area_gradients(&self, ws: &mut Workspace) {
         let rot = self.base.mode == BaseMode::Rotating;
         let c0 = self.base.center;
         for (i, c) in self.comps.iter().enumerate() {

@@ -1,0 +1,337 @@
+//! Linearly implicit Euler with the constant-area constraint enforced exactly.
+//!
+//! The SI arm is stiff in two ways: its muscles are heavily damped springs (damping rate
+//! β/m ≈ 1e6 /s at the tip, elastic rate k/β ≈ 17 /s), and its compartments are incompressible.
+//! A penalty for the second adds a third, arbitrary stiffness that forces tiny steps. Here the
+//! area constraint A_i(q) = A0_i is kept exactly instead, as a muscular hydrostat keeps its
+//! volume, and the remaining stiff, damped dynamics are integrated by one linearly implicit
+//! Euler step (L-stable, so the fast overdamped modes cannot destabilise long steps):
+//!
+//! 1. W = M − h·∂F/∂u − h²·∂F/∂q (banded, half-bandwidth 7), W·Δ* = h·F + h²·(∂F/∂q)·u,
+//!    u* = u + Δ*: the unconstrained implicit velocity.
+//! 2. The constraint impulse acts through the same implicit system: u₁ = u* − W⁻¹Gᵀλ with
+//!    (G W⁻¹ Gᵀ)·λ = G·u* + (A(q) − A0)/h, so that the linearised areas at the end of the
+//!    step equal A0 (G = ∂A/∂q at the start of the step; N columns, N×N Schur complement).
+//! 3. q₁ = q + h·u₁, then Gauss–Newton on the exact (bilinear) areas along the same
+//!    directions W⁻¹Gᵀ removes the O(h²) curvature residual: |A/A0 − 1| stays at round-off.
+//!
+//! Muscle energy of the step: h·Σ max(0, F_active(q)·(−dℓ/dt)(q, u₁)), the positive work of
+//! the active tension along the step's actual velocity.
+
+// Index loops mirror the matrix and node index arithmetic of the equations.
+#![allow(clippy::needless_range_loop)]
+
+use super::config::{BaseMode, EnergyModel};
+use super::geometry::signed_area;
+use super::integrator::{BANDWIDTH, Substep, Workspace};
+use super::model::ArmModel;
+
+/// Gauss–Newton passes of the position projection (bilinear areas converge quadratically).
+const PROJECTION_ITERATIONS: usize = 2;
+
+/// Scratch for the constrained step.
+#[derive(Debug, Clone)]
+pub(crate) struct ConstraintScratch {
+    /// Column i: W⁻¹·∇A_i (generalised), column-major, N columns of length nd.
+    directions: Vec<f64>,
+    /// N×N dense matrix (Schur complement, then the projection's G·W⁻¹Gᵀ), row-major.
+    schur: Vec<f64>,
+    multipliers: Vec<f64>,
+    column: Vec<f64>,
+    pivots: Vec<usize>,
+}
+
+impl ConstraintScratch {
+    pub fn new(n: usize, nd: usize) -> Self {
+        ConstraintScratch {
+            directions: vec![0.0; n * nd],
+            schur: vec![0.0; n * n],
+            multipliers: vec![0.0; n],
+            column: vec![0.0; nd],
+            pivots: vec![0; n],
+        }
+    }
+}
+
+/// Solves the dense n×n system `a·x = b` in place (LU with partial pivoting); false if singular.
+fn dense_solve(a: &mut [f64], b: &mut [f64], pivots: &mut [usize], n: usize) -> bool {
+    for k in 0..n {
+        let mut p = k;
+        for r in k + 1..n {
+            if a[r * n + k].abs() > a[p * n + k].abs() {
+                p = r;
+            }
+        }
+        let piv = a[p * n + k];
+        if !(piv.is_finite() && piv.abs() > 1e-300) {
+            return false;
+        }
+        pivots[k] = p;
+        if p != k {
+            for c in 0..n {
+                a.swap(k * n + c, p * n + c);
+            }
+            b.swap(k, p);
+        }
+        for r in k + 1..n {
+            let l = a[r * n + k] / piv;
+            if l != 0.0 {
+                for c in k + 1..n {
+                    a[r * n + c] -= l * a[k * n + c];
+                }
+                b[r] -= l * b[k];
+            }
+        }
+    }
+    for k in (0..n).rev() {
+        let mut s = b[k];
+        for c in k + 1..n {
+            s -= a[k * n + c] * b[c];
+        }
+        b[k] = s / a[k * n + k];
+    }
+    true
+}
+
+impl ArmModel {
+    /// ∇A_i in generalised coordinates (θ first when rotating), from `ws.proj` gradients.
+    fn constraint_row(&self, ws: &Workspace, i: usize, out: &mut [f64]) {
+        out.iter_mut().for_each(|v| *v = 0.0);
+        let off = usize::from(self.base.mode == BaseMode::Rotating);
+        if off == 1 {
+            out[0] = ws.proj.theta_grad[i];
+        }
+        for (j, &k) in self.comps[i].corners.iter().enumerate() {
+            if k >= 2 {
+                let d = off + 2 * (k - 2);
+                out[d] = ws.proj.grad[i][j][0];
+                out[d + 1] = ws.proj.grad[i][j][1];
+            }
+        }
+    }
+
+    /// The dot product of ∇A_i (from `ws.proj`) with a generalised vector.
+    fn constraint_dot(&self, ws: &Workspace, i: usize, v: &[f64]) -> f64 {
+        let off = usize::from(self.base.mode == BaseMode::Rotating);
+        let mut s = if off == 1 { ws.proj.theta_grad[i] * v[0] } else { 0.0 };
+        for (j, &k) in self.comps[i].corners.iter().enumerate() {
+            if k >= 2 {
+                let d = off + 2 * (k - 2);
+                s += ws.proj.grad[i][j][0] * v[d] + ws.proj.grad[i][j][1] * v[d + 1];
+            }
+        }
+        s
+    }
+
+    fn areas_error(&self, nodes: &[[f64; 4]], out: &mut [f64]) {
+        for (i, c) in self.comps.iter().enumerate() {
+            let p = |j: usize| {
+                let n = nodes[c.corners[j]];
+                [n[0], n[1]]
+            };
+            out[i] = signed_area(p(0), p(1), p(2), p(3)) - c.rest_area;
+        }
+    }
+
+    /// Positive (or absolute) work rate of the active tensions at positions `nodes` along
+    /// the node velocities stored in `nodes`.
+    fn active_power(&self, nodes: &[[f64; 4]], act: &[f64]) -> f64 {
+        let absolute = self.config.energy_model == EnergyModel::AbsoluteActiveWork;
+        let mut power = 0.0;
+        for m in &self.muscles {
+            let (p1, p2) = (nodes[m.n1], nodes[m.n2]);
+            let (dx, dy) = (p2[0] - p1[0], p2[1] - p1[1]);
+            let len = (dx * dx + dy * dy).sqrt();
+            let stretch = len * m.inv_l0 - self.lambda_min;
+            if len <= 0.0 || stretch <= 0.0 {
+                continue;
+            }
+            let proj = ((p1[2] - p2[2]) * dx + (p1[3] - p2[3]) * dy) / len;
+            let w = m.k_act * act[m.act] * stretch * proj;
+            power += if absolute { w.abs() } else { w.max(0.0) };
+        }
+        power
+    }
+
+    /// One linearly implicit Euler step of length h with the exact area constraint.
+    pub(crate) fn implicit_euler_substep(&self, ws: &mut Workspace, act: &[f64], h: f64) -> Substep {
+        let nd = ws.q.len();
+        let n = self.n;
+        let rotating = self.base.mode == BaseMode::Rotating;
+        self.nodes_from_qu(&ws.q, &ws.u, &ws.pinned, &mut ws.nodes);
+        let omega = if rotating { ws.u[0] } else { 0.0 };
+        let s0 = self.eval_forces(&ws.nodes, act, omega, &mut ws.forces);
+        self.assemble_jacobians(&ws.nodes, &ws.forces, act, &mut ws.k_band, &mut ws.c_band);
+        let h2 = h * h;
+        {
+            let w = 2 * BANDWIDTH + 1;
+            let (s, kb, cb) = (&mut ws.s_band.a, &ws.k_band.a, &ws.c_band.a);
+            for i in 0..s.len() {
+                s[i] = -h * cb[i] - h2 * kb[i];
+            }
+            for i in 0..nd {
+                s[i * w + BANDWIDTH] += self.gen_mass(i);
+            }
+        }
+        if let Err((unknown, pivot)) = ws.s_band.factor_lu() {
+            return Substep::Singular { unknown, pivot };
+        }
+        // 1. Unconstrained implicit velocity u* = u + W⁻¹(h·F + h²·K·u), kept in kv1.
+        self.generalised(&ws.forces, s0.base_torque, &mut ws.kv1);
+        ws.k_band.mul_vec(&ws.u, &mut ws.kx);
+        for i in 0..nd {
+            ws.kv1[i] = h * ws.kv1[i] + h2 * ws.kx[i];
+        }
+        ws.s_band.solve_in_place(&mut ws.kv1);
+        for i in 0..nd {
+            ws.kv1[i] += ws.u[i];
+        }
+        // 2. Constraint directions W⁻¹∇A_i and the Schur complement at the start of the step.
+        self.area_gradients(ws);
+        let mut column = std::mem::take(&mut ws.constraint.column);
+        let mut directions = std::mem::take(&mut ws.constraint.directions);
+        for i in 0..n {
+            self.constraint_row(ws, i, &mut column);
+            ws.s_band.solve_in_place(&mut column);
+            directions[i * nd..(i + 1) * nd].copy_from_slice(&column);
+        }
+        self.areas_error(&ws.nodes, &mut ws.constraint.multipliers);
+        for i in 0..n {
+            ws.constraint.multipliers[i] = self.constraint_dot(ws, i, &ws.kv1) + ws.constraint.multipliers[i] / h;
+            for j in 0..n {
+                ws.constraint.schur[i * n + j] = self.constraint_dot(ws, i, &directions[j * nd..(j + 1) * nd]);
+            }
+        }
+        let ok = {
+            let c = &mut ws.constraint;
+            dense_solve(&mut c.schur, &mut c.multipliers, &mut c.pivots, n)
+        };
+        if !ok {
+            ws.constraint.column = column;
+            ws.constraint.directions = directions;
+            return Substep::Singular { unknown: nd, pivot: f64::NAN };
+        }
+        for j in 0..n {
+            let lam = ws.constraint.multipliers[j];
+            for i in 0..nd {
+                ws.kv1[i] -= directions[j * nd + i] * lam;
+            }
+        }
+        // Energy along the step's velocity, with tensions at the start positions.
+        ws.u.copy_from_slice(&ws.kv1);
+        self.nodes_from_qu(&ws.q, &ws.u, &ws.pinned, &mut ws.nodes);
+        let energy = h * self.active_power(&ws.nodes, act);
+        // 3. Positions, then Gauss–Newton onto the exact areas along W⁻¹∇A.
+        for i in 0..nd {
+            ws.q[i] += h * ws.u[i];
+        }
+        for _ in 0..PROJECTION_ITERATIONS {
+            self.nodes_from_qu(&ws.q, &ws.u, &ws.pinned, &mut ws.nodes);
+            self.area_gradients(ws);
+            self.areas_error(&ws.nodes, &mut ws.constraint.multipliers);
+            for i in 0..n {
+                for j in 0..n {
+                    ws.constraint.schur[i * n + j] = self.constraint_dot(ws, i, &directions[j * nd..(j + 1) * nd]);
+                }
+            }
+            let ok = {
+                let c = &mut ws.constraint;
+                dense_solve(&mut c.schur, &mut c.multipliers, &mut c.pivots, n)
+            };
+            if !ok {
+                ws.constraint.column = column;
+                ws.constraint.directions = directions;
+                return Substep::Singular { unknown: nd, pivot: f64::NAN };
+            }
+            for j in 0..n {
+                let mu = ws.constraint.multipliers[j];
+                for i in 0..nd {
+                    ws.q[i] -= directions[j * nd + i] * mu;
+                }
+            }
+        }
+        ws.constraint.column = column;
+        ws.constraint.directions = directions;
+        Substep::Ok { energy, steps: 1 }
+    }
+}
+
+impl ArmModel {
+    /// Richardson extrapolation of [`ArmModel::implicit_euler_substep`]: y = 2·y_{h/2,h/2} − y_h,
+    /// projected back onto the rest areas.
+    pub(crate) fn extrapolated_substep(&self, ws: &mut Workspace, act: &[f64], h: f64) -> Substep {
+        let (q0, u0) = (ws.q.clone(), ws.u.clone());
+        let e_full = match self.implicit_euler_substep(ws, act, h) {
+            Substep::Ok { energy, .. } => energy,
+            other => return other,
+        };
+        let (q1, u1) = (ws.q.clone(), ws.u.clone());
+        ws.q.copy_from_slice(&q0);
+        ws.u.copy_from_slice(&u0);
+        let mut e_half = 0.0;
+        for _ in 0..2 {
+            match self.implicit_euler_substep(ws, act, 0.5 * h) {
+                Substep::Ok { energy, .. } => e_half += energy,
+                other => return other,
+            }
+        }
+        for i in 0..ws.q.len() {
+            ws.q[i] = 2.0 * ws.q[i] - q1[i];
+            ws.u[i] = 2.0 * ws.u[i] - u1[i];
+        }
+        if !self.reproject(ws) {
+            return Substep::Singular { unknown: ws.q.len(), pivot: f64::NAN };
+        }
+        Substep::Ok { energy: 2.0 * e_half - e_full, steps: 3 }
+    }
+
+    /// Gauss–Newton onto the rest areas along the last step's directions W⁻¹∇A.
+    fn reproject(&self, ws: &mut Workspace) -> bool {
+        let (n, nd) = (self.n, ws.q.len());
+        let directions = std::mem::take(&mut ws.constraint.directions);
+        let mut ok = true;
+        for _ in 0..PROJECTION_ITERATIONS {
+            self.nodes_from_qu(&ws.q, &ws.u, &ws.pinned, &mut ws.nodes);
+            self.area_gradients(ws);
+            self.areas_error(&ws.nodes, &mut ws.constraint.multipliers);
+            for i in 0..n {
+                for j in 0..n {
+                    ws.constraint.schur[i * n + j] = self.constraint_dot(ws, i, &directions[j * nd..(j + 1) * nd]);
+                }
+            }
+            let c = &mut ws.constraint;
+            if !dense_solve(&mut c.schur, &mut c.multipliers, &mut c.pivots, n) {
+                ok = false;
+                break;
+            }
+            for j in 0..n {
+                let mu = ws.constraint.multipliers[j];
+                for i in 0..nd {
+                    ws.q[i] -= directions[j * nd + i] * mu;
+                }
+            }
+        }
+        ws.constraint.directions = directions;
+        ok
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::dense_solve;
+
+    #[test]
+    fn dense_solve_with_pivoting() {
+        // Needs a row swap: the first pivot is zero.
+        let mut a = vec![0.0, 2.0, 1.0, 1.0, 1.0, 0.0, 3.0, 0.0, 1.0];
+        let x = [1.0, -2.0, 0.5];
+        let mut b: Vec<f64> = (0..3).map(|r| (0..3).map(|c| a[r * 3 + c] * x[c]).sum()).collect();
+        let mut piv = vec![0; 3];
+        assert!(dense_solve(&mut a, &mut b, &mut piv, 3));
+        for i in 0..3 {
+            assert!((b[i] - x[i]).abs() < 1e-12);
+        }
+        let mut singular = vec![1.0, 2.0, 2.0, 4.0];
+        assert!(!dense_solve(&mut singular, &mut [1.0, 1.0], &mut [0; 2], 2));
+    }
+}
