@@ -1,0 +1,53 @@
+//! Memory-budget configuration (a): the frozen mean-only state-value controller alone.
+//!
+//! Embeds only `bench-opi.gptd` (dictionary and weights in flash, read in place) and makes
+//! its successor states on chip (`synthetic`), so `arm-none-eabi-size` of this binary is
+//! what such a controller costs: code + model in flash, stack only in RAM. Prints
+//! `measure budget config=frozen …` with the instructions per decision (6 actions).
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::entry;
+use gptd_core::FrozenModel;
+use gptd_firmware::cost::Clock;
+use gptd_firmware::embedded::BENCH_OPI;
+use gptd_firmware::harness::{Failure, exit};
+use gptd_firmware::{D, banner, bench, outln, stack};
+use panic_semihosting as _;
+
+const DECISIONS: usize = 20;
+const ACTIONS: usize = 6;
+
+fn run(clock: &Clock) -> Result<(), Failure> {
+    let model = FrozenModel::<f32, D>::parse(BENCH_OPI)?;
+    let c = bench::decisions_nearby(&model, DECISIONS, ACTIONS, 0.95, clock)?;
+    outln!(
+        "measure budget config=frozen m={} d={} actions={} decisions={} instructions_mean={} instructions_max={} stack_bytes={} high_water_bytes={} model_bytes={}",
+        model.len(),
+        D,
+        ACTIONS,
+        c.count,
+        c.mean(),
+        c.max,
+        c.stack,
+        stack::high_water(),
+        BENCH_OPI.len()
+    );
+    Ok(())
+}
+
+#[entry]
+fn main() -> ! {
+    banner("budget_frozen");
+    let Some(p) = cortex_m::Peripherals::take() else {
+        outln!("error: core peripherals already taken");
+        exit(false)
+    };
+    match run(&Clock::start(p.SYST)) {
+        Ok(()) => exit(true),
+        Err(f) => {
+            outln!("error: {}", f.0.as_str());
+            exit(false)
+        }
+    }
+}

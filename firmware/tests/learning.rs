@@ -1,0 +1,153 @@
+//! On-target tests of online learning: the static f32 learner (capacity 32 ≤ M ≤ 64)
+//! replays the host-recorded stream and ends within tolerance of the host's f64 learner,
+//! within the instruction budget per step, with no heap and the stack within 8 KiB.
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::entry;
+use gptd_core::packed_len;
+use gptd_firmware::data::Transitions;
+use gptd_firmware::embedded::{LEARN_M, TRANSITIONS};
+use gptd_firmware::harness::{self, Context, Outcome, Test};
+use gptd_firmware::learn::{self, LEARNER, LEARNER_BYTES, with_learner};
+use gptd_firmware::{D, ensure, outln, stack};
+use panic_semihosting as _;
+
+/// A learning step gets the same budget as one m = 200 decision.
+const INSTRUCTIONS_PER_STEP: u64 = 1_000_000;
+const STACK_LIMIT: usize = 8 * 1024;
+
+fn stream_matches_the_firmware_learner(_: &mut Context) -> Outcome {
+    let file = Transitions::parse(TRANSITIONS)?;
+    ensure!(
+        (32..=64).contains(&LEARN_M),
+        "issue 5 asks for 32 ≤ M ≤ 64, learner has M = {}",
+        LEARN_M
+    );
+    ensure!(
+        file.capacity == LEARN_M,
+        "file capacity {} vs learner {}",
+        file.capacity,
+        LEARN_M
+    );
+    ensure!(
+        file.dictionary_len <= LEARN_M,
+        "host dictionary {} exceeds M",
+        file.dictionary_len
+    );
+    Ok(())
+}
+
+fn learner_is_a_static_of_the_documented_size(_: &mut Context) -> Outcome {
+    // ArrayStorage: dictionary M·D + tags M (u16) + two packed triangles + 8 vectors of M.
+    let storage = 4 * (LEARN_M * D + 2 * packed_len(LEARN_M) + 8 * LEARN_M) + 2 * LEARN_M;
+    ensure!(
+        LEARNER_BYTES >= storage && LEARNER_BYTES < storage + 2048,
+        "learner is {} bytes, storage {}",
+        LEARNER_BYTES,
+        storage
+    );
+    let at = &raw const LEARNER as usize;
+    let (lo, hi) = stack::bounds();
+    ensure!(
+        at >= 0x2000_0000 && !(lo..hi).contains(&at),
+        "learner at {:#x} is not a RAM static",
+        at
+    );
+    outln!(
+        "  learner: {} bytes at {:#x} (storage formula {} bytes)",
+        LEARNER_BYTES,
+        at,
+        storage
+    );
+    Ok(())
+}
+
+fn replay_ends_within_tolerance_of_host_f64(cx: &mut Context) -> Outcome {
+    let file = Transitions::parse(TRANSITIONS)?;
+    learn::configure(&file)?;
+    let costs = learn::replay(&file, &cx.clock)?;
+    let errors = learn::compare_probes(&file, |_, _, _| ())?;
+    let (len, stats) = with_learner(|l| (l.len(), l.stats()))?;
+    outln!(
+        "  M={} records={} dictionary={} (host {}) max_rel_mean_error={:e} (tol {:e}) max_rel_variance_error={:e} (tol {:e}) capacity_refusals={} guards={}",
+        LEARN_M,
+        file.records,
+        len,
+        file.dictionary_len,
+        errors.mean,
+        learn::MEAN_TOLERANCE,
+        errors.variance,
+        learn::VARIANCE_TOLERANCE,
+        stats.capacity_refusals,
+        stats.guard_activations
+    );
+    outln!(
+        "  instructions per learning step: mean {} max {} at full capacity {} ({} steps)",
+        costs.mean(),
+        costs.max,
+        costs.full_mean(),
+        costs.full_steps
+    );
+    ensure!(
+        len == file.dictionary_len,
+        "dictionary size {} but host {}",
+        len,
+        file.dictionary_len
+    );
+    ensure!(
+        errors.mean <= learn::MEAN_TOLERANCE,
+        "mean error {:e}",
+        errors.mean
+    );
+    ensure!(
+        errors.variance <= learn::VARIANCE_TOLERANCE,
+        "variance error {:e}",
+        errors.variance
+    );
+    ensure!(
+        stats.guard_activations == 0,
+        "{} numerical guards fired in f32",
+        stats.guard_activations
+    );
+    ensure!(
+        costs.max <= INSTRUCTIONS_PER_STEP,
+        "{} instructions in one learning step",
+        costs.max
+    );
+    Ok(())
+}
+
+fn stack_high_water_within_8_kib(_: &mut Context) -> Outcome {
+    let used = stack::high_water();
+    outln!(
+        "  stack high-water mark {} bytes of {} (region {})",
+        used,
+        STACK_LIMIT,
+        stack::size()
+    );
+    ensure!(used <= STACK_LIMIT, "stack high-water mark {} bytes", used);
+    Ok(())
+}
+
+#[entry]
+fn main() -> ! {
+    harness::run(&[
+        Test {
+            name: "stream_matches_the_firmware_learner",
+            run: stream_matches_the_firmware_learner,
+        },
+        Test {
+            name: "learner_is_a_static_of_the_documented_size",
+            run: learner_is_a_static_of_the_documented_size,
+        },
+        Test {
+            name: "replay_ends_within_tolerance_of_host_f64",
+            run: replay_ends_within_tolerance_of_host_f64,
+        },
+        Test {
+            name: "stack_high_water_within_8_kib",
+            run: stack_high_water_within_8_kib,
+        },
+    ])
+}
