@@ -79,7 +79,9 @@ pub struct EpisodeResult {
     pub obstacle: bool,
     /// A simulation step failed.
     pub failure: bool,
-    /// Seconds until the episode ended (goal, obstacle, failure or time-out).
+    /// Time until the episode ended (goal, obstacle, failure or time-out), in seconds on the
+    /// paper's clock (each decision interval counts 0.4 s; see
+    /// [`EpisodeSpec::paper_seconds_per_unit`](crate::task::EpisodeSpec::paper_seconds_per_unit)).
     pub time: f64,
     /// The actions taken.
     pub actions: Vec<usize>,
@@ -90,7 +92,8 @@ pub struct EpisodeResult {
 /// Runs one greedy episode of at most the task's episode length from `start`.
 pub fn run_episode(env: &Environment, controller: &Controller<'_>, start: &ArmState) -> Result<EpisodeResult> {
     let mut ws = env.workspace();
-    let interval = env.task().episode.decision_interval;
+    let episode = env.task().episode;
+    let (interval, to_seconds) = (episode.decision_interval, episode.paper_seconds_per_unit());
     let mut state = start.clone();
     let mut result = EpisodeResult { success: false, obstacle: false, failure: false, time: 0.0, actions: vec![], total_reward: 0.0 };
     for _ in 0..env.task().episode.max_decisions() {
@@ -99,16 +102,16 @@ pub fn run_episode(env: &Environment, controller: &Controller<'_>, start: &ArmSt
         result.total_reward += decision.transition.reward;
         match decision.transition.outcome {
             Outcome::Running => {
-                result.time += interval;
+                result.time += interval * to_seconds;
                 state = decision.transition.state;
             }
             Outcome::Goal { time } => {
-                result.time += time;
+                result.time += time * to_seconds;
                 result.success = true;
                 return Ok(result);
             }
             Outcome::Obstacle { time } => {
-                result.time += time;
+                result.time += time * to_seconds;
                 result.obstacle = true;
                 return Ok(result);
             }
@@ -126,8 +129,8 @@ pub fn run_episode(env: &Environment, controller: &Controller<'_>, start: &ArmSt
 pub struct Evaluation {
     /// Fraction of test states from which the goal was reached.
     pub success_rate: f64,
-    /// Mean episode duration in seconds over all test states, a failure counting as the full
-    /// episode, as in the paper's learning curves.
+    /// Mean episode duration over all test states (paper seconds), a failure counting as the
+    /// full episode, as in the paper's learning curves.
     pub mean_time_to_goal_s: f64,
     /// Mean time to goal over the successful episodes only.
     pub mean_time_successful_s: Option<f64>,
@@ -145,7 +148,8 @@ pub struct Evaluation {
 pub fn evaluate(env: &Environment, controller: &Controller<'_>, tests: &TestSet) -> Result<Evaluation> {
     let episodes: Vec<EpisodeResult> =
         tests.states.par_iter().map(|s| run_episode(env, controller, s)).collect::<Result<_>>()?;
-    let full = env.task().episode.duration;
+    let episode = env.task().episode;
+    let full = episode.duration * episode.paper_seconds_per_unit();
     let n = episodes.len().max(1) as f64;
     let successes: Vec<&EpisodeResult> = episodes.iter().filter(|e| e.success).collect();
     let mean_time_to_goal_s = episodes.iter().map(|e| if e.success { e.time } else { full }).sum::<f64>() / n;

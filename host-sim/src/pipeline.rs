@@ -193,7 +193,8 @@ pub fn execute(job: &TrainJob, progress: &mut dyn Progress, cancel: &AtomicBool)
         let points: Vec<(f64, f64, f64)> =
             outcome.curve.iter().map(|p| (p.episode as f64, p.success_rate, p.mean_time_to_goal_s)).collect();
         let title = format!("{} ({}, seed {})", job.task.name, job.settings.method.name(), job.settings.seed);
-        let svg = curve_svg(&title, &[Series { label: "", points: &points }], job.task.episode.duration)?;
+        let paper_duration = job.task.episode.duration * job.task.episode.paper_seconds_per_unit();
+        let svg = curve_svg(&title, &[Series { label: "", points: &points }], paper_duration)?;
         writer.write("curve.svg", svg.as_bytes())?;
         writer.write("model.gptd", &outcome.model_f32)?;
         writer.write("model-f64.gptd", &outcome.model_f64)?;

@@ -10,7 +10,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail, ensure};
 use serde::{Deserialize, Serialize};
 
-use crate::arm::{Activations, ArmConfig, ArmModel, BaseMode, Circle, ContactPart, Preset};
+use crate::arm::{Activations, ArmConfig, ArmModel, BaseMode, Circle, ContactPart, GravityModel, Preset};
 
 /// The built-in tasks, in the paper's order.
 pub const BUILTIN_TASKS: [&str; 4] = ["fixed-zero-g", "fixed-gravity", "rotating-gravity", "rotating-obstacle"];
@@ -64,6 +64,16 @@ pub struct ArmSpec {
     /// Optional integrator time step override.
     #[serde(default)]
     pub dt: Option<f64>,
+    /// `rl-competition` only: the water surface height (Java `surfaceLevel`, default 5).
+    /// Buoyancy cancels gravity below it, so moving it below the arm turns gravity on.
+    #[serde(default)]
+    pub surface_level: Option<f64>,
+    /// Optional base torque coefficient (torque per unit of a_ccw − a_cw).
+    #[serde(default)]
+    pub base_torque: Option<f64>,
+    /// Optional base rotational damping (torque per unit angular velocity).
+    #[serde(default)]
+    pub base_damping: Option<f64>,
 }
 
 /// A circle in the arm's plane.
@@ -113,13 +123,14 @@ pub struct RewardSpec {
     pub energy_penalty: f64,
 }
 
-/// Episode timing.
+/// Episode timing, in the simulator preset's time unit (seconds for `paper-si`, Java time
+/// units for `rl-competition`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EpisodeSpec {
-    /// Longest episode in seconds (the paper: 4 s).
+    /// Longest episode (the paper: 4 s).
     pub duration: f64,
-    /// Time between decisions in seconds (the paper: 0.4 s).
+    /// Time between decisions (the paper: 0.4 s).
     pub decision_interval: f64,
 }
 
@@ -128,7 +139,16 @@ impl EpisodeSpec {
     pub fn max_decisions(&self) -> usize {
         (self.duration / self.decision_interval).round() as usize
     }
+
+    /// Seconds on the paper's clock per simulator time unit: every decision counts as the
+    /// paper's 0.4 s, so times to goal compare across presets (1 for `paper-si`).
+    pub fn paper_seconds_per_unit(&self) -> f64 {
+        PAPER_DECISION_SECONDS / self.decision_interval
+    }
 }
+
+/// The paper's decision interval in seconds.
+pub const PAPER_DECISION_SECONDS: f64 = 0.4;
 
 /// Activations of one compartment row: the same value everywhere, or one per compartment
 /// (base to tip).
@@ -299,6 +319,10 @@ impl TaskSpec {
         ensure!((0.0..=1.0).contains(&tr.epsilon0) && tr.n_half >= 0.0, "ε₀ in [0, 1], N½ ≥ 0");
         ensure!(tr.kernel_amplitude > 0.0 && tr.noise_variance > 0.0 && tr.ald_threshold >= 0.0, "kernel amplitude and noise variance positive, ν ≥ 0");
         ensure!((1..=u16::MAX as usize).contains(&tr.capacity), "capacity must be in 1..=65535");
+        ensure!(
+            self.arm.surface_level.is_none() || self.arm.preset == Preset::RlCompetition,
+            "surface_level applies to the rl-competition preset only"
+        );
         let model = self.arm_model()?;
         for a in &self.actions {
             a.activations(model.compartments())?;
@@ -313,10 +337,14 @@ impl TaskSpec {
             .with_decision_interval(self.episode.decision_interval);
         if let Some(dt) = self.arm.dt {
             config = config.with_dt(dt);
-        } else if self.arm.preset == Preset::PaperSi {
-            // Keep the preset's substep count per 0.4 s when the interval changes.
-            let default = ArmConfig::preset(Preset::PaperSi, self.arm.base);
-            config = config.with_dt(default.dt * self.episode.decision_interval / default.decision_interval);
+        }
+        if let (Some(level), GravityModel::JavaSurface { surface_level, .. }) = (self.arm.surface_level, &mut config.gravity) {
+            *surface_level = level;
+        }
+        if self.arm.base_torque.is_some() || self.arm.base_damping.is_some() {
+            let torque = self.arm.base_torque.unwrap_or(config.base.torque_coefficient);
+            let damping = self.arm.base_damping.unwrap_or(config.base.angular_damping);
+            config = config.with_base_torque(torque, damping);
         }
         config
     }

@@ -157,7 +157,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             stat(&walls, |v| format!("{v:.0}")),
         );
         let series: Vec<Series<'_>> = curves.iter().map(|(l, p)| Series { label: l, points: p }).collect();
-        let svg = curve_svg(&format!("{name} ({})", args.method.name()), &series, task.episode.duration)?;
+        let svg = curve_svg(&format!("{name} ({})", args.method.name()), &series, task.episode.duration * task.episode.paper_seconds_per_unit())?;
         let file = format!("curve-{name}.svg");
         write_file(&args.out.join(&file), svg.as_bytes())?;
         let _ = writeln!(sections, "\n## {name}\n\n{}\n\n![{name} learning curves]({file})\n", task.description);
