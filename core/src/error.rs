@@ -17,6 +17,8 @@ pub enum ConfigError {
     Scaling,
     /// The action-kernel cross-correlation is not in [0, 1).
     ActionKernel,
+    /// A state-action learner needs at least one action.
+    ActionCount,
 }
 
 impl fmt::Display for ConfigError {
@@ -28,6 +30,7 @@ impl fmt::Display for ConfigError {
             ConfigError::Kernel => "kernel parameters are out of range",
             ConfigError::Scaling => "input scaling needs finite offsets and finite non-zero scales",
             ConfigError::ActionKernel => "action-kernel cross-correlation must lie in [0, 1)",
+            ConfigError::ActionCount => "a state-action learner needs at least one action",
         })
     }
 }
@@ -46,10 +49,18 @@ pub enum LearnError {
     /// An action index does not fit the model, or a state-value call was made on a
     /// state-action learner (or the reverse).
     InvalidAction,
-    /// The storage handed out buffers of inconsistent lengths.
+    /// The storage handed out buffers of inconsistent lengths, or buffers shorter than the
+    /// dictionary (a [`crate::Storage`] whose views change between calls).
     Storage,
-    /// The update produced a non-finite quantity (a numerically broken configuration,
-    /// for example unscaled inputs with a tiny noise variance). The learner is unchanged.
+    /// The step would have produced a non-finite quantity (a numerically broken
+    /// configuration, for example unscaled inputs with a tiny noise variance, or a reward so
+    /// large that the updated mean would overflow).
+    ///
+    /// Every quantity is checked before the first write, so after this error (as after any
+    /// other error from a learning step) the dictionary, its factor, the posterior (μ̃, S̃,
+    /// the MC-GPTD gain), the carried-over coefficients, the running episode and the counters
+    /// are exactly as before the call, and the episode can go on. Only
+    /// `last_observation_row` is cleared.
     NumericalFailure,
 }
 
@@ -146,8 +157,10 @@ pub enum ModelError {
         /// The file's.
         found: u32,
     },
-    /// Reserved flag bits or reserved header bytes are set.
+    /// Reserved flag bits are set (the value is the whole flag byte).
     UnknownFlags(u8),
+    /// The reserved header bytes 25..28 are not zero.
+    ReservedBytes,
     /// An unknown kernel code.
     UnknownKernel(u8),
     /// Kernel parameters out of range.
@@ -165,8 +178,8 @@ pub enum ModelError {
     },
     /// A NaN or infinite value.
     NonFinite(Section),
-    /// A value outside its valid range (zero scale, action tag ≥ action count,
-    /// non-positive Cholesky pivot, negative variance).
+    /// A value outside its valid range (zero scale, action tag ≥ action count, Cholesky
+    /// pivot not positive or below 10⁻¹² of the largest pivot, negative variance).
     OutOfRange(Section),
     /// The request does not fit the model kind (for example a Q-value from a state-value model).
     WrongKind,
@@ -184,15 +197,14 @@ impl fmt::Display for ModelError {
             ModelError::BadMagic => f.write_str("not a GPTD model file (bad magic)"),
             ModelError::UnsupportedVersion(v) => write!(f, "unsupported model format version {v}"),
             ModelError::UnknownScalar(c) => write!(f, "unknown scalar type code {c}"),
-            ModelError::ScalarMismatch { expected, found } => write!(
-                f,
-                "model stores {}-byte scalars, {}-byte scalars were requested",
-                found, expected
-            ),
+            ModelError::ScalarMismatch { expected, found } => {
+                write!(f, "model stores {}-byte scalars, {}-byte scalars were requested", found, expected)
+            }
             ModelError::DimensionMismatch { expected, found } => {
                 write!(f, "model input dimension is {found}, expected {expected}")
             }
             ModelError::UnknownFlags(b) => write!(f, "reserved flag bits set: {b:#04x}"),
+            ModelError::ReservedBytes => f.write_str("reserved header bytes are not zero"),
             ModelError::UnknownKernel(c) => write!(f, "unknown kernel code {c}"),
             ModelError::InvalidKernel => f.write_str("kernel parameters are out of range"),
             ModelError::InvalidShape => {
@@ -227,6 +239,9 @@ pub enum PredictError {
     WrongKind,
     /// An action index ≥ the model's action count.
     InvalidAction,
+    /// The result is NaN or infinite: the model's values overflow for this input (for
+    /// example a huge input under a polynomial kernel).
+    NonFiniteResult,
 }
 
 impl fmt::Display for PredictError {
@@ -239,6 +254,7 @@ impl fmt::Display for PredictError {
             PredictError::NoVariance => f.write_str("model was frozen without variance factors"),
             PredictError::WrongKind => f.write_str("query does not fit this kind of model"),
             PredictError::InvalidAction => f.write_str("action index out of range"),
+            PredictError::NonFiniteResult => f.write_str("prediction is NaN or infinite"),
         }
     }
 }
@@ -262,6 +278,13 @@ pub enum FreezeError {
     EmptyDictionary,
     /// A weight or factor is not finite (or does not fit the output scalar type).
     NonFinite,
+    /// The declared model size overflows `usize`.
+    TooLarge,
+    /// The learner's storage handed out buffers shorter than its dictionary.
+    Storage,
+    /// The written file would not pass [`crate::FrozenModel::parse`] (for example a Cholesky
+    /// pivot that underflows in the output scalar type); the reason is the parser's.
+    Invalid(ModelError),
 }
 
 impl fmt::Display for FreezeError {
@@ -275,6 +298,9 @@ impl fmt::Display for FreezeError {
             }
             FreezeError::EmptyDictionary => f.write_str("cannot freeze a learner with an empty dictionary"),
             FreezeError::NonFinite => f.write_str("model contains values that are not finite in the output type"),
+            FreezeError::TooLarge => f.write_str("model size overflows the address space"),
+            FreezeError::Storage => f.write_str("learner storage is inconsistent with its dictionary"),
+            FreezeError::Invalid(e) => write!(f, "frozen model would not load: {e}"),
         }
     }
 }

@@ -38,7 +38,10 @@ pub trait Kernel<T: Real>: Copy {
 /// The polynomial kernel `amplitude · (xᵀy + offset)^degree`; the paper uses offset 1, degree 3.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Polynomial<T> {
-    /// The constant c added to the dot product (c ≥ 0).
+    /// The constant c added to the dot product (c ≥ 0). With c = 0 (a homogeneous kernel)
+    /// k(0, 0) = 0: the origin has prior variance zero, so its value is known to be 0. The
+    /// learner handles that exactly (δ = 0, the origin never joins the dictionary, and its
+    /// projection is a = 0), but the paper's c = 1 is the better-conditioned choice.
     pub offset: T,
     /// The integer power p (1 ≤ p ≤ [`Polynomial::MAX_DEGREE`]).
     pub degree: u32,

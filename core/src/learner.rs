@@ -23,7 +23,13 @@
 //!
 //! When the dictionary is full (m = M) the update takes the no-growth (projected) branch even
 //! if the ALD test asks for growth; the result is the exact posterior of the projected model,
-//! and [`LearnerStats::capacity_refusals`] counts how often it happened.
+//! and [`LearnerStats::capacity_refusals`] counts how often it happened. A residual below the
+//! rounding floor [`GROWTH_FLOOR`]·ε·k(x,x) never grows the dictionary either, whatever ν.
+//!
+//! # Failures
+//! Every learning step validates all the quantities it is about to apply before its first
+//! write, so a step that returns an error leaves the model exactly as it was, and a step that
+//! returns `Ok` never leaves a NaN or an infinity in μ̃ or S̃.
 
 use crate::error::{ConfigError, LearnError};
 use crate::kernel::{ActionKernel, InputScaling, Kernel};
@@ -32,7 +38,7 @@ use crate::linalg::{
     symmetric_rank1_downdate,
 };
 use crate::scalar::Real;
-use crate::storage::{Buffers, Storage};
+use crate::storage::{Buffers, BuffersMut, Storage};
 
 /// The observation-noise model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -49,9 +55,12 @@ pub enum NoiseModel {
 pub struct LearnerConfig<T> {
     /// Discount factor γ ∈ [0, 1] (the paper uses 1).
     pub discount: T,
-    /// Noise variance σ² > 0; also the main conditioning knob (every gain is bounded by 1/σ²).
+    /// Noise variance σ² > 0; also the main conditioning knob. In the deterministic model the
+    /// innovation variance is s ≥ σ², so every gain 1/s is bounded by 1/σ²; MC-GPTD has no
+    /// such bound (its s subtracts the carried-over γ²σ⁴/s term) and floors s at 10⁻⁶·σ².
     pub noise_variance: T,
-    /// ALD threshold ν ≥ 0: a state joins the dictionary when its residual δ exceeds ν.
+    /// ALD threshold ν ≥ 0: a state joins the dictionary when its residual δ exceeds ν (and
+    /// the rounding floor [`GROWTH_FLOOR`]·ε·k(x,x)).
     pub ald_threshold: T,
     /// White (deterministic GPTD) or coloured (MC-GPTD) noise.
     pub noise: NoiseModel,
@@ -110,8 +119,9 @@ pub struct LearnerStats {
     pub additions: u64,
     /// Inputs the ALD test would have added but the full dictionary refused.
     pub capacity_refusals: u64,
-    /// Numerical guards that fired: an innovation variance floored, or a diagonal entry of
-    /// S̃ clamped at zero. Zero in a healthy run.
+    /// Numerical guards that fired: an innovation variance floored, a diagonal entry of S̃
+    /// clamped at zero, or a growth refused only because δ was below the rounding floor
+    /// [`GROWTH_FLOOR`]·ε·k(x,x). Zero in a healthy run.
     pub guard_activations: u64,
 }
 
@@ -135,10 +145,57 @@ enum Episode<T> {
     },
 }
 
+/// Growth also needs δ > `GROWTH_FLOOR`·ε·k(x,x), with ε the machine epsilon of the
+/// learner's scalar type, whatever ν is.
+///
+/// Why: δ = k(x,x) − lᵀl is a difference of two numbers of size k(x,x), computed after a
+/// triangular solve, so its rounding error is a modest multiple of ε·k(x,x). A residual below
+/// that is rounding noise: a state already in the span of the dictionary (for example a
+/// revisited state with ν = 0) would otherwise join it in `f32` with a pivot √δ made of
+/// noise, and the factor would become nearly singular. 64 leaves a wide margin above the
+/// rounding error of the dictionaries this crate targets (m ≤ a few hundred) and is far below
+/// any useful ν (in `f32`, 64·ε ≈ 7.6e-6 relative to k(x,x); in `f64`, 1.4e-14). A refusal
+/// that only this floor caused counts as a guard activation.
+pub const GROWTH_FLOOR: f64 = 64.0;
+
+/// What the ALD test decided.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Decision {
+    Grow,
+    Project,
+    /// δ > ν but below the rounding floor: projected, counted as a guard activation.
+    BelowFloor,
+    /// δ passes the test but the dictionary is full: projected, counted as a refusal.
+    Full,
+}
+
+/// The ALD decision for a residual `delta` of an input with prior variance `self_k`.
+///
+/// An empty dictionary takes the first input with a positive prior variance whatever ν is
+/// (as the recursions of Engel et al. start); an input with k(x,x) = 0 (the origin under a
+/// homogeneous polynomial kernel) has δ = 0 and never joins.
+fn decide<T: Real>(delta: T, self_k: T, nu: T, len: usize, capacity: usize) -> Decision {
+    if len == 0 {
+        return if delta > T::ZERO { Decision::Grow } else { Decision::Project };
+    }
+    let floor = T::from_f64(GROWTH_FLOOR) * T::EPSILON * self_k;
+    // δ, ν and the floor are finite here ([`project`] rejects a non-finite δ).
+    if delta <= nu {
+        Decision::Project
+    } else if delta <= floor {
+        Decision::BelowFloor
+    } else if len < capacity {
+        Decision::Grow
+    } else {
+        Decision::Full
+    }
+}
+
 /// A sparse online GPTD learner over states of dimension `D`.
 ///
-/// `K` is the state kernel and `S` the owner of the buffers (for example [`crate::ArrayStorage`]).
-/// [`Learner::new`] is a `const fn`, so a learner can live in a `static`.
+/// `K` is the state kernel and `S` the owner of the buffers (for example [`crate::ArrayStorage`],
+/// or `&mut` one that lives in a `static` of its own). [`Learner::new`] is a `const fn`, so a
+/// learner can live in a `static`.
 pub struct Learner<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> {
     kernel: K,
     action_kernel: Option<ActionKernel<T>>,
@@ -149,6 +206,9 @@ pub struct Learner<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> {
     episode: Episode<T>,
     weights_fresh: bool,
     row_valid: bool,
+    /// An upper bound on every |S̃_ij| of the stored triangle, so that an update can prove
+    /// before its first write that no entry of S̃ will overflow (see `prepare_update`).
+    covariance_bound: T,
     scaled: [T; D],
     stats: LearnerStats,
 }
@@ -160,11 +220,203 @@ pub(crate) struct Tagged<'a, T, const D: usize> {
     pub(crate) tag: u16,
 }
 
+/// Mutable views whose capacity covers the current dictionary, so that every `[..len]`
+/// below is in bounds whatever the storage reports on other calls.
+fn views_mut<T: Real, S: Storage<T, D>, const D: usize>(
+    storage: &mut S,
+    len: usize,
+) -> Result<BuffersMut<'_, T, D>, LearnError> {
+    let b = storage.buffers_mut().ok_or(LearnError::Storage)?;
+    if len > b.capacity() { Err(LearnError::Storage) } else { Ok(b) }
+}
+
+/// Read-only counterpart of [`views_mut`].
+fn views<T: Real, S: Storage<T, D>, const D: usize>(storage: &S, len: usize) -> Option<Buffers<'_, T, D>> {
+    storage.buffers().filter(|b| len <= b.capacity())
+}
+
+/// The largest |v_i|, or `None` if some entry is NaN or infinite.
+fn max_abs<T: Real>(v: &[T]) -> Option<T> {
+    let mut max = T::ZERO;
+    for x in v {
+        if !x.is_finite() {
+            return None;
+        }
+        max = max.max_of(x.abs());
+    }
+    Some(max)
+}
+
+/// Fills `kvec` with k̃(x), turns it into l = L⁻¹k̃ and `coeffs` into a = L⁻ᵀl; returns δ.
+/// Writes only the scratch vectors `kvec` and `coeffs`.
+fn project<T: Real, K: Kernel<T>, const D: usize>(
+    kernel: &K,
+    action_kernel: Option<ActionKernel<T>>,
+    b: &mut BuffersMut<'_, T, D>,
+    m: usize,
+    input: Tagged<'_, T, D>,
+    self_k: T,
+) -> Result<T, LearnError> {
+    for j in 0..m {
+        let kx = kernel.eval(input.x, &b.dictionary[j]);
+        b.kvec[j] = match action_kernel {
+            Some(ak) => kx * ak.eval(input.tag, b.tags[j]),
+            None => kx,
+        };
+    }
+    forward_solve(&b.cholesky[..], m, &mut b.kvec[..]);
+    let delta = self_k - dot(&b.kvec[..m], &b.kvec[..m]);
+    b.coeffs[..m].copy_from_slice(&b.kvec[..m]);
+    backward_solve_transposed(&b.cholesky[..], m, &mut b.coeffs[..]);
+    if !delta.is_finite() || b.coeffs[..m].iter().any(|c| !c.is_finite()) {
+        return Err(LearnError::NumericalFailure);
+    }
+    Ok(delta)
+}
+
+/// Writes the projected input (after [`project`]) as dictionary point m, with the conditional
+/// prior of its value given the current posterior: mean aᵀμ̃, covariance S̃a, variance
+/// aᵀS̃a + δ. Afterwards `coeffs` = e_m, the input's own coefficients, and `previous` is
+/// zero-padded. Everything it writes lies beyond the first m entries (or in scratch vectors),
+/// so the caller can undo it by keeping the old length. Returns the largest magnitude among
+/// the new entries of S̃.
+fn grow<T: Real, const D: usize>(
+    b: &mut BuffersMut<'_, T, D>,
+    m: usize,
+    input: Tagged<'_, T, D>,
+    delta: T,
+) -> Result<T, LearnError> {
+    // The caller decided with this capacity, but check again here, before the first index.
+    if m >= b.capacity() {
+        return Err(LearnError::Storage);
+    }
+    symmetric_matvec(b.covariance, m, b.coeffs, b.product);
+    let prior_var = dot(&b.coeffs[..m], &b.product[..m]) + delta;
+    let prior_mean = dot(&b.coeffs[..m], &b.mean[..m]);
+    let prior_gain = dot(&b.coeffs[..m], &b.gain[..m]);
+    let pivot = delta.sqrt();
+    let cross = max_abs(&b.product[..m]);
+    let finite = prior_var.is_finite() && prior_mean.is_finite() && prior_gain.is_finite() && pivot.is_finite();
+    let (Some(cross), true, true) = (cross, finite, pivot > T::ZERO) else {
+        return Err(LearnError::NumericalFailure);
+    };
+    b.dictionary[m] = *input.x;
+    b.tags[m] = input.tag;
+    let start = row_start(m);
+    b.cholesky[start..start + m].copy_from_slice(&b.kvec[..m]);
+    b.cholesky[start + m] = pivot;
+    b.covariance[start..start + m].copy_from_slice(&b.product[..m]);
+    b.covariance[start + m] = prior_var;
+    b.mean[m] = prior_mean;
+    b.gain[m] = prior_gain;
+    b.previous[m] = T::ZERO;
+    for c in b.coeffs[..m].iter_mut() {
+        *c = T::ZERO;
+    }
+    b.coeffs[m] = T::ONE;
+    Ok(cross.max_of(prior_var.abs()))
+}
+
+/// A validated rank-1 update, ready to be written.
+struct Update<T> {
+    /// μ̃ ← μ̃ + step·g, with g the gain direction left in `product`.
+    step: T,
+    /// S̃ ← S̃ − g·gᵀ·inv_s.
+    inv_s: T,
+    /// The MC-GPTD innovation to carry to the next step.
+    residual: T,
+    /// The bound on |S̃_ij| after the update.
+    covariance_bound: T,
+    /// Guards that fired while computing it (innovation variance floored).
+    guards: u64,
+}
+
+/// What [`prepare_update`] needs to know about the step and the learner.
+struct Step<T> {
+    reward: T,
+    terminal: bool,
+    residual: T,
+    inv_innovation: T,
+    covariance_bound: T,
+}
+
+/// Computes the rank-1 update of (μ̃, S̃) for the observation row in `row`, leaving the gain
+/// direction in `product` (q = S̃h̃ deterministic, ũ_new = λũ + q MC-GPTD), and proves before
+/// any write that the result is finite: every applied quantity, and each updated entry through
+/// the bounds |μ̃_j + step·g_j| ≤ max|μ̃| + |step|·max|g| and
+/// |S̃_ij − g_i·inv_s·g_j| ≤ bound + max|g|·inv_s·max|g| (floating-point rounding is
+/// monotone, so a finite bound implies finite entries). Writes only the scratch `product`.
+fn prepare_update<T: Real, const D: usize>(
+    b: &mut BuffersMut<'_, T, D>,
+    m: usize,
+    config: &LearnerConfig<T>,
+    step: Step<T>,
+) -> Result<Update<T>, LearnError> {
+    let gamma = config.discount;
+    let sigma2 = config.noise_variance;
+    let mut guards = 0u64;
+    symmetric_matvec(b.covariance, m, b.row, b.product);
+    let hq = dot(&b.row[..m], &b.product[..m]);
+    let predicted = dot(&b.row[..m], &b.mean[..m]);
+    let (s, innovation) = match config.noise {
+        NoiseModel::Deterministic => {
+            let mut s = sigma2 + hq;
+            // s ≥ σ² exactly, because S̃ is positive semi-definite.
+            if s < sigma2 {
+                s = sigma2;
+                guards += 1;
+            }
+            (s, step.reward - predicted)
+        }
+        NoiseModel::MonteCarlo => {
+            let lambda = gamma * sigma2 * step.inv_innovation;
+            let d = lambda * step.residual + step.reward - predicted;
+            let uh = dot(&b.gain[..m], &b.row[..m]);
+            let sigma2_next = if step.terminal { T::ZERO } else { sigma2 };
+            let mut s = sigma2 + gamma * gamma * sigma2_next - gamma * gamma * sigma2 * sigma2 * step.inv_innovation
+                + hq
+                + (lambda + lambda) * uh;
+            let floor = sigma2 * T::from_f64(1e-6);
+            if s < floor {
+                s = floor;
+                guards += 1;
+            }
+            if !lambda.is_finite() {
+                return Err(LearnError::NumericalFailure);
+            }
+            for j in 0..m {
+                b.product[j] = lambda * b.gain[j] + b.product[j];
+            }
+            (s, d)
+        }
+    };
+    let step_size = innovation / s;
+    let inv_s = T::ONE / s;
+    let (Some(max_g), Some(max_mean)) = (max_abs(&b.product[..m]), max_abs(&b.mean[..m])) else {
+        return Err(LearnError::NumericalFailure);
+    };
+    let shift = step_size.abs() * max_g;
+    let spread = max_g * inv_s * max_g;
+    let mut bound = step.covariance_bound + spread;
+    if !bound.is_finite() && spread.is_finite() {
+        // The running bound only grows; before giving up, replace it by the exact maximum.
+        let exact = max_abs(&b.covariance[..row_start(m)]).ok_or(LearnError::NumericalFailure)?;
+        bound = exact + spread;
+    }
+    let finite =
+        [s, innovation, step_size, inv_s, shift, max_mean + shift, spread, bound].iter().all(|v| v.is_finite());
+    if !finite {
+        return Err(LearnError::NumericalFailure);
+    }
+    Ok(Update { step: step_size, inv_s, residual: innovation, covariance_bound: bound, guards })
+}
+
 impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D> {
     /// A learner with an empty dictionary and identity input scaling.
     ///
     /// The configuration is validated when the first episode starts (see
-    /// [`LearnerConfig::validate`] to check it earlier). `storage` must be zero-filled.
+    /// [`LearnerConfig::validate`] to check it earlier). The contents of `storage` do not
+    /// matter.
     pub const fn new(kernel: K, config: LearnerConfig<T>, storage: S) -> Self {
         Learner {
             kernel,
@@ -176,6 +428,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
             episode: Episode::Idle,
             weights_fresh: false,
             row_valid: false,
+            covariance_bound: T::ZERO,
             scaled: [T::ZERO; D],
             stats: LearnerStats {
                 episodes: 0,
@@ -188,6 +441,11 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     }
 
     /// The same learner with a fixed input scaling (builder form of [`Learner::set_scaling`]).
+    #[deprecated(
+        since = "0.1.0",
+        note = "moves the whole learner, buffers included, by value (a stack copy of M×M data with \
+                `ArrayStorage`); call `set_scaling(&mut self, ..)` on the learner in place"
+    )]
     pub fn with_scaling(mut self, scaling: InputScaling<T, D>) -> Result<Self, ConfigError> {
         self.set_scaling(scaling)?;
         Ok(self)
@@ -202,6 +460,18 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         }
         self.scaling = scaling;
         Ok(())
+    }
+
+    /// Empties the dictionary and clears the counters, in place: the kernel, configuration,
+    /// input scaling and storage stay. No buffer is rewritten (the learner never reads an entry
+    /// it has not written since), so this is O(1) whatever the capacity.
+    pub fn reset(&mut self) {
+        self.len = 0;
+        self.episode = Episode::Idle;
+        self.weights_fresh = false;
+        self.row_valid = false;
+        self.covariance_bound = T::ZERO;
+        self.stats = LearnerStats::default();
     }
 
     pub(crate) const fn with_action_kernel(mut self, action_kernel: ActionKernel<T>) -> Self {
@@ -239,9 +509,10 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         self.len == 0
     }
 
-    /// The dictionary capacity M (0 if the storage is inconsistent).
+    /// The dictionary capacity M, as reported by the storage's read-only views (0 if the
+    /// storage is inconsistent). Growth uses the capacity of the mutable views it obtains.
     pub fn capacity(&self) -> usize {
-        self.storage.buffers().map_or(0, |b| b.tags.len())
+        self.storage.buffers().map_or(0, |b| b.capacity())
     }
 
     /// True while an episode is running.
@@ -255,7 +526,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     }
 
     fn bufs(&self) -> Result<Buffers<'_, T, D>, LearnError> {
-        self.storage.buffers().ok_or(LearnError::Storage)
+        views(&self.storage, self.len).ok_or(LearnError::Storage)
     }
 
     /// Dictionary point `i`, in scaled coordinates.
@@ -263,7 +534,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         if i >= self.len {
             return None;
         }
-        self.storage.buffers().map(|b| &b.dictionary[i])
+        views(&self.storage, self.len).and_then(|b| b.dictionary.get(i))
     }
 
     /// Action tag of dictionary point `i` (0 for state-value learners).
@@ -271,7 +542,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         if i >= self.len {
             return None;
         }
-        self.storage.buffers().map(|b| b.tags[i])
+        views(&self.storage, self.len).and_then(|b| b.tags.get(i).copied())
     }
 
     /// Posterior mean μ̃_i of the value at dictionary point `i`.
@@ -279,7 +550,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         if i >= self.len {
             return None;
         }
-        self.storage.buffers().map(|b| b.mean[i])
+        views(&self.storage, self.len).and_then(|b| b.mean.get(i).copied())
     }
 
     /// Posterior covariance S̃_ij of the values at dictionary points `i` and `j`.
@@ -288,7 +559,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
             return None;
         }
         let (r, c) = if j <= i { (i, j) } else { (j, i) };
-        self.storage.buffers().map(|b| b.covariance[row_start(r) + c])
+        views(&self.storage, self.len).and_then(|b| b.covariance.get(row_start(r) + c).copied())
     }
 
     /// Posterior variance at dictionary point `i`, P(x̃_i) = S̃_ii: O(1), no kernel evaluation.
@@ -302,22 +573,24 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         if i >= self.len || j > i {
             return None;
         }
-        self.storage.buffers().map(|b| b.cholesky[row_start(i) + j])
+        views(&self.storage, self.len).and_then(|b| b.cholesky.get(row_start(i) + j).copied())
     }
 
     /// The observation row h̃ (length [`Learner::len`]) used by the most recent update:
     /// a_{t−1} − γa_t, or a_{t−1} for a terminal step, zero-padded to the dictionary size at
     /// the time. With these rows, the learner's posterior equals the batch posterior of the
-    /// projected model (useful for testing). `None` before the first update.
+    /// projected model (useful for testing). `None` before the first update, after any call
+    /// to [`Learner::start_episode`] (which may grow the dictionary) and after a failed
+    /// [`Learner::observe`].
     pub fn last_observation_row(&mut self) -> Option<&[T]> {
         if !self.row_valid {
             return None;
         }
         let len = self.len;
-        self.storage.buffers_mut().map(|b| &b.row[..len])
+        views_mut(&mut self.storage, len).ok().and_then(|b| b.row.get(..len))
     }
 
-    /// k(x, x′) between two raw-or-scaled-consistent tagged inputs.
+    /// k(x, x′) between two tagged inputs.
     #[inline]
     fn pair_kernel(&self, x: &[T; D], tx: u16, y: &[T; D], ty: u16) -> T {
         let kx = self.kernel.eval(x, y);
@@ -325,6 +598,13 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
             Some(ak) => kx * ak.eval(tx, ty),
             None => kx,
         }
+    }
+
+    /// k(x, x) of a scaled input: finite and ≥ 0, or a numerical failure (an overflowing
+    /// kernel, for example unscaled inputs under a high-degree polynomial).
+    fn prior_variance(&self, x: &[T; D], tag: u16) -> Result<T, LearnError> {
+        let self_k = self.pair_kernel(x, tag, x, tag);
+        if self_k.is_finite() && self_k >= T::ZERO { Ok(self_k) } else { Err(LearnError::NumericalFailure) }
     }
 
     fn scale(&mut self, x: &[T; D]) -> Result<(), LearnError> {
@@ -347,6 +627,8 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     }
 
     /// Starts an episode at state `x0` (raw). A running episode is ended first as a time-out.
+    ///
+    /// On an error the learner is unchanged (a running episode keeps running).
     pub fn start_episode(&mut self, x0: &[T; D]) -> Result<Admission, LearnError> {
         if self.action_kernel.is_some() {
             return Err(LearnError::InvalidAction);
@@ -355,51 +637,48 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     }
 
     pub(crate) fn start_episode_tagged(&mut self, x0: &[T; D], tag: u16) -> Result<Admission, LearnError> {
+        // The row of the last update may no longer match the dictionary size after this call.
+        self.row_valid = false;
         self.validate()?;
         self.scale(x0)?;
-        self.episode = Episode::Idle;
         let x = self.scaled;
         let input = Tagged { x: &x, tag };
+        let self_k = self.prior_variance(&x, tag)?;
         let len = self.len;
-        let capacity = self.capacity();
         let nu = self.config.ald_threshold;
-        let self_k = self.pair_kernel(&x, tag, &x, tag);
-        if !(self_k.is_finite() && self_k > T::ZERO) {
-            return Err(LearnError::NumericalFailure);
-        }
-        let admission = if len == 0 {
-            let b = self.storage.buffers_mut().ok_or(LearnError::Storage)?;
-            b.dictionary[0] = x;
-            b.tags[0] = tag;
-            b.cholesky[0] = self_k.sqrt();
-            b.covariance[0] = self_k;
-            b.mean[0] = T::ZERO;
-            b.gain[0] = T::ZERO;
-            b.previous[0] = T::ONE;
-            self.len = 1;
-            self.stats.additions += 1;
-            Admission::Added { index: 0 }
-        } else {
-            let delta = self.project(input, self_k)?;
-            let admission = if delta > nu && len < capacity {
-                self.grow(input, delta)?;
-                self.stats.additions += 1;
-                Admission::Added { index: len }
-            } else if delta > nu {
-                self.stats.capacity_refusals += 1;
-                Admission::CapacityFull
-            } else {
-                Admission::Projected
-            };
-            let m = self.len;
-            let b = self.storage.buffers_mut().ok_or(LearnError::Storage)?;
-            b.previous[..m].copy_from_slice(&b.coeffs[..m]);
-            admission
-        };
-        let m = self.len;
-        let b = self.storage.buffers_mut().ok_or(LearnError::Storage)?;
+        let (kernel, action_kernel) = (self.kernel, self.action_kernel);
+        let mut b = views_mut(&mut self.storage, len)?;
+        // Every check comes before the first write to the first `len` entries: growth writes
+        // beyond them, and only the copies below (after the last fallible call) touch them.
+        let delta = project(&kernel, action_kernel, &mut b, len, input, self_k)?;
+        let decision = decide(delta, self_k, nu, len, b.capacity());
+        let grown = if decision == Decision::Grow { Some(grow(&mut b, len, input, delta)?) } else { None };
+        let m = if grown.is_some() { len + 1 } else { len };
+        // Episodes are never linked: the carried-over coefficients are those of x0 alone, and
+        // the MC-GPTD gain starts at zero.
+        b.previous[..m].copy_from_slice(&b.coeffs[..m]);
         for g in b.gain[..m].iter_mut() {
             *g = T::ZERO;
+        }
+        let admission = match decision {
+            Decision::Grow => {
+                self.stats.additions += 1;
+                Admission::Added { index: len }
+            }
+            Decision::Full => {
+                self.stats.capacity_refusals += 1;
+                Admission::CapacityFull
+            }
+            Decision::BelowFloor => {
+                self.stats.guard_activations += 1;
+                Admission::Projected
+            }
+            Decision::Project => Admission::Projected,
+        };
+        if let Some(bound) = grown {
+            self.len = m;
+            self.covariance_bound = self.covariance_bound.max_of(bound);
+            self.weights_fresh = false;
         }
         self.episode = Episode::Running { residual: T::ZERO, inv_innovation: T::ZERO };
         self.stats.episodes += 1;
@@ -413,6 +692,9 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     }
 
     /// Observes the reward `reward` of the transition from the previous state to `next`.
+    ///
+    /// On an error the learner's model and episode are unchanged (see
+    /// [`LearnError::NumericalFailure`]); only [`Learner::last_observation_row`] is cleared.
     pub fn observe(&mut self, reward: T, next: Next<'_, T, D>) -> Result<Admission, LearnError> {
         if self.action_kernel.is_some() {
             return Err(LearnError::InvalidAction);
@@ -424,196 +706,93 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     }
 
     pub(crate) fn observe_tagged(&mut self, reward: T, next: Option<(&[T; D], u16)>) -> Result<Admission, LearnError> {
+        let outcome = self.try_observe(reward, next);
+        // On success the row is the one just used; on failure it may hold a half-built row.
+        self.row_valid = outcome.is_ok();
+        outcome
+    }
+
+    fn try_observe(&mut self, reward: T, next: Option<(&[T; D], u16)>) -> Result<Admission, LearnError> {
         let Episode::Running { residual, inv_innovation } = self.episode else {
             return Err(LearnError::NoActiveEpisode);
         };
         if !reward.is_finite() {
             return Err(LearnError::NonFiniteInput);
         }
-        let gamma = self.config.discount;
-        let nu = self.config.ald_threshold;
-        let capacity = self.capacity();
-        let len_before = self.len;
-
-        let admission = match next {
+        let input = match next {
             Some((raw, tag)) => {
                 self.scale(raw)?;
                 let x = self.scaled;
-                let input = Tagged { x: &x, tag };
-                let self_k = self.pair_kernel(&x, tag, &x, tag);
-                if !(self_k.is_finite() && self_k > T::ZERO) {
-                    return Err(LearnError::NumericalFailure);
-                }
-                let delta = self.project(input, self_k)?;
-                let admission = if delta > nu && self.len < capacity {
-                    self.grow(input, delta)?;
-                    Admission::Added { index: len_before }
-                } else if delta > nu {
-                    Admission::CapacityFull
-                } else {
-                    Admission::Projected
-                };
-                let m = self.len;
-                let b = self.storage.buffers_mut().ok_or(LearnError::Storage)?;
+                Some((x, tag, self.prior_variance(&x, tag)?))
+            }
+            None => None,
+        };
+        let gamma = self.config.discount;
+        let nu = self.config.ald_threshold;
+        let config = self.config;
+        let len = self.len;
+        let (kernel, action_kernel) = (self.kernel, self.action_kernel);
+        let mut b = views_mut(&mut self.storage, len)?;
+
+        // Build the row; growth writes only beyond the first `len` entries.
+        let (decision, grown) = match &input {
+            Some((x, tag, self_k)) => {
+                let input = Tagged { x, tag: *tag };
+                let delta = project(&kernel, action_kernel, &mut b, len, input, *self_k)?;
+                let decision = decide(delta, *self_k, nu, len, b.capacity());
+                let grown = if decision == Decision::Grow { Some(grow(&mut b, len, input, delta)?) } else { None };
+                let m = if grown.is_some() { len + 1 } else { len };
                 for j in 0..m {
                     b.row[j] = b.previous[j] - gamma * b.coeffs[j];
                 }
-                admission
+                (Some(decision), grown)
             }
             None => {
-                let m = self.len;
-                let b = self.storage.buffers_mut().ok_or(LearnError::Storage)?;
-                b.row[..m].copy_from_slice(&b.previous[..m]);
-                Admission::Terminal
+                b.row[..len].copy_from_slice(&b.previous[..len]);
+                (None, None)
             }
         };
+        let m = if grown.is_some() { len + 1 } else { len };
+        let terminal = input.is_none();
+        let bound = grown.map_or(self.covariance_bound, |g| self.covariance_bound.max_of(g));
+        let step = Step { reward, terminal, residual, inv_innovation, covariance_bound: bound };
+        let update = prepare_update(&mut b, m, &config, step)?;
 
-        let outcome = self.kalman_update(reward, next.is_none(), residual, inv_innovation);
-        match outcome {
-            Ok(next_episode) => {
-                self.episode = next_episode;
-                self.stats.transitions += 1;
-                if admission == Admission::CapacityFull {
-                    self.stats.capacity_refusals += 1;
-                }
-                if matches!(admission, Admission::Added { .. }) {
-                    self.stats.additions += 1;
-                }
-                self.row_valid = true;
-                Ok(admission)
-            }
-            Err(e) => {
-                // Growth only appended; dropping the new point restores the learner exactly.
-                self.len = len_before;
-                Err(e)
-            }
+        // Commit: nothing below can fail.
+        if config.noise == NoiseModel::MonteCarlo {
+            b.gain[..m].copy_from_slice(&b.product[..m]);
         }
-    }
-
-    /// Fills `kvec` with k̃(x), turns it into l = L⁻¹k̃ and `coeffs` into a = L⁻ᵀl; returns δ.
-    fn project(&mut self, input: Tagged<'_, T, D>, self_k: T) -> Result<T, LearnError> {
-        let m = self.len;
-        let kernel = self.kernel;
-        let action_kernel = self.action_kernel;
-        let b = self.storage.buffers_mut().ok_or(LearnError::Storage)?;
-        for j in 0..m {
-            let kx = kernel.eval(input.x, &b.dictionary[j]);
-            b.kvec[j] = match action_kernel {
-                Some(ak) => kx * ak.eval(input.tag, b.tags[j]),
-                None => kx,
-            };
-        }
-        forward_solve(&b.cholesky[..], m, &mut b.kvec[..]);
-        let delta = self_k - dot(&b.kvec[..m], &b.kvec[..m]);
-        b.coeffs[..m].copy_from_slice(&b.kvec[..m]);
-        backward_solve_transposed(&b.cholesky[..], m, &mut b.coeffs[..]);
-        if !delta.is_finite() || b.coeffs[..m].iter().any(|c| !c.is_finite()) {
-            return Err(LearnError::NumericalFailure);
-        }
-        Ok(delta)
-    }
-
-    /// Appends the projected input as dictionary point m, with the conditional prior of its
-    /// value given the current posterior: mean aᵀμ̃, covariance S̃a, variance aᵀS̃a + δ.
-    /// Afterwards `coeffs` = e_m, the input's own coefficients. Uses `kvec` = l and `coeffs` = a.
-    fn grow(&mut self, input: Tagged<'_, T, D>, delta: T) -> Result<(), LearnError> {
-        let m = self.len;
-        let b = self.storage.buffers_mut().ok_or(LearnError::Storage)?;
-        symmetric_matvec(b.covariance, m, b.coeffs, b.product);
-        let prior_var = dot(&b.coeffs[..m], &b.product[..m]) + delta;
-        let prior_mean = dot(&b.coeffs[..m], &b.mean[..m]);
-        let prior_gain = dot(&b.coeffs[..m], &b.gain[..m]);
-        let pivot = delta.sqrt();
-        if !(prior_var.is_finite() && prior_mean.is_finite() && prior_gain.is_finite() && pivot > T::ZERO) {
-            return Err(LearnError::NumericalFailure);
-        }
-        b.dictionary[m] = *input.x;
-        b.tags[m] = input.tag;
-        let start = row_start(m);
-        b.cholesky[start..start + m].copy_from_slice(&b.kvec[..m]);
-        b.cholesky[start + m] = pivot;
-        b.covariance[start..start + m].copy_from_slice(&b.product[..m]);
-        b.covariance[start + m] = prior_var;
-        b.mean[m] = prior_mean;
-        b.gain[m] = prior_gain;
-        b.previous[m] = T::ZERO;
-        for c in b.coeffs[..m].iter_mut() {
-            *c = T::ZERO;
-        }
-        b.coeffs[m] = T::ONE;
-        self.len = m + 1;
-        Ok(())
-    }
-
-    /// The rank-1 update of (μ̃, S̃) with the observation row in `row`. Validates every scalar
-    /// before the first write, so a failure leaves μ̃ and S̃ untouched.
-    fn kalman_update(
-        &mut self,
-        reward: T,
-        terminal: bool,
-        residual: T,
-        inv_innovation: T,
-    ) -> Result<Episode<T>, LearnError> {
-        let m = self.len;
-        let gamma = self.config.discount;
-        let sigma2 = self.config.noise_variance;
-        let noise = self.config.noise;
-        let mut guards = 0u64;
-        let b = self.storage.buffers_mut().ok_or(LearnError::Storage)?;
-        symmetric_matvec(b.covariance, m, b.row, b.product);
-        let hq = dot(&b.row[..m], &b.product[..m]);
-        let predicted = dot(&b.row[..m], &b.mean[..m]);
-        let (step, inv_s, new_residual) = match noise {
-            NoiseModel::Deterministic => {
-                let mut s = sigma2 + hq;
-                // s ≥ σ² exactly, because S̃ is positive semi-definite.
-                if s < sigma2 {
-                    s = sigma2;
-                    guards += 1;
-                }
-                let innovation = reward - predicted;
-                let step = innovation / s;
-                if !(step.is_finite() && s.is_finite()) {
-                    return Err(LearnError::NumericalFailure);
-                }
-                (step, T::ONE / s, T::ZERO)
-            }
-            NoiseModel::MonteCarlo => {
-                let lambda = gamma * sigma2 * inv_innovation;
-                let d = lambda * residual + reward - predicted;
-                let uh = dot(&b.gain[..m], &b.row[..m]);
-                let sigma2_next = if terminal { T::ZERO } else { sigma2 };
-                let mut s = sigma2 + gamma * gamma * sigma2_next - gamma * gamma * sigma2 * sigma2 * inv_innovation
-                    + hq
-                    + (lambda + lambda) * uh;
-                let floor = sigma2 * T::from_f64(1e-6);
-                if s < floor {
-                    s = floor;
-                    guards += 1;
-                }
-                let step = d / s;
-                if !(step.is_finite() && s.is_finite() && lambda.is_finite()) {
-                    return Err(LearnError::NumericalFailure);
-                }
-                for j in 0..m {
-                    b.gain[j] = lambda * b.gain[j] + b.product[j];
-                }
-                b.product[..m].copy_from_slice(&b.gain[..m]);
-                (step, T::ONE / s, d)
-            }
-        };
-        // `product` now holds the gain direction: q (deterministic) or ũ (MC-GPTD).
-        linalg::axpy(step, &b.product[..m], &mut b.mean[..m]);
-        guards += symmetric_rank1_downdate(b.covariance, m, b.product, inv_s) as u64;
+        // `product` holds the gain direction: q (deterministic) or ũ (MC-GPTD).
+        linalg::axpy(update.step, &b.product[..m], &mut b.mean[..m]);
+        let clamped = symmetric_rank1_downdate(b.covariance, m, b.product, update.inv_s) as u64;
         if !terminal {
             b.previous[..m].copy_from_slice(&b.coeffs[..m]);
         }
-        self.stats.guard_activations += guards;
+        self.len = m;
+        self.covariance_bound = update.covariance_bound;
         self.weights_fresh = false;
-        Ok(if terminal {
+        self.episode = if terminal {
             Episode::Idle
         } else {
-            Episode::Running { residual: new_residual, inv_innovation: inv_s }
+            Episode::Running { residual: update.residual, inv_innovation: update.inv_s }
+        };
+        self.stats.transitions += 1;
+        self.stats.guard_activations += update.guards + clamped;
+        Ok(match decision {
+            None => Admission::Terminal,
+            Some(Decision::Grow) => {
+                self.stats.additions += 1;
+                Admission::Added { index: len }
+            }
+            Some(Decision::Full) => {
+                self.stats.capacity_refusals += 1;
+                Admission::CapacityFull
+            }
+            Some(Decision::BelowFloor) => {
+                self.stats.guard_activations += 1;
+                Admission::Projected
+            }
+            Some(Decision::Project) => Admission::Projected,
         })
     }
 
@@ -621,13 +800,14 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         self.validate()?;
         self.scale(raw)?;
         let x = self.scaled;
-        let self_k = self.pair_kernel(&x, tag, &x, tag);
-        if self.len == 0 {
-            return Ok(Posterior { mean: T::ZERO, variance: self_k });
-        }
-        let delta = self.project(Tagged { x: &x, tag }, self_k)?;
+        let self_k = self.prior_variance(&x, tag)?;
         let m = self.len;
-        let b = self.storage.buffers_mut().ok_or(LearnError::Storage)?;
+        if m == 0 {
+            return Ok(Posterior { mean: T::ZERO, variance: if with_variance { self_k } else { T::ZERO } });
+        }
+        let (kernel, action_kernel) = (self.kernel, self.action_kernel);
+        let mut b = views_mut(&mut self.storage, m)?;
+        let delta = project(&kernel, action_kernel, &mut b, m, Tagged { x: &x, tag }, self_k)?;
         let mean = dot(&b.coeffs[..m], &b.mean[..m]);
         let variance = if with_variance {
             let v = delta.max_of(T::ZERO) + quadratic_form(&b.covariance[..], m, &b.coeffs[..]);
@@ -635,7 +815,11 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         } else {
             T::ZERO
         };
-        Ok(Posterior { mean, variance })
+        if mean.is_finite() && variance.is_finite() {
+            Ok(Posterior { mean, variance })
+        } else {
+            Err(LearnError::NumericalFailure)
+        }
     }
 
     /// Posterior mean and variance of the value at raw state `x`. Cost: m kernel evaluations
@@ -656,20 +840,30 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         self.posterior_tagged(x, 0, false).map(|p| p.mean)
     }
 
-    pub(crate) fn posterior_of(&mut self, x: &[T; D], tag: u16, with_variance: bool) -> Result<Posterior<T>, LearnError> {
+    pub(crate) fn posterior_of(
+        &mut self,
+        x: &[T; D],
+        tag: u16,
+        with_variance: bool,
+    ) -> Result<Posterior<T>, LearnError> {
         self.posterior_tagged(x, tag, with_variance)
     }
 
-    /// Recomputes the weights α̃ = K̃⁻¹μ̃ (two triangular solves) if an update made them stale.
+    /// Recomputes the weights α̃ = K̃⁻¹μ̃ (two triangular solves) if an update or a growth
+    /// made them stale.
     pub fn refresh_weights(&mut self) -> Result<(), LearnError> {
         if self.weights_fresh {
             return Ok(());
         }
         let m = self.len;
-        let b = self.storage.buffers_mut().ok_or(LearnError::Storage)?;
+        let b = views_mut(&mut self.storage, m)?;
         b.weights[..m].copy_from_slice(&b.mean[..m]);
         forward_solve(&b.cholesky[..], m, &mut b.weights[..]);
         backward_solve_transposed(&b.cholesky[..], m, &mut b.weights[..]);
+        // α̃ carries the conditioning of K̃ and can overflow where μ̃ does not (in f32).
+        if b.weights[..m].iter().any(|w| !w.is_finite()) {
+            return Err(LearnError::NumericalFailure);
+        }
         self.weights_fresh = true;
         Ok(())
     }
@@ -708,10 +902,11 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
             }
             acc += b.weights[j] * k;
         }
-        Ok(acc)
+        if acc.is_finite() { Ok(acc) } else { Err(LearnError::NumericalFailure) }
     }
 
-    pub(crate) fn buffers_for_freeze(&self) -> Result<Buffers<'_, T, D>, LearnError> {
-        self.bufs()
+    /// The read-only views for freezing, with their capacity checked against the dictionary.
+    pub(crate) fn buffers_for_freeze(&self) -> Option<Buffers<'_, T, D>> {
+        views(&self.storage, self.len)
     }
 }

@@ -20,7 +20,7 @@ pub use error::{ConfigError, FreezeError, LearnError, ModelError, PolicyError, P
 pub use frozen::{FreezeOptions, FrozenModel, ModelHeader};
 pub use kernel::{ActionKernel, AnyKernel, Gaussian, InputScaling, Kernel, Polynomial};
 pub use learner::{Admission, Learner, LearnerConfig, LearnerStats, Next, NoiseModel, Posterior};
-pub use linalg::packed_len;
+pub use linalg::{checked_packed_len, packed_len};
 pub use policy::{
     Choice, EpsilonGreedy, QFunction, Successor, SuccessorModel, ValueFunction, choose, choose_by_lookahead,
     choose_by_q, epsilon_schedule,

@@ -8,8 +8,19 @@
 use crate::scalar::Real;
 
 /// Number of stored entries of a packed m×m triangle, m(m+1)/2.
+///
+/// Meant for sizes known to be small (a const-generic capacity M ≤ 65535, whose packed
+/// length fits even a 32-bit `usize`): an overflow is a compile error in a const context and
+/// a panic in a debug build. Use [`checked_packed_len`] for sizes read from untrusted input.
 pub const fn packed_len(m: usize) -> usize {
     m * (m + 1) / 2
+}
+
+/// m(m+1)/2, or `None` if it overflows `usize`.
+pub const fn checked_packed_len(m: usize) -> Option<usize> {
+    // Halve the even one of m and m + 1 first, so that the product is the result itself and
+    // overflows only if the result does.
+    if m.is_multiple_of(2) { (m / 2).checked_mul(m + 1) } else { m.checked_mul(m / 2 + 1) }
 }
 
 /// Offset of row `i` in packed storage.
@@ -79,10 +90,16 @@ impl<'a> LeRows<'a> {
         LeRows { bytes }
     }
 
+    /// Row `i`'s bytes, or an empty slice if the row lies outside the buffer. Checked
+    /// arithmetic: `i` comes from the trait's public methods and could be anything.
     #[inline]
     fn row_bytes<T: Real>(&self, i: usize) -> &'a [u8] {
-        let start = row_start(i) * T::BYTES;
-        self.bytes.get(start..start + (i + 1) * T::BYTES).unwrap_or(&[])
+        let range = checked_packed_len(i).and_then(|start| {
+            let start = start.checked_mul(T::BYTES)?;
+            let end = start.checked_add(i.checked_add(1)?.checked_mul(T::BYTES)?)?;
+            Some(start..end)
+        });
+        range.and_then(|r| self.bytes.get(r)).unwrap_or(&[])
     }
 }
 

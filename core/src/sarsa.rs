@@ -29,6 +29,8 @@ pub struct GpSarsa<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> {
 
 impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> GpSarsa<T, K, S, D> {
     /// A GPSARSA learner over `actions` discrete actions (a `const fn`, like [`Learner::new`]).
+    /// `actions` must be at least 1; that is checked with the rest of the configuration when
+    /// the first episode starts.
     pub const fn new(
         kernel: K,
         action_kernel: ActionKernel<T>,
@@ -49,21 +51,37 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> GpSarsa<T, K, S, D
         usize::from(self.actions)
     }
 
+    pub(crate) fn action_tag_count(&self) -> u16 {
+        self.actions
+    }
+
     /// The underlying learner, for dictionary and statistics queries.
     pub fn learner(&self) -> &Learner<T, K, S, D> {
         &self.learner
     }
 
+    /// Empties the dictionary and clears the counters in place (see [`Learner::reset`]).
+    pub fn reset(&mut self) {
+        self.learner.reset();
+    }
+
+    /// The observation row of the most recent update (see [`Learner::last_observation_row`]).
+    pub fn last_observation_row(&mut self) -> Option<&[T]> {
+        self.learner.last_observation_row()
+    }
+
     fn tag(&self, action: usize) -> Result<u16, LearnError> {
-        if action < usize::from(self.actions) {
-            Ok(action as u16)
-        } else {
-            Err(LearnError::InvalidAction)
-        }
+        if action < usize::from(self.actions) { Ok(action as u16) } else { Err(LearnError::InvalidAction) }
     }
 
     /// Starts an episode at state `x0` with first action `action`.
+    ///
+    /// A learner built with no actions fails here with
+    /// [`ConfigError::ActionCount`] (before the action index is looked at).
     pub fn start_episode(&mut self, x0: &[T; D], action: usize) -> Result<Admission, LearnError> {
+        if self.actions == 0 {
+            return Err(LearnError::Config(ConfigError::ActionCount));
+        }
         let tag = self.tag(action)?;
         self.learner.start_episode_tagged(x0, tag)
     }

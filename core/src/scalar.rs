@@ -83,6 +83,8 @@ pub trait Real:
     const ONE: Self;
     /// Machine epsilon.
     const EPSILON: Self;
+    /// The largest finite value.
+    const MAX: Self;
     /// Which type this is.
     const KIND: ScalarKind;
     /// Size in bytes of the little-endian encoding.
@@ -133,6 +135,7 @@ macro_rules! impl_real {
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
             const EPSILON: Self = <$t>::EPSILON;
+            const MAX: Self = <$t>::MAX;
             const KIND: ScalarKind = $kind;
             const BYTES: usize = core::mem::size_of::<$t>();
 

@@ -6,9 +6,15 @@
 //! are const generics checked at compile time, so a learner can be a `static` and its
 //! construction is a `const fn` that never touches the stack. Any other owner (for example
 //! heap vectors on a host) implements [`Storage`] by handing out [`BuffersMut`], whose
-//! constructor checks every length once, so the learner never indexes out of bounds.
+//! constructor checks every length once, so the learner never indexes out of bounds. A
+//! `&mut S` is itself a [`Storage`], so the buffers can live in a `static` of their own
+//! (zero-initialised, hence in `.bss` on a microcontroller) while the learner only borrows them.
+//!
+//! The learner never reads a buffer entry it has not written since the dictionary was last
+//! emptied, so the initial contents of the buffers do not matter (zero-filling is still the
+//! cheapest initialiser for a `static`).
 
-use crate::linalg::packed_len;
+use crate::linalg::checked_packed_len;
 use crate::scalar::Real;
 
 /// Number of length-M vectors a learner needs.
@@ -44,8 +50,9 @@ impl<'a, T: Real, const D: usize> BuffersMut<'a, T, D> {
     /// Bundles caller-owned buffers for a learner of capacity `capacity`.
     ///
     /// `dictionary` and `tags` need `capacity` entries, `cholesky` and `covariance`
-    /// `capacity·(capacity+1)/2`, and each of the [`VECTOR_COUNT`] vectors `capacity`.
-    /// Returns `None` if any length differs. Fresh buffers must be zero-filled.
+    /// `capacity·(capacity+1)/2`, and each of the [`VECTOR_COUNT`] vectors `capacity`, with
+    /// 1 ≤ `capacity` ≤ 65535. Returns `None` if any length differs. The contents need not be
+    /// zero-filled (see the module docs).
     pub fn new(
         capacity: usize,
         dictionary: &'a mut [[T; D]],
@@ -54,10 +61,8 @@ impl<'a, T: Real, const D: usize> BuffersMut<'a, T, D> {
         covariance: &'a mut [T],
         vectors: [&'a mut [T]; VECTOR_COUNT],
     ) -> Option<Self> {
-        let packed = packed_len(capacity);
-        let ok = capacity >= 1
-            && capacity <= usize::from(u16::MAX)
-            && dictionary.len() == capacity
+        let packed = packed_for(capacity)?;
+        let ok = dictionary.len() == capacity
             && tags.len() == capacity
             && cholesky.len() == packed
             && covariance.len() == packed
@@ -93,10 +98,8 @@ impl<'a, T: Real, const D: usize> Buffers<'a, T, D> {
         covariance: &'a [T],
         vectors: [&'a [T]; VECTOR_COUNT],
     ) -> Option<Self> {
-        let packed = packed_len(capacity);
-        let ok = capacity >= 1
-            && capacity <= usize::from(u16::MAX)
-            && dictionary.len() == capacity
+        let packed = packed_for(capacity)?;
+        let ok = dictionary.len() == capacity
             && tags.len() == capacity
             && cholesky.len() == packed
             && covariance.len() == packed
@@ -107,14 +110,53 @@ impl<'a, T: Real, const D: usize> Buffers<'a, T, D> {
         let [mean, _gain, _previous, weights, ..] = vectors;
         Some(Buffers { dictionary, tags, cholesky, covariance, mean, weights })
     }
+
+    /// The dictionary capacity these buffers were checked against.
+    pub fn capacity(&self) -> usize {
+        self.tags.len()
+    }
+}
+
+impl<T: Real, const D: usize> BuffersMut<'_, T, D> {
+    /// The dictionary capacity these buffers were checked against.
+    pub fn capacity(&self) -> usize {
+        self.tags.len()
+    }
+}
+
+/// The packed length for a valid capacity (1 ≤ capacity ≤ 65535), tested in this order so
+/// that an absurd capacity can never overflow the packed-length arithmetic, even with a
+/// 32-bit `usize`.
+fn packed_for(capacity: usize) -> Option<usize> {
+    if capacity == 0 || capacity > usize::from(u16::MAX) {
+        return None;
+    }
+    checked_packed_len(capacity)
 }
 
 /// An owner of a learner's buffers.
+///
+/// Both methods should report the same capacity every time. The learner does not rely on it:
+/// it checks the capacity of the views it actually obtained before every access, and an
+/// inconsistent storage makes the operation fail with [`crate::LearnError::Storage`] instead
+/// of panicking.
 pub trait Storage<T: Real, const D: usize> {
     /// Read-only views; `None` only if the implementation's lengths are inconsistent.
     fn buffers(&self) -> Option<Buffers<'_, T, D>>;
     /// Mutable views; `None` only if the implementation's lengths are inconsistent.
     fn buffers_mut(&mut self) -> Option<BuffersMut<'_, T, D>>;
+}
+
+/// A borrowed storage: the buffers can live in a `static` of their own while a learner
+/// (`Learner<T, K, &mut S, D>`) borrows them, or behind a `&mut dyn Storage<T, D>`.
+impl<T: Real, const D: usize, S: Storage<T, D> + ?Sized> Storage<T, D> for &mut S {
+    fn buffers(&self) -> Option<Buffers<'_, T, D>> {
+        (**self).buffers()
+    }
+
+    fn buffers_mut(&mut self) -> Option<BuffersMut<'_, T, D>> {
+        (**self).buffers_mut()
+    }
 }
 
 /// Fixed-size storage for a learner of capacity `M` on inputs of dimension `D`.
@@ -144,7 +186,8 @@ pub struct ArrayStorage<T, const D: usize, const M: usize, const P: usize> {
 }
 
 impl<T: Real, const D: usize, const M: usize, const P: usize> ArrayStorage<T, D, M, P> {
-    /// Zero-filled storage; usable in `static` initialisers.
+    /// Zero-filled storage; usable in `static` initialisers (all-zero bits, so such a
+    /// `static` lands in `.bss` and costs no flash).
     pub const fn new() -> Self {
         const {
             assert!(M >= 1, "dictionary capacity M must be at least 1");

@@ -3,10 +3,9 @@
 
 mod common;
 
+use common::projected::{self, Point, Run, Settings, product_kernel};
 use common::*;
-use gptd_core::{
-    Admission, Gaussian, Kernel, Learner, LearnerConfig, Next, NoiseModel, Polynomial, Posterior,
-};
+use gptd_core::{Admission, Gaussian, Kernel, Learner, LearnerConfig, Next, NoiseModel, Polynomial, Posterior, Real};
 use nalgebra::{DMatrix, DVector};
 
 const D: usize = 3;
@@ -93,10 +92,13 @@ fn check_full_batch<K: Kernel<f64>, const N: usize>(kernel: K, gamma: f64, noise
     assert!(em <= 1e-9, "mean error {em:e} (γ = {gamma}, {noise:?})");
     assert!(ev <= 1e-9, "variance error {ev:e} (γ = {gamma}, {noise:?})");
 
-    // The weights α̃ = K̃⁻¹μ̃ of the online learner are the batch α.
+    // The weights α̃ = K̃⁻¹μ̃ of the online learner are the batch α (measured errors are
+    // 1e-15 to 1e-12 of max|α|).
     let w = l.weights().unwrap().to_vec();
-    let ea = relative_error(&w, alpha.as_slice());
-    assert!(ea <= 1e-9 * (1.0 + gram_k.norm()), "weights error {ea:e}");
+    let scale = alpha.iter().fold(0.0f64, |m, a| m.max(a.abs()));
+    let ea = w.iter().zip(alpha.iter()).fold(0.0f64, |m, (a, b)| m.max((a - b).abs())) / scale;
+    eprintln!("weights error {ea:e} of max|α| (γ = {gamma}, {noise:?})");
+    assert!(ea <= 1e-9, "weights error {ea:e} of max|α| = {scale:e} (γ = {gamma}, {noise:?})");
 }
 
 #[test]
@@ -125,45 +127,20 @@ fn full_batch_polynomial_both_noise_models() {
 }
 
 /// ν > 0 and a capacity cap: the learner must equal the batch posterior of the projected
-/// model with rows H̃ = the recorded a_{t−1} − γa_t (zero-padded), Σ from the full H.
+/// model, with rows H̃ computed by the test itself (a_{t−1} − γa_t from its own solves,
+/// zero-padded) and checked against the rows the learner reports; Σ from the full H.
 fn check_projected(gamma: f64, noise: NoiseModel, nu: f64, capacity: usize, seed: u64) -> (usize, u64) {
     let sigma2 = 0.1;
     let kernel = gaussian();
     let episodes = random_episodes::<D>(seed, 14, 7, 0.3);
     let mut l = learner::<_, D>(kernel, gamma, sigma2, nu, noise, capacity);
-    let rows = run(&mut l, &episodes);
-    let m = l.len();
+    let runs: Vec<Run> = episodes.iter().map(|e| Run::from_states(e, |_| 0)).collect();
+    let probes: Vec<Point> = uniform_points::<D>(seed + 7, 25, 1.2).iter().map(|x| (x.to_vec(), 0)).collect();
+    let settings = Settings { gamma, sigma2, nu, capacity, noise };
+    let (m, _, refused) =
+        projected::check_projected(&mut l, &runs, &product_kernel(kernel, None), settings, &probes, 1e-8);
     assert!(m <= capacity);
-    let h_tilde = DMatrix::from_fn(rows.len(), m, |r, c| rows[r].get(c).copied().unwrap_or(0.0));
-    let points: Vec<Vec<f64>> = (0..m).map(|i| l.dictionary_point(i).unwrap().to_vec()).collect();
-    let k = kfn(kernel);
-    let k_tilde = gram(&points, &k);
-    let h_full = transition_matrix(&episodes, gamma);
-    let (alpha, c) = batch_posterior(&h_tilde, &k_tilde, &noise_covariance(&h_full, sigma2, noise), &rewards(&episodes));
-
-    // Value space: μ̃ = K̃α̃ and S̃ = K̃ − K̃C̃K̃.
-    let mu = &k_tilde * &alpha;
-    let s = &k_tilde - &k_tilde * &c * &k_tilde;
-    let online_mu: Vec<f64> = (0..m).map(|i| l.dictionary_mean(i).unwrap()).collect();
-    let e_mu = relative_error(&online_mu, mu.as_slice());
-    assert!(e_mu <= 1e-8, "μ̃ error {e_mu:e} (γ = {gamma}, {noise:?}, ν = {nu}, M = {capacity})");
-    let online_s: Vec<f64> = (0..m * m).map(|ij| l.dictionary_covariance(ij / m, ij % m).unwrap()).collect();
-    let batch_s: Vec<f64> = (0..m * m).map(|ij| s[(ij / m, ij % m)]).collect();
-    let e_s = relative_error(&online_s, &batch_s);
-    assert!(e_s <= 1e-8, "S̃ error {e_s:e} (γ = {gamma}, {noise:?}, ν = {nu}, M = {capacity})");
-
-    let probes = uniform_points::<D>(seed + 7, 25, 1.2);
-    let (mut om, mut bm, mut ov, mut bv) = (vec![], vec![], vec![], vec![]);
-    for x in &probes {
-        let p = l.posterior(x).unwrap();
-        let q = batch_predict(&points, &alpha, &c, &k, x);
-        om.push(p.mean);
-        bm.push(q.mean);
-        ov.push(p.variance);
-        bv.push(q.variance);
-    }
-    assert!(relative_error(&om, &bm) <= 1e-8, "projected mean error {:e}", relative_error(&om, &bm));
-    assert!(relative_error(&ov, &bv) <= 1e-8, "projected variance error {:e}", relative_error(&ov, &bv));
+    assert_eq!(l.stats().capacity_refusals, refused as u64, "refusals are counted");
     (m, l.stats().capacity_refusals)
 }
 
@@ -185,6 +162,39 @@ fn projected_batch_with_full_dictionary() {
             let (m, refusals) = check_projected(gamma, noise, 1e-4, 9, 12);
             assert_eq!(m, 9, "the dictionary must fill up");
             assert!(refusals > 10, "the full dictionary must refuse growth (refused {refusals})");
+        }
+    }
+}
+
+/// The smallest capacities and the extreme discounts, where off-by-one errors in the
+/// zero-padding, the growth border and the γ terms show: capacity 1–3, γ ∈ {0, 0.5, 1}, both
+/// noise models, both kernels, terminal and time-out episodes mixed.
+#[test]
+fn projected_batch_at_tiny_capacities_and_extreme_discounts() {
+    let poly = Polynomial { offset: 1.0, degree: 2, amplitude: 0.7 };
+    for capacity in 1..=3 {
+        for gamma in [0.0, 0.5, 1.0] {
+            for noise in [NoiseModel::Deterministic, NoiseModel::MonteCarlo] {
+                let settings = Settings { gamma, sigma2: 0.2, nu: 1e-3, capacity, noise };
+                let episodes = random_episodes::<D>(50 + capacity as u64, 9, 6, 0.5);
+                let runs: Vec<Run> = episodes.iter().map(|e| Run::from_states(e, |_| 0)).collect();
+                let probes: Vec<Point> = uniform_points::<D>(77, 12, 1.2).iter().map(|x| (x.to_vec(), 0)).collect();
+                let mut g = learner::<_, D>(gaussian(), gamma, 0.2, 1e-3, noise, capacity);
+                let (m, _, refused) = projected::check_projected(
+                    &mut g,
+                    &runs,
+                    &product_kernel(gaussian(), None),
+                    settings,
+                    &probes,
+                    1e-8,
+                );
+                assert_eq!(m, capacity, "Gaussian, M = {capacity}: the dictionary fills up");
+                assert!(refused > 0, "Gaussian, M = {capacity}: growth was refused");
+                let mut p = learner::<_, D>(poly, gamma, 0.2, 1e-3, noise, capacity);
+                let (m, _, _) =
+                    projected::check_projected(&mut p, &runs, &product_kernel(poly, None), settings, &probes, 1e-8);
+                assert_eq!(m, capacity, "polynomial, M = {capacity}: the dictionary fills up");
+            }
         }
     }
 }
@@ -220,34 +230,76 @@ fn monte_carlo_terminal_episodes_are_regression_on_returns() {
     }
 }
 
-/// Hand-checkable closed forms (../shared/spec/gptd.md §7.1).
-#[test]
-fn single_transition_and_single_terminal_step_closed_forms() {
+/// Hand-checkable closed forms (../shared/spec/gptd.md §7.1), in the learner's own scalar
+/// type: the single transition x0 → x1 (weights and variance at x0, x1 and a fresh state) and
+/// the single terminal step. The reference is computed in f64 from f64 kernel values.
+fn check_closed_forms<T: Real>(tol: f64) {
     let kernel = gaussian();
-    let (x0, x1) = ([0.1, -0.2, 0.3], [0.4, 0.0, -0.1]);
+    let kernel_t = Gaussian { length_scale: T::from_f64(0.8), amplitude: T::from_f64(2.0) };
+    let (x0, x1, fresh) = ([0.1, -0.2, 0.3], [0.4, 0.0, -0.1], [-0.3, 0.5, 0.2]);
+    let cast = |x: &[f64; D]| x.map(T::from_f64);
     let (k00, k01, k11) = (kernel.eval(&x0, &x0), kernel.eval(&x0, &x1), kernel.eval(&x1, &x1));
     let r = -1.5;
-    for gamma in [1.0, 0.9] {
-        for (noise, sigma_n2) in [(NoiseModel::Deterministic, 0.3), (NoiseModel::MonteCarlo, 0.3 * (1.0 + gamma * gamma))] {
-            let mut l = learner::<_, D>(kernel, gamma, 0.3, 0.0, noise, 8);
-            l.start_episode(&x0).unwrap();
-            l.observe(r, Next::State(&x1)).unwrap();
+    let sigma2 = 0.3;
+    let config = |gamma: f64, noise| LearnerConfig {
+        discount: T::from_f64(gamma),
+        noise_variance: T::from_f64(sigma2),
+        ald_threshold: T::ZERO,
+        noise,
+    };
+    let close = |a: T, b: f64, what: &str| {
+        let err = (a.to_f64() - b).abs();
+        assert!(err <= tol * (1.0 + b.abs()), "{what}: {a} vs {b} ({:?})", T::KIND);
+    };
+    for gamma in [1.0, 0.9, 0.5, 0.0] {
+        for (noise, sigma_n2) in
+            [(NoiseModel::Deterministic, sigma2), (NoiseModel::MonteCarlo, sigma2 * (1.0 + gamma * gamma))]
+        {
+            let mut l: Learner<T, _, VecStorage<T, D>, D> =
+                Learner::new(kernel_t, config(gamma, noise), VecStorage::new(8));
+            l.start_episode(&cast(&x0)).unwrap();
+            l.observe(T::from_f64(r), Next::State(&cast(&x1))).unwrap();
+            assert_eq!(l.len(), 2);
+            // h = (1, −γ): α = h·r/(hᵀKh + σ_N²), C = hhᵀ/(hᵀKh + σ_N²).
             let denom = k00 - 2.0 * gamma * k01 + gamma * gamma * k11 + sigma_n2;
             let w = l.weights().unwrap().to_vec();
-            assert!((w[0] - r / denom).abs() < 1e-14, "{noise:?}");
-            assert!((w[1] + gamma * r / denom).abs() < 1e-14, "{noise:?}");
+            close(w[0], r / denom, &format!("α_0, γ = {gamma}, {noise:?}"));
+            close(w[1], -gamma * r / denom, &format!("α_1, γ = {gamma}, {noise:?}"));
+            for x in [x0, x1, fresh] {
+                let hk = kernel.eval(&x0, &x) - gamma * kernel.eval(&x1, &x);
+                let p = l.posterior(&cast(&x)).unwrap();
+                close(p.mean, hk * r / denom, &format!("mean at {x:?}, γ = {gamma}, {noise:?}"));
+                close(
+                    p.variance,
+                    kernel.eval(&x, &x) - hk * hk / denom,
+                    &format!("variance at {x:?}, γ = {gamma}, {noise:?}"),
+                );
+            }
         }
     }
     for noise in [NoiseModel::Deterministic, NoiseModel::MonteCarlo] {
-        let mut l = learner::<_, D>(kernel, 1.0, 0.3, 0.0, noise, 8);
-        l.start_episode(&x0).unwrap();
-        l.observe(10.0, Next::Terminal).unwrap();
+        let mut l: Learner<T, _, VecStorage<T, D>, D> = Learner::new(kernel_t, config(1.0, noise), VecStorage::new(8));
+        l.start_episode(&cast(&x0)).unwrap();
+        l.observe(T::from_f64(10.0), Next::Terminal).unwrap();
         assert_eq!(l.len(), 1, "the terminal state is not a GP node");
-        let w = l.weights().unwrap()[0];
-        assert!((w - 10.0 / (k00 + 0.3)).abs() < 1e-13);
-        let p = l.posterior(&x0).unwrap();
-        assert!((p.variance - (k00 - k00 * k00 / (k00 + 0.3))).abs() < 1e-13);
+        close(l.weights().unwrap()[0], 10.0 / (k00 + sigma2), "terminal α");
+        for x in [x0, fresh] {
+            let k0 = kernel.eval(&x0, &x);
+            let p = l.posterior(&cast(&x)).unwrap();
+            close(p.mean, k0 * 10.0 / (k00 + sigma2), "terminal mean");
+            close(p.variance, kernel.eval(&x, &x) - k0 * k0 / (k00 + sigma2), "terminal variance");
+        }
     }
+}
+
+#[test]
+fn single_transition_and_single_terminal_step_closed_forms() {
+    check_closed_forms::<f64>(1e-13);
+}
+
+#[test]
+fn closed_forms_hold_in_f32() {
+    check_closed_forms::<f32>(2e-6);
 }
 
 /// Concatenating two episodes (linking the last state of one to the first of the next)
@@ -281,7 +333,12 @@ fn episodes_are_never_linked() {
     let points = all_states(&ordered);
     let h = transition_matrix(&ordered, 1.0);
     let k = kfn(kernel);
-    let (alpha, c) = batch_posterior(&h, &gram(&points, &k), &noise_covariance(&h, 0.1, NoiseModel::Deterministic), &rewards(&ordered));
+    let (alpha, c) = batch_posterior(
+        &h,
+        &gram(&points, &k),
+        &noise_covariance(&h, 0.1, NoiseModel::Deterministic),
+        &rewards(&ordered),
+    );
     let r = batch_predict(&points, &alpha, &c, &k, &x);
     assert!((p.mean - r.mean).abs() < 1e-10);
 }
@@ -302,7 +359,12 @@ fn a_running_episode_is_ended_by_the_next_start() {
     let points = all_states(&with_lone_start);
     let h = transition_matrix(&with_lone_start, 1.0);
     let k = kfn(kernel);
-    let (alpha, c) = batch_posterior(&h, &gram(&points, &k), &noise_covariance(&h, 0.1, NoiseModel::MonteCarlo), &rewards(&with_lone_start));
+    let (alpha, c) = batch_posterior(
+        &h,
+        &gram(&points, &k),
+        &noise_covariance(&h, 0.1, NoiseModel::MonteCarlo),
+        &rewards(&with_lone_start),
+    );
     for x in uniform_points::<D>(3, 10, 1.0) {
         let (p, q) = (l.posterior(&x).unwrap(), batch_predict(&points, &alpha, &c, &k, &x));
         assert!((p.mean - q.mean).abs() < 1e-10 && (p.variance - q.variance).abs() < 1e-10);

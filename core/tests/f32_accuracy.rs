@@ -5,9 +5,7 @@
 mod common;
 
 use common::VecStorage;
-use gptd_core::{
-    FreezeOptions, FrozenModel, Learner, LearnerConfig, Next, NoiseModel, Polynomial, Real, ScalarKind,
-};
+use gptd_core::{FreezeOptions, FrozenModel, Learner, LearnerConfig, Next, NoiseModel, Polynomial, Real, ScalarKind};
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
@@ -72,13 +70,14 @@ fn workload(seed: u64, episodes: usize) -> Workload {
     Workload { episodes: out, probes }
 }
 
-fn train<T: Real>(w: &Workload, noise: NoiseModel, sigma2: f64, nu: f64) -> Learner<T, Polynomial<T>, VecStorage<T, D>, D> {
-    let config = LearnerConfig {
-        discount: T::ONE,
-        noise_variance: T::from_f64(sigma2),
-        ald_threshold: T::from_f64(nu),
-        noise,
-    };
+fn train<T: Real>(
+    w: &Workload,
+    noise: NoiseModel,
+    sigma2: f64,
+    nu: f64,
+) -> Learner<T, Polynomial<T>, VecStorage<T, D>, D> {
+    let config =
+        LearnerConfig { discount: T::ONE, noise_variance: T::from_f64(sigma2), ald_threshold: T::from_f64(nu), noise };
     let mut l = Learner::new(Polynomial::paper(), config, VecStorage::new(600));
     let cast = |x: &[f64; D]| x.map(T::from_f64);
     for (states, rewards, _) in &w.episodes {
@@ -131,7 +130,7 @@ fn compare(noise: NoiseModel, sigma2: f64, nu_rel: f64) {
 
     // A model frozen from the f32 learner (weights solved in f64) evaluated in f32.
     let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
-    let mut bytes = vec![0u8; l32.frozen_len(options)];
+    let mut bytes = vec![0u8; l32.frozen_len(options).unwrap()];
     let mut scratch = vec![0.0f64; l32.len()];
     l32.freeze_into(options, &mut bytes, &mut scratch).unwrap();
     let model = FrozenModel::<f32, D>::parse(&bytes).unwrap();

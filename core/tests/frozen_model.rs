@@ -6,8 +6,8 @@ mod common;
 use common::{VecStorage, random_episodes, uniform_points};
 use gptd_core::frozen::format::{HEADER_LEN, ModelHeader};
 use gptd_core::{
-    ActionKernel, FreezeError, FreezeOptions, FrozenModel, GpSarsa, Learner, LearnerConfig, ModelError, Next,
-    NextPair, NoiseModel, Polynomial, ScalarKind, Section,
+    ActionKernel, FreezeError, FreezeOptions, FrozenModel, Gaussian, GpSarsa, Kernel, Learner, LearnerConfig,
+    ModelError, Next, NextPair, NoiseModel, Polynomial, PredictError, ScalarKind, Section, Storage,
 };
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -20,7 +20,11 @@ fn config(noise: NoiseModel) -> LearnerConfig<f64> {
 }
 
 fn trained() -> L64 {
-    let mut l: L64 = Learner::new(Polynomial { offset: 1.0, degree: 3, amplitude: 0.5 }, config(NoiseModel::Deterministic), VecStorage::new(40));
+    let mut l: L64 = Learner::new(
+        Polynomial { offset: 1.0, degree: 3, amplitude: 0.5 },
+        config(NoiseModel::Deterministic),
+        VecStorage::new(40),
+    );
     l.set_scaling(gptd_core::InputScaling::new([0.1, -0.2, 0.0, 0.3], [1.5, 0.8, 1.0, 2.0]).unwrap()).unwrap();
     for e in random_episodes::<D>(5, 10, 6, 0.3) {
         l.start_episode(&e.states[0]).unwrap();
@@ -34,9 +38,30 @@ fn trained() -> L64 {
     l
 }
 
-fn freeze(l: &L64, scalar: ScalarKind, include_variance: bool) -> Vec<u8> {
+type G64 = Learner<f64, Gaussian<f64>, VecStorage<f64, D>, D>;
+
+fn trained_gaussian(noise: NoiseModel) -> G64 {
+    let mut l: G64 = Learner::new(Gaussian { length_scale: 0.6, amplitude: 2.5 }, config(noise), VecStorage::new(40));
+    l.set_scaling(gptd_core::InputScaling::new([0.1, -0.2, 0.0, 0.3], [1.5, 0.8, 1.0, 2.0]).unwrap()).unwrap();
+    for e in random_episodes::<D>(15, 10, 6, 0.3) {
+        l.start_episode(&e.states[0]).unwrap();
+        for t in 0..e.transitions() {
+            match e.states.get(t + 1) {
+                Some(x) => l.observe(e.rewards[t], Next::State(x)).unwrap(),
+                None => l.observe(e.rewards[t], Next::Terminal).unwrap(),
+            };
+        }
+    }
+    l
+}
+
+fn freeze<K: Kernel<f64>, S: Storage<f64, D>>(
+    l: &Learner<f64, K, S, D>,
+    scalar: ScalarKind,
+    include_variance: bool,
+) -> Vec<u8> {
     let options = FreezeOptions { scalar, include_variance };
-    let mut out = vec![0u8; l.frozen_len(options)];
+    let mut out = vec![0u8; l.frozen_len(options).unwrap()];
     let mut scratch = vec![0.0; l.len()];
     let n = l.freeze_into(options, &mut out, &mut scratch).unwrap();
     assert_eq!(n, out.len());
@@ -62,7 +87,7 @@ fn sarsa_model() -> Vec<u8> {
         }
     }
     let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
-    let mut out = vec![0u8; q.frozen_len(options)];
+    let mut out = vec![0u8; q.frozen_len(options).unwrap()];
     q.freeze_into(options, &mut out, &mut [0.0; 30]).unwrap();
     // The frozen Q-values agree with the learner's.
     let model = FrozenModel::<f32, D>::parse(&out).unwrap();
@@ -94,6 +119,118 @@ fn frozen_f64_model_reproduces_the_learner() {
     assert_eq!((h.dimension, h.dictionary_len, h.scalar), (D as u32, l.len() as u32, ScalarKind::F64));
 }
 
+/// The Gaussian kernel's parameters travel through the f64 header (length scale in the
+/// polynomial-offset slot, degree 0) and its pair statistic is the squared distance: both
+/// must survive the round trip, in f64 (to rounding) and in f32.
+#[test]
+fn frozen_gaussian_model_round_trips() {
+    for noise in [NoiseModel::Deterministic, NoiseModel::MonteCarlo] {
+        let mut l = trained_gaussian(noise);
+        assert!(l.len() > 5);
+        let b64 = freeze(&l, ScalarKind::F64, true);
+        let b32 = freeze(&l, ScalarKind::F32, true);
+        let h = ModelHeader::parse(&b64).unwrap();
+        assert_eq!(h.kernel, gptd_core::AnyKernel::Gaussian(Gaussian { length_scale: 0.6, amplitude: 2.5 }));
+        assert_eq!(h.noise, noise);
+        let (m64, m32) = (FrozenModel::<f64, D>::parse(&b64).unwrap(), FrozenModel::<f32, D>::parse(&b32).unwrap());
+        assert_eq!(m64.kernel(), &gptd_core::AnyKernel::Gaussian(Gaussian { length_scale: 0.6, amplitude: 2.5 }));
+        let (mut s64, mut s32) = (vec![0.0f64; m64.len()], vec![0.0f32; m32.len()]);
+        let (mut err32, mut verr32, mut max_mean, mut max_var) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for x in uniform_points::<D>(8, 30, 1.0) {
+            let p = l.posterior(&x).unwrap();
+            let v = m64.value(&x).unwrap();
+            assert!((v - p.mean).abs() <= 1e-9 * (1.0 + p.mean.abs()), "{noise:?}: {v} vs {}", p.mean);
+            let var = m64.variance(&x, &mut s64).unwrap();
+            assert!((var - p.variance).abs() <= 1e-9 * (1.0 + p.variance), "{noise:?}: {var} vs {}", p.variance);
+            let x32 = x.map(|v| v as f32);
+            err32 = err32.max((f64::from(m32.value(&x32).unwrap()) - p.mean).abs());
+            verr32 = verr32.max((f64::from(m32.variance(&x32, &mut s32).unwrap()) - p.variance).abs());
+            max_mean = max_mean.max(p.mean.abs());
+            max_var = max_var.max(p.variance);
+        }
+        assert!(err32 <= 1e-4 * max_mean, "{noise:?}: f32 mean error {:e}", err32 / max_mean);
+        assert!(verr32 <= 1e-3 * max_var, "{noise:?}: f32 variance error {:e}", verr32 / max_var);
+    }
+}
+
+/// No query on a valid model returns NaN or infinity: values that overflow are a typed error.
+#[test]
+fn non_finite_predictions_are_typed_errors() {
+    let good = freeze(&trained(), ScalarKind::F32, true);
+    let layout = ModelHeader::parse(&good).unwrap().layout().unwrap();
+    let x = [0.3f32, -0.1, 0.2, 0.5];
+    let mut scratch = [0.0f32; 64];
+    let edit = |at: usize, values: &[f32]| {
+        let mut b = good.clone();
+        for (i, v) in values.iter().enumerate() {
+            b[at + 4 * i..at + 4 * i + 4].copy_from_slice(&v.to_le_bytes());
+        }
+        reseal(&mut b);
+        b
+    };
+    let m = ModelHeader::parse(&good).unwrap().dictionary_len as usize;
+    let huge_weights = edit(layout.weights, &vec![3e38; m]);
+    let model = FrozenModel::<f32, D>::parse(&huge_weights).unwrap();
+    assert_eq!(model.value(&x), Err(PredictError::NonFiniteResult));
+    // Every covariance entry at 3e38 (a valid file: finite, non-negative diagonal): the
+    // quadratic form overflows for some inputs, which must then be errors, never Ok(inf).
+    let huge_covariance = edit(layout.covariance, &vec![3e38; layout.checksum.saturating_sub(layout.covariance) / 4]);
+    let model = FrozenModel::<f32, D>::parse(&huge_covariance).unwrap();
+    assert!(model.value(&x).unwrap().is_finite());
+    let mut overflowed = 0;
+    for probe in uniform_points::<D>(12, 40, 1.5) {
+        match model.variance(&probe.map(|v| v as f32), &mut scratch) {
+            Ok(v) => assert!(v.is_finite() && v >= 0.0),
+            Err(e) => {
+                assert_eq!(e, PredictError::NonFiniteResult);
+                overflowed += 1;
+            }
+        }
+    }
+    assert!(overflowed > 0, "some variances overflow");
+    // An input whose kernel value overflows f32.
+    let model = FrozenModel::<f32, D>::parse(&good).unwrap();
+    assert_eq!(model.value(&[1e20, 0.0, 0.0, 0.0]), Err(PredictError::NonFiniteResult));
+    assert_eq!(model.variance(&[1e20, 0.0, 0.0, 0.0], &mut scratch), Err(PredictError::NonFiniteResult));
+    assert!(!PredictError::NonFiniteResult.to_string().is_empty());
+
+    let sarsa = sarsa_model();
+    let sl = ModelHeader::parse(&sarsa).unwrap().layout().unwrap();
+    let mut b = sarsa.clone();
+    for i in 0..4 {
+        b[sl.weights + 4 * i..sl.weights + 4 * i + 4].copy_from_slice(&3e38f32.to_le_bytes());
+    }
+    reseal(&mut b);
+    let q = FrozenModel::<f32, D>::parse(&b).unwrap();
+    assert_eq!(q.q_value(&x, 0), Err(PredictError::NonFiniteResult));
+    let q = FrozenModel::<f32, D>::parse(&sarsa).unwrap();
+    assert_eq!(q.q_variance(&[1e20, 0.0, 0.0, 0.0], 1, &mut scratch), Err(PredictError::NonFiniteResult));
+
+    // A pivot negligible next to the others is rejected at parse time (it would make the
+    // solves amplify rounding by 10¹² or more).
+    let tiny_pivot = edit(layout.cholesky + 2 * 4, &[1e-30]);
+    assert_eq!(FrozenModel::<f32, D>::parse(&tiny_pivot).map(|_| ()), Err(ModelError::OutOfRange(Section::Cholesky)));
+}
+
+/// Freezing checks its own output with the parser's rules, so a model that freezes loads.
+#[test]
+fn freezing_validates_what_it_writes() {
+    // An amplitude that is valid in f64 but 0 in f32.
+    let mut l: L64 = Learner::new(
+        Polynomial { offset: 1.0, degree: 2, amplitude: 1e-50 },
+        config(NoiseModel::Deterministic),
+        VecStorage::new(8),
+    );
+    l.start_episode(&[0.1, 0.2, 0.3, 0.4]).unwrap();
+    l.observe(-1e-50, Next::Terminal).unwrap();
+    let f64_model = freeze(&l, ScalarKind::F64, true);
+    assert!(FrozenModel::<f64, D>::parse(&f64_model).is_ok());
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: false };
+    let mut out = vec![0u8; l.frozen_len(options).unwrap()];
+    assert_eq!(l.freeze_into(options, &mut out, &mut [0.0; 8]), Err(FreezeError::Invalid(ModelError::InvalidKernel)));
+    assert!(!FreezeError::Invalid(ModelError::InvalidKernel).to_string().is_empty());
+}
+
 #[test]
 fn frozen_f32_mean_only_model_is_close_and_small() {
     let mut l = trained();
@@ -121,9 +258,16 @@ fn frozen_f32_mean_only_model_is_close_and_small() {
 fn freezing_reports_small_buffers_and_empty_learners() {
     let l = trained();
     let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
-    let needed = l.frozen_len(options);
-    assert_eq!(l.freeze_into(options, &mut vec![0; needed - 1], &mut [0.0; 64]), Err(FreezeError::BufferTooSmall { needed }));
-    assert_eq!(l.freeze_into(options, &mut vec![0; needed], &mut [0.0; 2]), Err(FreezeError::ScratchTooSmall { needed: l.len() }));
+    let needed = l.frozen_len(options).unwrap();
+    assert_eq!(Ok(needed), ModelHeader::parse(&freeze(&l, ScalarKind::F32, true)).unwrap().layout().map(|l| l.total));
+    assert_eq!(
+        l.freeze_into(options, &mut vec![0; needed - 1], &mut [0.0; 64]),
+        Err(FreezeError::BufferTooSmall { needed })
+    );
+    assert_eq!(
+        l.freeze_into(options, &mut vec![0; needed], &mut [0.0; 2]),
+        Err(FreezeError::ScratchTooSmall { needed: l.len() })
+    );
     let empty: L64 = Learner::new(Polynomial::paper(), config(NoiseModel::Deterministic), VecStorage::new(4));
     assert_eq!(empty.freeze_into(options, &mut vec![0; 4096], &mut [0.0; 4]), Err(FreezeError::EmptyDictionary));
 }
@@ -155,7 +299,10 @@ fn malformed_files_give_typed_errors() {
     let mut bad = good.clone();
     bad[10] = 3;
     assert_eq!(parse(&bad), Err(ModelError::UnknownScalar(3)));
-    assert_eq!(FrozenModel::<f64, D>::parse(&good).map(|_| ()), Err(ModelError::ScalarMismatch { expected: 8, found: 4 }));
+    assert_eq!(
+        FrozenModel::<f64, D>::parse(&good).map(|_| ()),
+        Err(ModelError::ScalarMismatch { expected: 8, found: 4 })
+    );
     assert_eq!(
         FrozenModel::<f32, 5>::parse(&good).map(|_| ()),
         Err(ModelError::DimensionMismatch { expected: 5, found: D as u32 })
@@ -163,6 +310,12 @@ fn malformed_files_give_typed_errors() {
     let mut bad = good.clone();
     bad[11] |= 0x80;
     assert_eq!(parse(&bad), Err(ModelError::UnknownFlags(bad[11])));
+    for at in 25..28 {
+        let mut bad = good.clone();
+        bad[at] = 1;
+        reseal(&mut bad);
+        assert_eq!(parse(&bad), Err(ModelError::ReservedBytes), "reserved byte {at}");
+    }
     let mut bad = good.clone();
     bad[24] = 9;
     assert_eq!(parse(&bad), Err(ModelError::UnknownKernel(9)));
@@ -210,7 +363,13 @@ fn malformed_files_give_typed_errors() {
 #[test]
 fn parser_fuzz_never_panics() {
     let l = trained();
-    let seeds = [freeze(&l, ScalarKind::F32, true), freeze(&l, ScalarKind::F32, false), freeze(&l, ScalarKind::F64, true), sarsa_model()];
+    let seeds = [
+        freeze(&l, ScalarKind::F32, true),
+        freeze(&l, ScalarKind::F32, false),
+        freeze(&l, ScalarKind::F64, true),
+        sarsa_model(),
+        freeze(&trained_gaussian(NoiseModel::MonteCarlo), ScalarKind::F32, true),
+    ];
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(0x5eed);
     let mut kinds = std::collections::HashSet::new();
     let mut accepted = 0usize;
@@ -267,10 +426,16 @@ fn parser_fuzz_never_panics() {
                 accepted += 1;
                 let x = [0.3f32, -0.1, 0.2, 0.5];
                 let mut scratch = [0.0f32; 64];
-                let _ = model.value(&x);
-                let _ = model.variance(&x, &mut scratch);
-                let _ = model.q_value(&x, 1);
-                let _ = model.q_variance(&x, 0, &mut scratch);
+                // Whatever a query returns, it is never Ok(NaN) or Ok(inf).
+                let answers = [
+                    model.value(&x),
+                    model.variance(&x, &mut scratch),
+                    model.q_value(&x, 1),
+                    model.q_variance(&x, 0, &mut scratch),
+                ];
+                for answer in answers.into_iter().flatten() {
+                    assert!(answer.is_finite(), "a valid model answered {answer}");
+                }
             }
             Err(e) => {
                 kinds.insert(std::mem::discriminant(&e));

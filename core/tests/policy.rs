@@ -1,11 +1,17 @@
 //! Action selection: greedy ties, ε-greedy statistics, exploration over the *other* actions,
 //! lookahead with terminal successors, determinism under a seed, and error cases.
 
+mod common;
+
+use std::convert::Infallible;
+
+use common::{VecStorage, random_episodes, uniform_points};
 use gptd_core::{
-    Choice, EpsilonGreedy, PolicyError, Successor, SuccessorModel, ValueFunction, choose, choose_by_lookahead,
-    epsilon_schedule,
+    ActionKernel, Choice, EpsilonGreedy, FreezeOptions, FrozenModel, Gaussian, GpSarsa, Learner, LearnerConfig, Next,
+    NextPair, NoiseModel, PolicyError, QFunction, ScalarKind, Successor, SuccessorModel, ValueFunction, choose,
+    choose_by_lookahead, choose_by_q, epsilon_schedule,
 };
-use rand_core::SeedableRng;
+use rand_core::{Rng, SeedableRng, TryRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 fn pick(scores: &[f64], epsilon: f64, rng: &mut Xoshiro256PlusPlus) -> Choice<f64> {
@@ -128,4 +134,171 @@ fn failures_are_typed_errors() {
         choose_by_lookahead(&mut Table, &mut nan_reward, 1.0, EpsilonGreedy::GREEDY, &mut rng),
         Err(PolicyError::NonFiniteScore)
     );
+}
+
+/// A generator that counts the 32-bit draws taken from it (and fails the test on any other
+/// kind of draw, which the policy must not use).
+struct Counting(Xoshiro256PlusPlus, usize);
+
+impl TryRng for Counting {
+    type Error = Infallible;
+    fn try_next_u32(&mut self) -> Result<u32, Infallible> {
+        self.1 += 1;
+        Ok(self.0.next_u32())
+    }
+    fn try_next_u64(&mut self) -> Result<u64, Infallible> {
+        panic!("the policy draws 32-bit values only");
+    }
+    fn try_fill_bytes(&mut self, _: &mut [u8]) -> Result<(), Infallible> {
+        panic!("the policy draws 32-bit values only");
+    }
+}
+
+/// The documented consumption: no draw with a single action, one draw to decide whether to
+/// explore whenever there are two or more actions (even if greedy), and one more to pick the
+/// exploratory action. Identical consumption keeps seeded runs reproducible across changes.
+#[test]
+fn each_choice_consumes_a_documented_number_of_draws() {
+    let mut rng = Counting(Xoshiro256PlusPlus::seed_from_u64(6), 0);
+    for (n, epsilon) in [(1usize, 0.0), (1, 1.0), (2, 0.0), (5, 0.0), (2, 1.0), (5, 1.0), (4, 0.5)] {
+        for _ in 0..200 {
+            let before = rng.1;
+            let c = choose(n, |a| Ok::<f64, ()>(a as f64), EpsilonGreedy::new(epsilon).unwrap(), &mut rng).unwrap();
+            let draws = rng.1 - before;
+            let expected = if n == 1 {
+                0
+            } else if c.explored {
+                2
+            } else {
+                1
+            };
+            assert_eq!(draws, expected, "n = {n}, ε = {epsilon}, explored = {}", c.explored);
+            assert_eq!(c.explored, epsilon == 1.0 && n > 1 || (epsilon == 0.5 && draws == 2));
+        }
+    }
+    // An empty action set draws nothing either.
+    let before = rng.1;
+    assert_eq!(
+        choose(0, |_| Ok::<f64, ()>(0.0), EpsilonGreedy::new(1.0).unwrap(), &mut rng),
+        Err(PolicyError::NoActions)
+    );
+    assert_eq!(rng.1, before);
+}
+
+/// A Q table over 1-dimensional states.
+struct QTable(Vec<f64>);
+impl QFunction<f64, 1> for QTable {
+    type Error = &'static str;
+    fn action_count(&self) -> usize {
+        self.0.len()
+    }
+    fn q_value(&mut self, x: &[f64; 1], action: usize) -> Result<f64, &'static str> {
+        self.0.get(action).map(|q| q * x[0]).ok_or("no such action")
+    }
+}
+
+#[test]
+fn choose_by_q_scores_every_action_by_its_q_value() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
+    let mut q = QTable(vec![1.0, 3.0, -2.0, 2.0]);
+    let c = choose_by_q(&mut q, &[1.0], EpsilonGreedy::GREEDY, &mut rng).unwrap();
+    assert_eq!((c.action, c.greedy, c.best_score, c.runner_up), (1, 1, 3.0, Some(2.0)));
+    // Negative states reverse the order.
+    let c = choose_by_q(&mut q, &[-1.0], EpsilonGreedy::GREEDY, &mut rng).unwrap();
+    assert_eq!((c.action, c.best_score), (2, 2.0));
+    for _ in 0..50 {
+        let c = choose_by_q(&mut q, &[1.0], EpsilonGreedy::new(1.0).unwrap(), &mut rng).unwrap();
+        assert!(c.explored && c.action != 1 && c.score == q.0[c.action]);
+    }
+    assert_eq!(choose_by_q(&mut QTable(vec![]), &[1.0], EpsilonGreedy::GREEDY, &mut rng), Err(PolicyError::NoActions));
+}
+
+const DS: usize = 3;
+
+fn trained_sarsa() -> GpSarsa<f64, Gaussian<f64>, VecStorage<f64, DS>, DS> {
+    let config =
+        LearnerConfig { discount: 0.9, noise_variance: 0.1, ald_threshold: 1e-3, noise: NoiseModel::MonteCarlo };
+    let mut q = GpSarsa::new(
+        Gaussian { length_scale: 0.7, amplitude: 2.0 },
+        ActionKernel { cross: 0.2 },
+        3,
+        config,
+        VecStorage::new(64),
+    );
+    for (i, e) in random_episodes::<DS>(21, 10, 5, 0.3).iter().enumerate() {
+        q.start_episode(&e.states[0], i % 3).unwrap();
+        for t in 0..e.transitions() {
+            match e.states.get(t + 1) {
+                Some(x) => {
+                    q.observe(e.rewards[t] * (1.0 + (t % 3) as f64), NextPair::Pair(x, (t + 2 * i) % 3)).unwrap()
+                }
+                None => q.observe(e.rewards[t], NextPair::Terminal).unwrap(),
+            };
+        }
+    }
+    q
+}
+
+/// The trait impls of the crate's own estimators: a GPSARSA learner and a frozen
+/// state-action model are `QFunction`s with their action count and their own Q-values, a
+/// state-value learner and a frozen state-value model are `ValueFunction`s, and the
+/// policy functions pick the argmax of exactly those values.
+#[test]
+fn learners_and_frozen_models_drive_the_policies() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(8);
+    let mut q = trained_sarsa();
+    let options = FreezeOptions { scalar: ScalarKind::F64, include_variance: false };
+    let mut bytes = vec![0u8; q.frozen_len(options).unwrap()];
+    q.freeze_into(options, &mut bytes, &mut [0.0; 64]).unwrap();
+    let mut frozen = FrozenModel::<f64, DS>::parse(&bytes).unwrap();
+    assert_eq!(QFunction::action_count(&q), 3);
+    assert_eq!(QFunction::action_count(&frozen), 3);
+    let mut distinct = 0;
+    for x in uniform_points::<DS>(9, 20, 1.0) {
+        let direct: Vec<f64> = (0..3).map(|a| q.q_value(&x, a).unwrap()).collect();
+        for (a, &d) in direct.iter().enumerate() {
+            assert_eq!(QFunction::q_value(&mut q, &x, a), Ok(d));
+            let f = QFunction::q_value(&mut frozen, &x, a).unwrap();
+            assert!((f - d).abs() <= 1e-9 * (1.0 + d.abs()), "frozen {f} vs learner {d}");
+        }
+        let best = (0..3).fold(0, |b, a| if direct[a] > direct[b] { a } else { b });
+        distinct += usize::from(best != 0);
+        let c = choose_by_q(&mut q, &x, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        assert_eq!((c.action, c.best_score), (best, direct[best]));
+        let c = choose_by_q(&mut frozen, &x, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        assert_eq!(c.action, best);
+    }
+    assert!(distinct > 0, "the probes must not all prefer action 0");
+    assert!(QFunction::q_value(&mut frozen, &[0.0; DS], 3).is_err());
+    assert!(ValueFunction::value(&mut frozen, &[0.0; DS]).is_err(), "a state-action model has no state values");
+
+    // State values: a learner and its frozen model behind `choose_by_lookahead`.
+    let config =
+        LearnerConfig { discount: 1.0, noise_variance: 0.1, ald_threshold: 1e-3, noise: NoiseModel::Deterministic };
+    let mut l: Learner<f64, _, VecStorage<f64, 1>, 1> =
+        Learner::new(Gaussian { length_scale: 0.5, amplitude: 1.0 }, config, VecStorage::new(16));
+    for start in [0.0, 0.5, 1.0] {
+        l.start_episode(&[start]).unwrap();
+        l.observe(-1.0, Next::State(&[start + 0.3])).unwrap();
+        l.observe(10.0 * start, Next::Terminal).unwrap();
+    }
+    let mut bytes = vec![0u8; l.frozen_len(options).unwrap()];
+    l.freeze_into(options, &mut bytes, &mut [0.0; 16]).unwrap();
+    let mut frozen_v = FrozenModel::<f64, 1>::parse(&bytes).unwrap();
+    let successors = vec![(-1.0, Some([0.1])), (-1.0, Some([1.3])), (0.5, None), (-1.0, Some([0.6]))];
+    let expected: Vec<f64> =
+        successors.iter().map(|(r, x)| r + x.map_or(0.0, |x| 0.9 * l.value(&x).unwrap())).collect();
+    let best = (0..4).fold(0, |b, a| if expected[a] > expected[b] { a } else { b });
+    for x in [[0.1], [1.3]] {
+        assert_eq!(ValueFunction::value(&mut l, &x), l.value(&x));
+        let f = ValueFunction::value(&mut frozen_v, &x).unwrap();
+        assert!((f - l.value(&x).unwrap()).abs() <= 1e-9);
+    }
+    let mut model = Model { successors: successors.clone(), calls: 0 };
+    let c = choose_by_lookahead(&mut l, &mut model, 0.9, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+    assert_eq!((c.action, c.best_score), (best, expected[best]));
+    let mut model = Model { successors, calls: 0 };
+    let c = choose_by_lookahead(&mut frozen_v, &mut model, 0.9, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+    assert_eq!(c.action, best);
+    assert!((c.best_score - expected[best]).abs() <= 1e-9);
 }

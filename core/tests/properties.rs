@@ -15,8 +15,9 @@ fn reconstruction_error<T: Real, K: Kernel<T>>(l: &Learner<T, K, VecStorage<T, D
     let mut worst = 0.0f64;
     for i in 0..m {
         for j in 0..=i {
-            let llt: f64 =
-                (0..=j).map(|c| l.cholesky_entry(i, c).unwrap().to_f64() * l.cholesky_entry(j, c).unwrap().to_f64()).sum();
+            let llt: f64 = (0..=j)
+                .map(|c| l.cholesky_entry(i, c).unwrap().to_f64() * l.cholesky_entry(j, c).unwrap().to_f64())
+                .sum();
             let k = l.kernel().eval(l.dictionary_point(i).unwrap(), l.dictionary_point(j).unwrap()).to_f64();
             worst = worst.max((llt - k).abs() / (1.0 + k.abs()));
         }

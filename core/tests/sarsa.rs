@@ -2,6 +2,7 @@
 
 mod common;
 
+use common::projected::{self, Point, Run, Sarsa, Settings, product_kernel};
 use common::*;
 use gptd_core::{ActionKernel, Gaussian, GpSarsa, Kernel, LearnerConfig, NextPair, NoiseModel};
 use nalgebra::DVector;
@@ -19,7 +20,8 @@ fn gpsarsa_equals_batch_posterior_over_pairs() {
     for noise in [NoiseModel::MonteCarlo, NoiseModel::Deterministic] {
         for gamma in [1.0, 0.9] {
             let config = LearnerConfig { discount: gamma, noise_variance: 0.1, ald_threshold: 0.0, noise };
-            let mut q: GpSarsa<f64, _, VecStorage<f64, D>, D> = GpSarsa::new(kx, ka, actions as u16, config, VecStorage::new(128));
+            let mut q: GpSarsa<f64, _, VecStorage<f64, D>, D> =
+                GpSarsa::new(kx, ka, actions as u16, config, VecStorage::new(128));
             let mut pairs: Vec<(Vec<f64>, usize)> = vec![];
             for (ei, e) in episodes.iter().enumerate() {
                 q.start_episode(&e.states[0], action_of(ei, 0)).unwrap();
@@ -38,7 +40,8 @@ fn gpsarsa_equals_batch_posterior_over_pairs() {
                 q.end_episode();
             }
             assert_eq!(q.learner().len(), pairs.len());
-            let k = |a: &(Vec<f64>, usize), b: &(Vec<f64>, usize)| kx.eval(&a.0, &b.0) * ka.eval(a.1 as u16, b.1 as u16);
+            let k =
+                |a: &(Vec<f64>, usize), b: &(Vec<f64>, usize)| kx.eval(&a.0, &b.0) * ka.eval(a.1 as u16, b.1 as u16);
             let n = pairs.len();
             let gram_k = nalgebra::DMatrix::from_fn(n, n, |i, j| k(&pairs[i], &pairs[j]));
             let h = transition_matrix(&episodes, gamma);
@@ -50,13 +53,50 @@ fn gpsarsa_equals_batch_posterior_over_pairs() {
                     let mean = kz.dot(&alpha);
                     let var = k(&z, &z) - (kz.transpose() * &c * &kz)[(0, 0)];
                     let p = q.posterior(&x, a).unwrap();
-                    assert!((p.mean - mean).abs() <= 1e-9 * (1.0 + mean.abs()), "{noise:?} γ={gamma}: {} vs {mean}", p.mean);
+                    assert!(
+                        (p.mean - mean).abs() <= 1e-9 * (1.0 + mean.abs()),
+                        "{noise:?} γ={gamma}: {} vs {mean}",
+                        p.mean
+                    );
                     assert!((p.variance - var).abs() <= 1e-9 * (1.0 + var.abs()));
                     let fast = q.q_value_by_weights(&x, a).unwrap();
                     assert!((fast - mean).abs() <= 1e-8 * (1.0 + mean.abs()));
                 }
             }
             assert!(q.q_value(&[0.0; D], actions).is_err(), "an out-of-range action is an error");
+        }
+    }
+}
+
+/// ν > 0 and a capacity cap over state-action pairs: the learner equals the projected batch
+/// model with the product kernel, with every row (a_{t−1} − γa_t over pairs) recomputed
+/// independently and checked against the learner's.
+#[test]
+fn gpsarsa_equals_projected_batch_model_under_threshold_and_cap() {
+    let kx = Gaussian { length_scale: 0.9, amplitude: 1.5 };
+    let ka = ActionKernel { cross: 0.3 };
+    let episodes = random_episodes::<D>(27, 14, 6, 0.3);
+    let runs: Vec<Run> =
+        episodes.iter().enumerate().map(|(e, ep)| Run::from_states(ep, |t| ((2 * e + t) % 3) as u16)).collect();
+    let probes: Vec<Point> =
+        uniform_points::<D>(31, 10, 1.0).iter().enumerate().map(|(i, x)| (x.to_vec(), (i % 3) as u16)).collect();
+    let k = product_kernel(kx, Some(ka));
+    for noise in [NoiseModel::MonteCarlo, NoiseModel::Deterministic] {
+        for gamma in [1.0, 0.9] {
+            for (nu, capacity) in [(0.05, 128), (1e-4, 12)] {
+                let config = LearnerConfig { discount: gamma, noise_variance: 0.1, ald_threshold: nu, noise };
+                let q = GpSarsa::new(kx, ka, 3, config, VecStorage::<f64, D>::new(capacity));
+                let mut subject = Sarsa(q, vec![]);
+                let settings = Settings { gamma, sigma2: 0.1, nu, capacity, noise };
+                let (m, grew, refused) = projected::check_projected(&mut subject, &runs, &k, settings, &probes, 1e-8);
+                let pairs: usize = runs.iter().map(|r| r.inputs.len()).sum();
+                assert!(m < pairs && grew > 0, "a proper subset of the pairs ({m} of {pairs})");
+                if capacity == 12 {
+                    assert_eq!(m, 12, "the dictionary fills up");
+                    assert!(refused > 5, "the full dictionary refuses growth ({refused})");
+                }
+                assert_eq!(subject.0.learner().stats().capacity_refusals, refused as u64);
+            }
         }
     }
 }

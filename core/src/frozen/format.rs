@@ -3,6 +3,22 @@
 //! All integers and reals are little-endian. The file is a 64-byte header, then sections
 //! whose sizes follow from the header, then a CRC-32 of everything before it.
 //!
+//! A file is exactly as long as its header declares ([`Layout::total`]): shorter is
+//! [`ModelError::Truncated`], longer is [`ModelError::TrailingBytes`]. A model stored in a flash
+//! partition larger than itself must therefore be sliced before parsing:
+//!
+//! ```
+//! # fn demo(partition: &[u8]) -> Result<(), gptd_core::ModelError> {
+//! use gptd_core::{FrozenModel, ModelError, ModelHeader};
+//! let total = ModelHeader::parse(partition)?.layout()?.total;
+//! let bytes = partition.get(..total).ok_or(ModelError::Truncated { needed: total, found: partition.len() })?;
+//! let model = FrozenModel::<f32, 88>::parse(bytes)?;
+//! # let _ = model; Ok(()) }
+//! ```
+//!
+//! Bounds: the dictionary size m and the action count are at most 65535 (the learner's
+//! capacity limit); d ≥ 1 is bounded only by the file size fitting the address space.
+//!
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 8 | magic `b"GPTDMODL"` |
@@ -10,8 +26,8 @@
 //! | 10 | 1 | scalar type: 4 = `f32`, 8 = `f64` (the size of one value, written *b* below) |
 //! | 11 | 1 | flags: bit 0 variance factors present, bit 1 state-action (GPSARSA) model, bit 2 trained with MC-GPTD noise (informational); other bits 0 |
 //! | 12 | 4 | input dimension d, `u32` ≥ 1 |
-//! | 16 | 4 | dictionary size m, `u32` ≥ 1 |
-//! | 20 | 4 | action count, `u32`: ≥ 1 for a state-action model, 0 otherwise |
+//! | 16 | 4 | dictionary size m, `u32`, 1 ≤ m ≤ 65535 |
+//! | 20 | 4 | action count, `u32`: 1..=65535 for a state-action model, 0 otherwise |
 //! | 24 | 1 | kernel: 1 = polynomial a·(xᵀy + c)^p, 2 = Gaussian a·exp(−‖x−y‖²/2ℓ²) |
 //! | 25 | 3 | reserved, 0 |
 //! | 28 | 4 | polynomial degree p, `u32` (0 for the Gaussian kernel) |
@@ -33,7 +49,7 @@
 use crate::error::ModelError;
 use crate::kernel::{AnyKernel, Gaussian, Kernel, Polynomial};
 use crate::learner::NoiseModel;
-use crate::linalg::packed_len;
+use crate::linalg::checked_packed_len;
 use crate::scalar::{Real, ScalarKind};
 
 /// The eight magic bytes that open every model file.
@@ -104,11 +120,12 @@ pub struct Layout {
 }
 
 impl ModelHeader {
-    /// Section offsets; `TooLarge` if they overflow `usize`.
+    /// Section offsets; `TooLarge` if they overflow `usize` (all arithmetic is checked, so
+    /// this holds for any header values, also with a 32-bit `usize`).
     pub fn layout(&self) -> Result<Layout, ModelError> {
         let b = self.scalar.size();
-        let d = self.dimension as usize;
-        let m = self.dictionary_len as usize;
+        let d = usize::try_from(self.dimension).map_err(|_| ModelError::TooLarge)?;
+        let m = usize::try_from(self.dictionary_len).map_err(|_| ModelError::TooLarge)?;
         let mul = |a: usize, c: usize| a.checked_mul(c).ok_or(ModelError::TooLarge);
         let add = |a: usize, c: usize| a.checked_add(c).ok_or(ModelError::TooLarge);
         let scaling = HEADER_LEN;
@@ -117,7 +134,7 @@ impl ModelHeader {
         let weights = if self.state_action { add(actions, mul(4, m)?)? } else { actions };
         let cholesky = add(weights, mul(m, b)?)?;
         let packed_bytes = if self.has_variance {
-            let packed = mul(m, m.checked_add(1).ok_or(ModelError::TooLarge)?)? / 2;
+            let packed = checked_packed_len(m).ok_or(ModelError::TooLarge)?;
             mul(packed, b)?
         } else {
             0
@@ -143,8 +160,11 @@ impl ModelHeader {
         }
         let scalar = ScalarKind::from_code(h[10]).ok_or(ModelError::UnknownScalar(h[10]))?;
         let flags = h[11];
-        if flags & !KNOWN_FLAGS != 0 || h[25..28] != [0, 0, 0] {
+        if flags & !KNOWN_FLAGS != 0 {
             return Err(ModelError::UnknownFlags(flags));
+        }
+        if h[25..28] != [0, 0, 0] {
+            return Err(ModelError::ReservedBytes);
         }
         let dimension = u32_at(12);
         let dictionary_len = u32_at(16);
@@ -231,8 +251,9 @@ impl ModelHeader {
         true
     }
 
-    /// Number of packed entries of each variance factor, m(m+1)/2.
-    pub fn packed_len(&self) -> usize {
-        packed_len(self.dictionary_len as usize)
+    /// Number of packed entries of each variance factor, m(m+1)/2, or `None` if it overflows
+    /// `usize` (impossible for a parsed header, whose m ≤ 65535).
+    pub fn packed_len(&self) -> Option<usize> {
+        usize::try_from(self.dictionary_len).ok().and_then(checked_packed_len)
     }
 }

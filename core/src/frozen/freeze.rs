@@ -2,6 +2,7 @@
 
 use crate::error::FreezeError;
 use crate::frozen::format::{CRC, HEADER_LEN, ModelHeader, VERSION};
+use crate::frozen::model::validate;
 use crate::kernel::{AnyKernel, Gaussian, Kernel, Polynomial};
 use crate::learner::Learner;
 use crate::linalg::{Widened, backward_solve_transposed, forward_solve, packed_len};
@@ -25,10 +26,9 @@ fn widen_kernel<T: Real>(kernel: AnyKernel<T>) -> AnyKernel<f64> {
             degree: k.degree,
             amplitude: k.amplitude.to_f64(),
         }),
-        AnyKernel::Gaussian(k) => AnyKernel::Gaussian(Gaussian {
-            length_scale: k.length_scale.to_f64(),
-            amplitude: k.amplitude.to_f64(),
-        }),
+        AnyKernel::Gaussian(k) => {
+            AnyKernel::Gaussian(Gaussian { length_scale: k.length_scale.to_f64(), amplitude: k.amplitude.to_f64() })
+        }
     }
 }
 
@@ -60,33 +60,47 @@ impl Writer<'_> {
 }
 
 impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D> {
-    fn frozen_header(&self, options: FreezeOptions, state_action: Option<u16>) -> ModelHeader {
-        ModelHeader {
+    fn frozen_header(&self, options: FreezeOptions, state_action: Option<u16>) -> Result<ModelHeader, FreezeError> {
+        Ok(ModelHeader {
             version: VERSION,
             scalar: options.scalar,
             has_variance: options.include_variance,
             state_action: state_action.is_some(),
             noise: self.config().noise,
-            dimension: D as u32,
-            dictionary_len: self.len() as u32,
+            dimension: u32::try_from(D).map_err(|_| FreezeError::TooLarge)?,
+            // m ≤ the capacity, which storage checks to be ≤ 65535.
+            dictionary_len: u32::try_from(self.len()).map_err(|_| FreezeError::TooLarge)?,
             action_count: state_action.map_or(0, u32::from),
             kernel: widen_kernel(self.kernel().to_any()),
             action_cross: self.action_kernel().map_or(0.0, |a| a.cross.to_f64()),
             discount: self.config().discount.to_f64(),
-        }
+        })
     }
 
-    /// Size in bytes of the frozen model [`Learner::freeze_into`] would write.
-    pub fn frozen_len(&self, options: FreezeOptions) -> usize {
-        self.frozen_header(options, None).layout().map_or(usize::MAX, |l| l.total)
+    fn frozen_len_tagged(&self, options: FreezeOptions, state_action: Option<u16>) -> Result<usize, FreezeError> {
+        let header = self.frozen_header(options, state_action)?;
+        header.layout().map(|l| l.total).map_err(|_| FreezeError::TooLarge)
+    }
+
+    /// Size in bytes of the frozen model [`Learner::freeze_into`] would write, or
+    /// [`FreezeError::TooLarge`] if it overflows `usize`.
+    pub fn frozen_len(&self, options: FreezeOptions) -> Result<usize, FreezeError> {
+        self.frozen_len_tagged(options, None)
     }
 
     /// Writes the frozen state-value model into `out` and returns its length.
     ///
     /// The weights α̃ = K̃⁻¹μ̃ are computed in `f64` (two triangular solves on the widened
     /// factor), using `scratch` (at least [`Learner::len`] values), because α̃ inherits the
-    /// conditioning of K̃ and `f32` solves would lose most of their digits.
-    pub fn freeze_into(&self, options: FreezeOptions, out: &mut [u8], scratch: &mut [f64]) -> Result<usize, FreezeError> {
+    /// conditioning of K̃ and `f32` solves would lose most of their digits. The written bytes
+    /// are then validated exactly as [`crate::FrozenModel::parse`] will, so a model that
+    /// freezes without error also loads.
+    pub fn freeze_into(
+        &self,
+        options: FreezeOptions,
+        out: &mut [u8],
+        scratch: &mut [f64],
+    ) -> Result<usize, FreezeError> {
         self.freeze_tagged(options, None, out, scratch)
     }
 
@@ -101,17 +115,18 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         if m == 0 {
             return Err(FreezeError::EmptyDictionary);
         }
-        let header = self.frozen_header(options, state_action);
-        let layout = header.layout().map_err(|_| FreezeError::BufferTooSmall { needed: usize::MAX })?;
+        let header = self.frozen_header(options, state_action)?;
+        let layout = header.layout().map_err(|_| FreezeError::TooLarge)?;
         if out.len() < layout.total {
             return Err(FreezeError::BufferTooSmall { needed: layout.total });
         }
         let alpha = scratch.get_mut(..m).ok_or(FreezeError::ScratchTooSmall { needed: m })?;
-        let b = self.buffers_for_freeze().map_err(|_| FreezeError::NonFinite)?;
+        let b = self.buffers_for_freeze().ok_or(FreezeError::Storage)?;
+        let packed = packed_len(m);
         for (a, mu) in alpha.iter_mut().zip(&b.mean[..m]) {
             *a = mu.to_f64();
         }
-        let factor = Widened::new(&b.cholesky[..packed_len(m)]);
+        let factor = Widened::new(&b.cholesky[..packed]);
         forward_solve(&factor, m, alpha);
         backward_solve_transposed(&factor, m, alpha);
 
@@ -136,26 +151,34 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
             w.real(*a)?;
         }
         if options.include_variance {
-            for v in b.cholesky[..packed_len(m)].iter().chain(&b.covariance[..packed_len(m)]) {
+            for v in b.cholesky[..packed].iter().chain(&b.covariance[..packed]) {
                 w.real(v.to_f64())?;
             }
         }
         debug_assert_eq!(w.at, layout.checksum);
         let crc = CRC.checksum(&w.out[..layout.checksum]);
         w.out[layout.checksum..].copy_from_slice(&crc.to_le_bytes());
+        // Narrowing can break what the parser checks (a tiny pivot that underflows in f32).
+        validate(w.out).map_err(FreezeError::Invalid)?;
         Ok(layout.total)
     }
 }
 
 impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> GpSarsa<T, K, S, D> {
-    /// Size in bytes of the frozen model [`GpSarsa::freeze_into`] would write.
-    pub fn frozen_len(&self, options: FreezeOptions) -> usize {
-        self.learner().frozen_header(options, Some(self.action_count() as u16)).layout().map_or(usize::MAX, |l| l.total)
+    /// Size in bytes of the frozen model [`GpSarsa::freeze_into`] would write (see
+    /// [`Learner::frozen_len`]).
+    pub fn frozen_len(&self, options: FreezeOptions) -> Result<usize, FreezeError> {
+        self.learner().frozen_len_tagged(options, Some(self.action_tag_count()))
     }
 
     /// Writes the frozen state-action model into `out` and returns its length (see
     /// [`Learner::freeze_into`]).
-    pub fn freeze_into(&self, options: FreezeOptions, out: &mut [u8], scratch: &mut [f64]) -> Result<usize, FreezeError> {
-        self.learner().freeze_tagged(options, Some(self.action_count() as u16), out, scratch)
+    pub fn freeze_into(
+        &self,
+        options: FreezeOptions,
+        out: &mut [u8],
+        scratch: &mut [f64],
+    ) -> Result<usize, FreezeError> {
+        self.learner().freeze_tagged(options, Some(self.action_tag_count()), out, scratch)
     }
 }

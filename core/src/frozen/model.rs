@@ -30,6 +30,10 @@ fn all_finite<T: Real>(bytes: &[u8], section: Section) -> Result<(), ModelError>
     if values::<T>(bytes).all(|v| v.is_finite()) { Ok(()) } else { Err(ModelError::NonFinite(section)) }
 }
 
+fn finite<T: Real>(v: T) -> Result<T, PredictError> {
+    if v.is_finite() { Ok(v) } else { Err(PredictError::NonFiniteResult) }
+}
+
 fn narrow<T: Real>(kernel: AnyKernel<f64>) -> AnyKernel<T> {
     match kernel {
         AnyKernel::Polynomial(k) => AnyKernel::Polynomial(Polynomial {
@@ -44,9 +48,13 @@ fn narrow<T: Real>(kernel: AnyKernel<f64>) -> AnyKernel<T> {
     }
 }
 
+/// The smallest Cholesky pivot a model may have, relative to its largest.
+pub const MIN_RELATIVE_PIVOT: f64 = 1e-12;
+
 /// Validates a model file completely without committing to a scalar type or dimension:
 /// header, exact length, CRC-32, and every stored value (finite; scales non-zero; action tags
-/// below the action count; Cholesky pivots positive; covariance diagonal non-negative).
+/// below the action count; Cholesky pivots positive and at least [`MIN_RELATIVE_PIVOT`] times
+/// the largest; covariance diagonal non-negative).
 /// [`FrozenModel::parse`] runs the same checks; this is for tools that only inspect files.
 pub fn validate(bytes: &[u8]) -> Result<(ModelHeader, Layout), ModelError> {
     let header = ModelHeader::parse(bytes)?;
@@ -71,6 +79,13 @@ pub fn validate(bytes: &[u8]) -> Result<(ModelHeader, Layout), ModelError> {
 }
 
 fn check_values<T: Real>(bytes: &[u8], header: &ModelHeader, layout: &Layout) -> Result<(), ModelError> {
+    // The header's f64 kernel parameters must stay valid in the file's scalar type (an
+    // amplitude of 1e-50 is 0 in f32).
+    narrow::<T>(header.kernel).validate().map_err(|_| ModelError::InvalidKernel)?;
+    if header.state_action {
+        let cross = ActionKernel { cross: T::from_f64(header.action_cross) };
+        cross.validate().map_err(|_| ModelError::InvalidKernel)?;
+    }
     let scaling = &bytes[layout.scaling..layout.dictionary];
     all_finite::<T>(scaling, Section::Scaling)?;
     let d = header.dimension as usize;
@@ -92,7 +107,17 @@ fn check_values<T: Real>(bytes: &[u8], header: &ModelHeader, layout: &Layout) ->
         all_finite::<T>(covariance, Section::Covariance)?;
         let m = header.dictionary_len as usize;
         let (l, s) = (LeRows::new(cholesky), LeRows::new(covariance));
-        if (0..m).any(|i| PackedRows::<T>::diagonal(&l, i) <= T::ZERO) {
+        // Pivots must be positive, and not negligible next to the largest: a pivot below
+        // 10⁻¹² of it makes the triangular solves amplify rounding by more than 10¹², so
+        // variances would be noise (or overflow). A learner's own pivots stay far above
+        // this (growth needs δ above a rounding floor, see `learner::GROWTH_FLOOR`).
+        let (mut smallest, mut largest) = (T::MAX, T::ZERO);
+        for i in 0..m {
+            let p = PackedRows::<T>::diagonal(&l, i);
+            smallest = if p < smallest { p } else { smallest };
+            largest = largest.max_of(p);
+        }
+        if !(smallest > T::ZERO && smallest >= T::from_f64(MIN_RELATIVE_PIVOT) * largest) {
             return Err(ModelError::OutOfRange(Section::Cholesky));
         }
         if (0..m).any(|i| PackedRows::<T>::diagonal(&s, i) < T::ZERO) {
@@ -108,14 +133,22 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
     /// Checks, in order: header (magic, version, scalar code, flags, shape, kernel), that the
     /// scalar type is `T` and the dimension is `D`, the exact length, the CRC-32, then every
     /// stored value: all finite, scales non-zero, action tags below the action count, Cholesky
-    /// pivots positive and covariance diagonal non-negative. Any failure is a [`ModelError`].
+    /// pivots positive and at least [`MIN_RELATIVE_PIVOT`] times the largest, covariance
+    /// diagonal non-negative. Any failure is a [`ModelError`].
+    ///
+    /// `bytes` must be exactly the model (see the [format docs](crate::frozen::format) for
+    /// slicing one out of a larger flash partition).
     pub fn parse(bytes: &'a [u8]) -> Result<Self, ModelError> {
         let header = ModelHeader::parse(bytes)?;
         if header.scalar != T::KIND {
             return Err(ModelError::ScalarMismatch { expected: T::KIND.code(), found: header.scalar.code() });
         }
         if header.dimension as usize != D {
-            return Err(ModelError::DimensionMismatch { expected: D as u32, found: header.dimension });
+            // A D beyond u32 cannot match any file; report it saturated.
+            return Err(ModelError::DimensionMismatch {
+                expected: u32::try_from(D).unwrap_or(u32::MAX),
+                found: header.dimension,
+            });
         }
         let layout = validate(bytes)?.1;
         let scaling_bytes = &bytes[layout.scaling..layout.dictionary];
@@ -132,19 +165,8 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
         let cholesky = &bytes[layout.cholesky..layout.covariance];
         let covariance = &bytes[layout.covariance..layout.checksum];
         let kernel = narrow::<T>(header.kernel);
-        kernel.validate().map_err(|_| ModelError::InvalidKernel)?;
         let action_kernel = ActionKernel { cross: T::from_f64(header.action_cross) };
-        Ok(FrozenModel {
-            header,
-            kernel,
-            action_kernel,
-            scaling,
-            dictionary,
-            actions,
-            weights,
-            cholesky,
-            covariance,
-        })
+        Ok(FrozenModel { header, kernel, action_kernel, scaling, dictionary, actions, weights, cholesky, covariance })
     }
 
     /// The decoded header.
@@ -177,10 +199,7 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
     }
 
     fn tag(&self, i: usize) -> u32 {
-        self.actions
-            .get(4 * i..4 * i + 4)
-            .map(|raw| u32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]))
-            .unwrap_or(0)
+        self.actions.get(4 * i..4 * i + 4).map(|raw| u32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]])).unwrap_or(0)
     }
 
     fn scaled(&self, x: &[T; D]) -> Result<[T; D], PredictError> {
@@ -212,12 +231,13 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
     }
 
     /// Posterior mean V̂(x) of a state-value model: m kernel evaluations, no scratch memory.
+    /// Never returns NaN or infinity: such a result is [`PredictError::NonFiniteResult`].
     pub fn value(&self, x: &[T; D]) -> Result<T, PredictError> {
         if self.header.state_action {
             return Err(PredictError::WrongKind);
         }
         let s = self.scaled(x)?;
-        Ok(self.mean_of(&s, None))
+        finite(self.mean_of(&s, None))
     }
 
     /// Posterior mean Q̂(x, action) of a state-action model.
@@ -229,7 +249,7 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
             return Err(PredictError::InvalidAction);
         }
         let s = self.scaled(x)?;
-        Ok(self.mean_of(&s, Some(action as u32)))
+        finite(self.mean_of(&s, Some(action as u32)))
     }
 
     fn variance_of(&self, s: &[T; D], action: Option<u32>, scratch: &mut [T]) -> Result<T, PredictError> {
@@ -247,7 +267,9 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
         let delta = self_k - crate::linalg::dot(buf, buf);
         backward_solve_transposed::<T, _>(&l, m, buf);
         let spread = quadratic_form::<T, _>(&LeRows::new(self.covariance), m, buf);
-        Ok((delta.max_of(T::ZERO) + spread).max_of(T::ZERO))
+        // `max_of` would turn a NaN spread into 0: check before clamping.
+        let variance = finite(delta.max_of(T::ZERO) + spread)?;
+        Ok(variance.max_of(T::ZERO))
     }
 
     /// Posterior variance P(x) of a state-value model; needs a scratch slice of at least m
@@ -272,16 +294,19 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
         self.variance_of(&s, Some(action as u32), scratch)
     }
 
-    /// Weight α_i of dictionary point `i`.
+    /// Weight α_i of dictionary point `i` (`None` for i ≥ m).
     pub fn weight(&self, i: usize) -> Option<T> {
-        self.weights.get(i * T::BYTES..).and_then(T::read_le)
+        // Checked: a wrapped offset would silently read another entry.
+        let at = i.checked_mul(T::BYTES)?;
+        self.weights.get(at..).and_then(T::read_le)
     }
 
-    /// Dictionary point `i` (scaled coordinate `j`).
+    /// Dictionary point `i` (scaled coordinate `j`; `None` for i ≥ m or j ≥ D).
     pub fn dictionary_value(&self, i: usize, j: usize) -> Option<T> {
         if j >= D {
             return None;
         }
-        self.dictionary.get((i * D + j) * T::BYTES..).and_then(T::read_le)
+        let at = i.checked_mul(D)?.checked_add(j)?.checked_mul(T::BYTES)?;
+        self.dictionary.get(at..).and_then(T::read_le)
     }
 }

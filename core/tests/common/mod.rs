@@ -2,6 +2,8 @@
 //! synthetic episode generators.
 #![allow(dead_code)]
 
+pub mod projected;
+
 use gptd_core::{Buffers, BuffersMut, NoiseModel, Real, Storage, packed_len, storage::VECTOR_COUNT};
 use nalgebra::{DMatrix, DVector};
 use rand_core::{Rng, SeedableRng};
@@ -19,13 +21,18 @@ pub struct VecStorage<T, const D: usize> {
 
 impl<T: Real, const D: usize> VecStorage<T, D> {
     pub fn new(capacity: usize) -> Self {
+        Self::filled(capacity, T::ZERO)
+    }
+
+    /// Storage whose every entry holds `fill` (a reused, never-cleared buffer).
+    pub fn filled(capacity: usize, fill: T) -> Self {
         VecStorage {
             capacity,
-            dictionary: vec![[T::ZERO; D]; capacity],
-            tags: vec![0; capacity],
-            cholesky: vec![T::ZERO; packed_len(capacity)],
-            covariance: vec![T::ZERO; packed_len(capacity)],
-            vectors: (0..VECTOR_COUNT).map(|_| vec![T::ZERO; capacity]).collect(),
+            dictionary: vec![[fill; D]; capacity],
+            tags: vec![u16::MAX; capacity],
+            cholesky: vec![fill; packed_len(capacity)],
+            covariance: vec![fill; packed_len(capacity)],
+            vectors: (0..VECTOR_COUNT).map(|_| vec![fill; capacity]).collect(),
         }
     }
 }
