@@ -83,12 +83,13 @@ fn frozen_f32(c: &mut Criterion) {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(200 + m as u64);
         let l = full_learner::<f64>(m, &mut rng);
         let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
-        let mut bytes = vec![0u8; l.frozen_len(options)];
+        let mut bytes = vec![0u8; l.frozen_len(options).unwrap()];
         l.freeze_into(options, &mut bytes, &mut vec![0.0; m]).unwrap();
         let model = FrozenModel::<f32, D>::parse(&bytes).unwrap();
         let x = random_state::<f32>(&mut rng);
         let mut scratch = vec![0.0f32; m];
-        group.bench_function(BenchmarkId::new("mean", m), |b| b.iter(|| black_box(model.value(black_box(&x)).unwrap())));
+        group
+            .bench_function(BenchmarkId::new("mean", m), |b| b.iter(|| black_box(model.value(black_box(&x)).unwrap())));
         group.bench_function(BenchmarkId::new("variance", m), |b| {
             b.iter(|| black_box(model.variance(black_box(&x), &mut scratch).unwrap()))
         });

@@ -49,17 +49,14 @@ fn time_per_call(budget: Duration, mut f: impl FnMut()) -> f64 {
 }
 
 fn headline_figures() {
-    let rl = ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Rotating))
-        .expect("rl-competition preset");
+    let rl =
+        ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Rotating)).expect("rl-competition preset");
     let s = warm_state(&rl);
     let act = Activations::named("all-dorsal", 10).expect("known action");
     let mut ws = rl.workspace();
     let opts = StepOptions::default();
     let t = time_per_call(Duration::from_secs(2), || {
-        black_box(
-            rl.step_with(black_box(&s), &act, &[], &opts, &mut ws)
-                .expect("step"),
-        );
+        black_box(rl.step_with(black_box(&s), &act, &[], &opts, &mut ws).expect("step"));
     });
     println!(
         "sim figure: rl-competition dt 0.2 ({} substeps/step): {:.0} env steps/s on one core (floor 20000)",
@@ -67,20 +64,14 @@ fn headline_figures() {
         1.0 / t
     );
     for base in [BaseMode::Fixed, BaseMode::Rotating] {
-        let si = ArmModel::new(ArmConfig::preset(Preset::PaperSi, base).with_gravity(9.8))
-            .expect("paper-si preset");
+        let si = ArmModel::new(ArmConfig::preset(Preset::PaperSi, base).with_gravity(9.8)).expect("paper-si preset");
         let mut ws = si.workspace();
-        let acts: Vec<Activations> = EPISODE
-            .iter()
-            .map(|n| Activations::named(n, si.compartments()).expect("known action"))
-            .collect();
+        let acts: Vec<Activations> =
+            EPISODE.iter().map(|n| Activations::named(n, si.compartments()).expect("known action")).collect();
         let t = time_per_call(Duration::from_secs(3), || {
             let mut s = si.initial_state();
             for a in &acts {
-                s = si
-                    .step_with(&s, a, &[], &opts, &mut ws)
-                    .expect("step")
-                    .state;
+                s = si.step_with(&s, a, &[], &opts, &mut ws).expect("step").state;
             }
             black_box(s);
         });
@@ -94,12 +85,12 @@ fn headline_figures() {
 }
 
 fn bench_preset(c: &mut Criterion, preset: Preset) {
-    let m =
-        ArmModel::new(
-            ArmConfig::preset(preset, BaseMode::Rotating)
-                .with_gravity(if preset == Preset::PaperSi { 9.8 } else { 0.01 }),
-        )
-        .expect("preset");
+    let m = ArmModel::new(ArmConfig::preset(preset, BaseMode::Rotating).with_gravity(if preset == Preset::PaperSi {
+        9.8
+    } else {
+        0.01
+    }))
+    .expect("preset");
     let s = warm_state(&m);
     let act = Activations::named("all-dorsal", m.compartments()).expect("known action");
     let mut out = vec![[0.0; 2]; m.node_count()];
@@ -108,25 +99,14 @@ fn bench_preset(c: &mut Criterion, preset: Preset) {
     let mut g = c.benchmark_group(preset.name());
     g.throughput(Throughput::Elements(1));
     g.bench_function("forces", |b| {
-        b.iter(|| {
-            m.forces_raw(black_box(s.nodes()), &act, s.base_omega(), &mut out)
-                .expect("forces")
-        })
+        b.iter(|| m.forces_raw(black_box(s.nodes()), &act, s.base_omega(), &mut out).expect("forces"))
     });
-    g.bench_function("substep", |b| {
-        b.iter(|| {
-            m.substep_once(black_box(&s), &act, &mut ws)
-                .expect("substep")
-        })
-    });
+    g.bench_function("substep", |b| b.iter(|| m.substep_once(black_box(&s), &act, &mut ws).expect("substep")));
     if preset == Preset::PaperSi {
         g.sample_size(10);
     }
     g.bench_function("decision_interval", |b| {
-        b.iter(|| {
-            m.step_with(black_box(&s), &act, &[], &opts, &mut ws)
-                .expect("step")
-        })
+        b.iter(|| m.step_with(black_box(&s), &act, &[], &opts, &mut ws).expect("step"))
     });
     g.finish();
 }

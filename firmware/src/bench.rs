@@ -78,8 +78,7 @@ pub fn decide_on_case(
             let mut x = [0.0f32; D];
             case.state(&mut x);
             let state = core::hint::black_box(&x);
-            let (c, n) =
-                clock.measure(|| controller::decide_by_q(&mut SharedModel(model), state, rng));
+            let (c, n) = clock.measure(|| controller::decide_by_q(&mut SharedModel(model), state, rng));
             Ok((c?, n))
         }
     }
@@ -163,9 +162,7 @@ pub fn variance_of_choice(
     let (r, n) = clock.measure(|| {
         interrupt::free(|cs| match SCRATCH.borrow(cs).try_borrow_mut() {
             Ok(mut scratch) => Ok(model.variance(&x, &mut scratch[..])),
-            Err(_) => Err(Failure::new(format_args!(
-                "variance scratch already borrowed"
-            ))),
+            Err(_) => Err(Failure::new(format_args!("variance scratch already borrowed"))),
         })
     });
     Ok((Some(r??), n))
@@ -196,12 +193,7 @@ pub fn variance_nearby(
             dc.add(n);
             let (v, n) = variance_of_choice(model, &mut succ, &c, clock)?;
             if let Some(v) = v {
-                crate::ensure!(
-                    v.is_finite() && v >= 0.0,
-                    "variance {} at decision {}",
-                    v,
-                    i
-                );
+                crate::ensure!(v.is_finite() && v >= 0.0, "variance {} at decision {}", v, i);
                 vc.add(n);
             }
         }

@@ -5,8 +5,8 @@
 use core::convert::Infallible;
 
 use gptd_core::{
-    Choice, EpsilonGreedy, FrozenModel, PolicyError, PredictError, QFunction, Successor,
-    SuccessorModel, ValueFunction, choose_by_lookahead, choose_by_q,
+    Choice, EpsilonGreedy, FrozenModel, PolicyError, PredictError, QFunction, Successor, SuccessorModel, ValueFunction,
+    choose_by_lookahead, choose_by_q,
 };
 use rand_core::TryRng;
 
@@ -40,10 +40,7 @@ pub struct TableSuccessors<'a> {
 impl<'a> TableSuccessors<'a> {
     /// The successors of `case`.
     pub fn new(case: Case<'a>) -> Self {
-        TableSuccessors {
-            case,
-            buffer: [0.0; D],
-        }
+        TableSuccessors { case, buffer: [0.0; D] }
     }
 }
 
@@ -69,10 +66,7 @@ impl SuccessorModel<f32, D> for TableSuccessors<'_> {
             return Err(NoSuchAction(action));
         }
         let (reward, has_next) = self.case.outcome(action, &mut self.buffer);
-        Ok(Successor {
-            reward,
-            next: if has_next { Some(&self.buffer) } else { None },
-        })
+        Ok(Successor { reward, next: if has_next { Some(&self.buffer) } else { None } })
     }
 }
 
@@ -175,10 +169,7 @@ pub enum Verdict {
 
 /// The tie threshold for a host decision (see [`TIE_RELATIVE`]).
 pub fn tie_threshold(host: &HostDecision) -> f64 {
-    TIE_RELATIVE
-        * f64::from(host.best)
-            .abs()
-            .max(f64::from(host.runner_up).abs())
+    TIE_RELATIVE * f64::from(host.best).abs().max(f64::from(host.runner_up).abs())
 }
 
 /// Compares the firmware's action with the host's decision.
@@ -216,9 +207,7 @@ impl Tally {
         match v {
             Verdict::Agree => {
                 self.agree += 1;
-                let scale = f64::from(host.best)
-                    .abs()
-                    .max(f64::from(host.runner_up).abs());
+                let scale = f64::from(host.best).abs().max(f64::from(host.runner_up).abs());
                 if scale > 0.0 {
                     let err = (f64::from(choice.best_score) - f64::from(host.best)).abs() / scale;
                     self.max_rel_score_error = self.max_rel_score_error.max(err);
@@ -233,11 +222,7 @@ impl Tally {
     /// Fraction of agreeing states among the non-tie states (1 if every state is a tie).
     pub fn agreement(&self) -> f64 {
         let decided = self.states - self.ties;
-        if decided == 0 {
-            1.0
-        } else {
-            self.agree as f64 / decided as f64
-        }
+        if decided == 0 { 1.0 } else { self.agree as f64 / decided as f64 }
     }
 
     /// True when the agreement meets [`REQUIRED_AGREEMENT`].

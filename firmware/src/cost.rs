@@ -49,10 +49,7 @@ impl Clock {
         syst.clear_current();
         syst.enable_interrupt();
         syst.enable_counter();
-        let mut clock = Clock {
-            _syst: syst,
-            overhead: 0,
-        };
+        let mut clock = Clock { _syst: syst, overhead: 0 };
         clock.overhead = clock.raw_window(|| ()).1;
         clock
     }
@@ -99,10 +96,7 @@ impl Clock {
     /// Counts 1000 `NOP`s and an empty window.
     pub fn calibrate(&self) -> Calibration {
         let (_, nops) = self.measure(thousand_nops);
-        Calibration {
-            empty_window: self.overhead,
-            nops_1000: nops,
-        }
+        Calibration { empty_window: self.overhead, nops_1000: nops }
     }
 }
 
@@ -111,12 +105,5 @@ impl Clock {
 #[allow(unsafe_code)]
 fn thousand_nops() {
     // SAFETY: NOPs touch no memory, registers or flags.
-    unsafe {
-        core::arch::asm!(
-            ".rept 1000",
-            "nop",
-            ".endr",
-            options(nomem, nostack, preserves_flags)
-        )
-    }
+    unsafe { core::arch::asm!(".rept 1000", "nop", ".endr", options(nomem, nostack, preserves_flags)) }
 }

@@ -45,10 +45,7 @@ impl fmt::Display for DataError {
             DataError::Dimension(d) => write!(f, "input dimension {d}, firmware built for {D}"),
             DataError::Shape => f.write_str("count or code out of range"),
             DataError::BadChecksum { stored, computed } => {
-                write!(
-                    f,
-                    "CRC-32 mismatch: stored {stored:#010x}, computed {computed:#010x}"
-                )
+                write!(f, "CRC-32 mismatch: stored {stored:#010x}, computed {computed:#010x}")
             }
         }
     }
@@ -74,10 +71,7 @@ fn state_at(b: &[u8], o: usize, out: &mut [f32; D]) {
 /// Checks the exact length and the trailing CRC of a file whose body is `needed − 4` bytes.
 fn check_tail(bytes: &[u8], needed: usize) -> Result<(), DataError> {
     if bytes.len() != needed {
-        return Err(DataError::Truncated {
-            needed,
-            found: bytes.len(),
-        });
+        return Err(DataError::Truncated { needed, found: bytes.len() });
     }
     let body = needed - 4;
     let stored = u32_at(bytes, body);
@@ -124,15 +118,9 @@ impl<'a> Decisions<'a> {
     /// Validates the whole file.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, DataError> {
         if bytes.len() < DECISIONS_HEADER + 4 {
-            return Err(DataError::Truncated {
-                needed: DECISIONS_HEADER + 4,
-                found: bytes.len(),
-            });
+            return Err(DataError::Truncated { needed: DECISIONS_HEADER + 4, found: bytes.len() });
         }
-        if &bytes[..8] != b"OCTODECI"
-            || u16::from_le_bytes([bytes[8], bytes[9]]) != 1
-            || bytes[10..12] != [0, 0]
-        {
+        if &bytes[..8] != b"OCTODECI" || u16::from_le_bytes([bytes[8], bytes[9]]) != 1 || bytes[10..12] != [0, 0] {
             return Err(DataError::BadHeader);
         }
         let d = u32_at(bytes, 12);
@@ -146,21 +134,13 @@ impl<'a> Decisions<'a> {
             return Err(DataError::Shape);
         }
         let record = Self::record_len(actions);
-        let needed = states
-            .checked_mul(record)
-            .and_then(|n| n.checked_add(DECISIONS_HEADER + 4))
-            .ok_or(DataError::Shape)?;
+        let needed =
+            states.checked_mul(record).and_then(|n| n.checked_add(DECISIONS_HEADER + 4)).ok_or(DataError::Shape)?;
         check_tail(bytes, needed)?;
-        let file = Decisions {
-            bytes,
-            states,
-            actions,
-            discount,
-        };
+        let file = Decisions { bytes, states, actions, discount };
         for i in 0..states {
             let case = file.case(i);
-            let bad_terminal =
-                (0..actions).any(|a| u32_at(case.bytes, case.outcome_offset(a) + 4) > 1);
+            let bad_terminal = (0..actions).any(|a| u32_at(case.bytes, case.outcome_offset(a) + 4) > 1);
             let e = case.expectations();
             if bad_terminal || e.0.action >= actions || e.1.action >= actions {
                 return Err(DataError::Shape);
@@ -177,10 +157,7 @@ impl<'a> Decisions<'a> {
     pub fn case(&self, i: usize) -> Case<'a> {
         let len = Self::record_len(self.actions);
         let start = DECISIONS_HEADER + i * len;
-        Case {
-            bytes: &self.bytes[start..start + len],
-            actions: self.actions,
-        }
+        Case { bytes: &self.bytes[start..start + len], actions: self.actions }
     }
 }
 
@@ -280,10 +257,7 @@ impl<'a> Transitions<'a> {
     pub fn parse(bytes: &'a [u8]) -> Result<Self, DataError> {
         let scaling_end = STREAM_HEADER + 8 * D;
         if bytes.len() < scaling_end + 8 {
-            return Err(DataError::Truncated {
-                needed: scaling_end + 8,
-                found: bytes.len(),
-            });
+            return Err(DataError::Truncated { needed: scaling_end + 8, found: bytes.len() });
         }
         if &bytes[..8] != b"OCTOSTRM" || u16::from_le_bytes([bytes[8], bytes[9]]) != 1 {
             return Err(DataError::BadHeader);
@@ -310,16 +284,7 @@ impl<'a> Transitions<'a> {
             .ok_or(DataError::Shape)?;
         check_tail(bytes, needed)?;
         let dictionary_len = u32_at(bytes, needed - 8) as usize;
-        let file = Transitions {
-            bytes,
-            noise,
-            degree,
-            capacity,
-            records,
-            probes,
-            params,
-            dictionary_len,
-        };
+        let file = Transitions { bytes, noise, degree, capacity, records, probes, params, dictionary_len };
         for i in 0..records {
             if bytes[file.record_offset(i)] > 3 {
                 return Err(DataError::Shape);
@@ -360,9 +325,6 @@ impl<'a> Transitions<'a> {
     pub fn probe(&self, i: usize, out: &mut [f32; D]) -> Probe {
         let o = self.record_offset(self.records + i);
         state_at(self.bytes, o, out);
-        Probe {
-            mean: f32_at(self.bytes, o + 4 * D),
-            variance: f32_at(self.bytes, o + 4 * D + 4),
-        }
+        Probe { mean: f32_at(self.bytes, o + 4 * D), variance: f32_at(self.bytes, o + 4 * D + 4) }
     }
 }

@@ -68,9 +68,7 @@ pub fn run(tests: &[Test]) -> ! {
         outln!("error: core peripherals already taken");
         exit(false);
     };
-    let mut cx = Context {
-        clock: Clock::start(peripherals.SYST),
-    };
+    let mut cx = Context { clock: Clock::start(peripherals.SYST) };
     outln!("");
     outln!("running {} tests", tests.len());
     // Names only: a message is printed as soon as its test fails, so the runner's frame
@@ -114,11 +112,7 @@ pub fn run(tests: &[Test]) -> ! {
 
 /// Leaves QEMU with exit code 0 (`success`) or 1.
 pub fn exit(success: bool) -> ! {
-    debug::exit(if success {
-        debug::EXIT_SUCCESS
-    } else {
-        debug::EXIT_FAILURE
-    });
+    debug::exit(if success { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE });
     // Only reached on real hardware without a debugger attached: park the core.
     loop {
         cortex_m::asm::wfi();

@@ -13,8 +13,7 @@ use core::cell::RefCell;
 
 use cortex_m::interrupt::{self, Mutex};
 use gptd_core::{
-    ArrayStorage, ConfigError, InputScaling, LearnError, Learner, LearnerConfig, Next, Polynomial,
-    Posterior,
+    ArrayStorage, ConfigError, InputScaling, LearnError, Learner, LearnerConfig, Next, Polynomial, Posterior,
 };
 
 use crate::D;
@@ -26,11 +25,8 @@ use crate::embedded::{LEARN_CONFIG, LEARN_KERNEL, LEARN_M, LEARN_P};
 pub type OnChipLearner = Learner<f32, Polynomial<f32>, ArrayStorage<f32, D, LEARN_M, LEARN_P>, D>;
 
 /// The learner, in a static (const-initialised, never copied).
-pub static LEARNER: Mutex<RefCell<OnChipLearner>> = Mutex::new(RefCell::new(Learner::new(
-    LEARN_KERNEL,
-    LEARN_CONFIG,
-    ArrayStorage::new(),
-)));
+pub static LEARNER: Mutex<RefCell<OnChipLearner>> =
+    Mutex::new(RefCell::new(Learner::new(LEARN_KERNEL, LEARN_CONFIG, ArrayStorage::new())));
 
 /// Bytes of RAM the learner occupies.
 pub const LEARNER_BYTES: usize = core::mem::size_of::<OnChipLearner>();
@@ -68,10 +64,7 @@ impl core::fmt::Display for ReplayError {
                 f.write_str("transitions.bin parameters differ from the compiled-in learner")
             }
             ReplayError::Capacity { file, firmware } => {
-                write!(
-                    f,
-                    "transitions.bin capacity {file}, firmware learner capacity {firmware}"
-                )
+                write!(f, "transitions.bin capacity {file}, firmware learner capacity {firmware}")
             }
             ReplayError::Scaling(e) => write!(f, "input scaling: {e}"),
             ReplayError::Step { index, error } => write!(f, "record {index}: {error}"),
@@ -82,10 +75,7 @@ impl core::fmt::Display for ReplayError {
 /// Runs `f` on the learner inside a critical section.
 pub fn with_learner<R>(f: impl FnOnce(&mut OnChipLearner) -> R) -> Result<R, ReplayError> {
     interrupt::free(|cs| {
-        let mut l = LEARNER
-            .borrow(cs)
-            .try_borrow_mut()
-            .map_err(|_| ReplayError::Busy)?;
+        let mut l = LEARNER.borrow(cs).try_borrow_mut().map_err(|_| ReplayError::Busy)?;
         Ok(f(&mut l))
     })
 }
@@ -97,10 +87,7 @@ pub fn with_learner<R>(f: impl FnOnce(&mut OnChipLearner) -> R) -> Result<R, Rep
 #[inline(never)]
 pub fn configure(file: &Transitions<'_>) -> Result<(), ReplayError> {
     if file.capacity != LEARN_M {
-        return Err(ReplayError::Capacity {
-            file: file.capacity,
-            firmware: LEARN_M,
-        });
+        return Err(ReplayError::Capacity { file: file.capacity, firmware: LEARN_M });
     }
     let expect: LearnerConfig<f32> = LEARN_CONFIG;
     let [offset, amplitude, discount, noise_variance, ald_threshold] = file.params;
@@ -211,10 +198,8 @@ pub fn compare_probes(
         (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for i in 0..file.probes {
         let expected = file.probe(i, &mut x);
-        let p = with_learner(|l| l.posterior(&x))?.map_err(|error| ReplayError::Step {
-            index: file.records + i,
-            error,
-        })?;
+        let p =
+            with_learner(|l| l.posterior(&x))?.map_err(|error| ReplayError::Step { index: file.records + i, error })?;
         each(i, &p, &expected);
         let dm = (f64::from(p.mean) - f64::from(expected.mean)).abs();
         mean_err = mean_err.max(dm);
@@ -226,11 +211,7 @@ pub fn compare_probes(
         }
     }
     let rel = |e: f64, s: f64| if s > 0.0 { e / s } else { e };
-    Ok(ProbeErrors {
-        mean: rel(mean_err, mean_scale),
-        variance: rel(var_err, var_scale),
-        mean_pointwise: pointwise,
-    })
+    Ok(ProbeErrors { mean: rel(mean_err, mean_scale), variance: rel(var_err, var_scale), mean_pointwise: pointwise })
 }
 
 /// Tolerance on [`ProbeErrors::mean`]: the f32 learner's means must track the f64 learner's

@@ -23,10 +23,5 @@ pub const D: usize = 88;
 
 /// Prints the build facts every binary starts with: data sources and link map.
 pub fn banner(name: &str) {
-    outln!(
-        "firmware {} link_map={} {}",
-        name,
-        embedded::LINK_MAP,
-        embedded::DATA_SOURCES
-    );
+    outln!("firmware {} link_map={} {}", name, embedded::LINK_MAP, embedded::DATA_SOURCES);
 }

@@ -26,10 +26,7 @@ unsafe extern "C" {
 /// (lowest, highest) address of the stack region; the stack grows down from the highest.
 pub fn bounds() -> (usize, usize) {
     // Taking the address of an extern static is safe; its contents are never read.
-    (
-        &raw const _stack_end as usize,
-        &raw const _stack_start as usize,
-    )
+    (&raw const _stack_end as usize, &raw const _stack_start as usize)
 }
 
 /// Size of the stack region in bytes.
@@ -56,8 +53,7 @@ fn deepest_used() -> usize {
 
 /// Bytes of stack used since reset at the deepest point (the whole-run high-water mark).
 pub fn high_water() -> usize {
-    PEAK.load(Ordering::Relaxed)
-        .max(bounds().1 - deepest_used())
+    PEAK.load(Ordering::Relaxed).max(bounds().1 - deepest_used())
 }
 
 #[inline(never)]

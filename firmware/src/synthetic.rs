@@ -29,9 +29,7 @@ pub fn near_dictionary_point(
 ) {
     let scaling = model.scaling();
     for (j, o) in out.iter_mut().enumerate() {
-        let s = model
-            .dictionary_value(index % model.len(), j)
-            .unwrap_or(0.0);
+        let s = model.dictionary_value(index % model.len(), j).unwrap_or(0.0);
         let s = s * (1.0 + spread * uniform(rng));
         *o = s / scaling.scale[j] + scaling.offset[j];
     }
@@ -71,17 +69,8 @@ impl SuccessorModel<f32, D> for NearbySuccessors<'_, '_> {
         if action >= self.actions {
             return Err(NoSuchAction(action));
         }
-        near_dictionary_point(
-            self.model,
-            self.first + action,
-            0.05,
-            &mut self.rng,
-            &mut self.buffer,
-        );
-        Ok(Successor {
-            reward: -1.0,
-            next: Some(&self.buffer),
-        })
+        near_dictionary_point(self.model, self.first + action, 0.05, &mut self.rng, &mut self.buffer);
+        Ok(Successor { reward: -1.0, next: Some(&self.buffer) })
     }
 }
 

@@ -31,44 +31,23 @@ fn instruction_counter_is_calibrated(cx: &mut Context) -> Outcome {
     );
     // 1000 NOPs plus the call and return around them; a runner with another -icount shift
     // would read a power of two away from this.
-    ensure!(
-        (1000..=1010).contains(&cal.nops_1000),
-        "1000 NOPs read {} instructions",
-        cal.nops_1000
-    );
+    ensure!((1000..=1010).contains(&cal.nops_1000), "1000 NOPs read {} instructions", cal.nops_1000);
     Ok(())
 }
 
 fn benchmark_model_has_the_stated_size(_: &mut Context) -> Outcome {
     let file = Decisions::parse(DECISIONS)?;
     let model = FrozenModel::<f32, D>::parse(BENCH_OPI)?;
-    ensure!(
-        BENCH_M == TARGET_M && model.len() == TARGET_M,
-        "benchmark model has m = {}",
-        model.len()
-    );
-    ensure!(
-        file.actions == TARGET_ACTIONS,
-        "decisions.bin has {} actions",
-        file.actions
-    );
-    ensure!(
-        !model.header().has_variance,
-        "the mean-only benchmark carries variance factors"
-    );
+    ensure!(BENCH_M == TARGET_M && model.len() == TARGET_M, "benchmark model has m = {}", model.len());
+    ensure!(file.actions == TARGET_ACTIONS, "decisions.bin has {} actions", file.actions);
+    ensure!(!model.header().has_variance, "the mean-only benchmark carries variance factors");
     Ok(())
 }
 
 fn decision_at_m200_within_one_million_instructions(cx: &mut Context) -> Outcome {
     let file = Decisions::parse(DECISIONS)?;
     let model = FrozenModel::<f32, D>::parse(BENCH_OPI)?;
-    let c = bench::decisions_on_file(
-        Controller::Lookahead,
-        &model,
-        &file,
-        &cx.clock,
-        |_, _, _| (),
-    )?;
+    let c = bench::decisions_on_file(Controller::Lookahead, &model, &file, &cx.clock, |_, _, _| ())?;
     outln!(
         "measure decision model=bench m={} d={} actions={} states={} instructions_mean={} instructions_max={} stack_bytes={}",
         model.len(),
@@ -79,26 +58,18 @@ fn decision_at_m200_within_one_million_instructions(cx: &mut Context) -> Outcome
         c.max,
         c.stack
     );
-    ensure!(
-        c.max <= TARGET_INSTRUCTIONS,
-        "{} instructions for one decision",
-        c.max
-    );
+    ensure!(c.max <= TARGET_INSTRUCTIONS, "{} instructions for one decision", c.max);
     Ok(())
 }
 
 fn mean_plus_variance_at_m200(cx: &mut Context) -> Outcome {
     let file = Decisions::parse(DECISIONS)?;
     let model = FrozenModel::<f32, D>::parse(BENCH_OPI_VAR)?;
-    ensure!(
-        model.header().has_variance && BENCH_VAR_M == model.len(),
-        "variance model shape"
-    );
+    ensure!(model.header().has_variance && BENCH_VAR_M == model.len(), "variance model shape");
     let mut rng = XorShift32::new(1);
     let mut costs = bench::Costs::default();
     for i in 0..file.states {
-        let (choice, _) =
-            bench::decide_on_case(Controller::Lookahead, &model, &file, i, &cx.clock, &mut rng)?;
+        let (choice, _) = bench::decide_on_case(Controller::Lookahead, &model, &file, i, &cx.clock, &mut rng)?;
         let mut succ = TableSuccessors::new(file.case(i));
         if let (Some(v), n) = bench::variance_of_choice(&model, &mut succ, &choice, &cx.clock)? {
             ensure!(v.is_finite() && v >= 0.0, "variance {} at state {}", v, i);
@@ -118,12 +89,7 @@ fn mean_plus_variance_at_m200(cx: &mut Context) -> Outcome {
 
 fn stack_high_water_within_8_kib(_: &mut Context) -> Outcome {
     let used = stack::high_water();
-    outln!(
-        "  stack high-water mark {} bytes of {} (region {})",
-        used,
-        STACK_LIMIT,
-        stack::size()
-    );
+    outln!("  stack high-water mark {} bytes of {} (region {})", used, STACK_LIMIT, stack::size());
     ensure!(used <= STACK_LIMIT, "stack high-water mark {} bytes", used);
     Ok(())
 }
@@ -131,25 +97,13 @@ fn stack_high_water_within_8_kib(_: &mut Context) -> Outcome {
 #[entry]
 fn main() -> ! {
     harness::run(&[
-        Test {
-            name: "instruction_counter_is_calibrated",
-            run: instruction_counter_is_calibrated,
-        },
-        Test {
-            name: "benchmark_model_has_the_stated_size",
-            run: benchmark_model_has_the_stated_size,
-        },
+        Test { name: "instruction_counter_is_calibrated", run: instruction_counter_is_calibrated },
+        Test { name: "benchmark_model_has_the_stated_size", run: benchmark_model_has_the_stated_size },
         Test {
             name: "decision_at_m200_within_one_million_instructions",
             run: decision_at_m200_within_one_million_instructions,
         },
-        Test {
-            name: "mean_plus_variance_at_m200",
-            run: mean_plus_variance_at_m200,
-        },
-        Test {
-            name: "stack_high_water_within_8_kib",
-            run: stack_high_water_within_8_kib,
-        },
+        Test { name: "mean_plus_variance_at_m200", run: mean_plus_variance_at_m200 },
+        Test { name: "stack_high_water_within_8_kib", run: stack_high_water_within_8_kib },
     ])
 }

@@ -10,9 +10,7 @@ use gptd_core::FrozenModel;
 use gptd_firmware::bench::{self, Controller};
 use gptd_firmware::controller::{self, Tally, Verdict};
 use gptd_firmware::data::Decisions;
-use gptd_firmware::embedded::{
-    DECISION_ACTIONS, DECISION_STATES, DECISIONS, MODEL_OPI, MODEL_SARSA, OPI_M, SARSA_M,
-};
+use gptd_firmware::embedded::{DECISION_ACTIONS, DECISION_STATES, DECISIONS, MODEL_OPI, MODEL_SARSA, OPI_M, SARSA_M};
 use gptd_firmware::harness::{self, Context, Outcome, Test};
 use gptd_firmware::{D, ensure, outln, stack};
 use panic_semihosting as _;
@@ -29,31 +27,16 @@ fn budget_for(m: usize) -> u64 {
 
 fn decisions_file_is_valid(_: &mut Context) -> Outcome {
     let file = Decisions::parse(DECISIONS)?;
-    ensure!(
-        file.states == DECISION_STATES && file.actions == DECISION_ACTIONS,
-        "shape differs from build.rs"
-    );
-    ensure!(
-        file.states >= 100,
-        "issue 5 asks for 100 test states, file has {}",
-        file.states
-    );
+    ensure!(file.states == DECISION_STATES && file.actions == DECISION_ACTIONS, "shape differs from build.rs");
+    ensure!(file.states >= 100, "issue 5 asks for 100 test states, file has {}", file.states);
     Ok(())
 }
 
 fn models_parse_with_expected_shape(_: &mut Context) -> Outcome {
     let opi = FrozenModel::<f32, D>::parse(MODEL_OPI)?;
-    ensure!(
-        !opi.header().state_action && opi.len() == OPI_M,
-        "state-value model: m = {}",
-        opi.len()
-    );
+    ensure!(!opi.header().state_action && opi.len() == OPI_M, "state-value model: m = {}", opi.len());
     let sarsa = FrozenModel::<f32, D>::parse(MODEL_SARSA)?;
-    ensure!(
-        sarsa.header().state_action && sarsa.len() == SARSA_M,
-        "GPSARSA model: m = {}",
-        sarsa.len()
-    );
+    ensure!(sarsa.header().state_action && sarsa.len() == SARSA_M, "GPSARSA model: m = {}", sarsa.len());
     ensure!(
         sarsa.header().action_count as usize == DECISION_ACTIONS,
         "GPSARSA model has {} actions, decisions.bin {}",
@@ -69,11 +52,7 @@ fn agreement(cx: &mut Context, name: &str, bytes: &[u8], kind: Controller) -> Ou
     let mut tally = Tally::default();
     let costs = bench::decisions_on_file(kind, &model, &file, &cx.clock, |i, choice, _| {
         let (opi, sarsa) = file.case(i).expectations();
-        let host = if kind == Controller::Lookahead {
-            opi
-        } else {
-            sarsa
-        };
+        let host = if kind == Controller::Lookahead { opi } else { sarsa };
         if tally.add(choice, &host) != Verdict::Agree {
             outln!(
                 "  {} state {}: firmware {} (best {}), host {} (best {} runner-up {}, margin {:e})",
@@ -100,13 +79,7 @@ fn agreement(cx: &mut Context, name: &str, bytes: &[u8], kind: Controller) -> Ou
         controller::TIE_RELATIVE,
         costs.max
     );
-    ensure!(
-        tally.passes(),
-        "{}: agreement {} below {}",
-        name,
-        tally.agreement(),
-        controller::REQUIRED_AGREEMENT
-    );
+    ensure!(tally.passes(), "{}: agreement {} below {}", name, tally.agreement(), controller::REQUIRED_AGREEMENT);
     ensure!(
         tally.max_rel_score_error < controller::TIE_RELATIVE,
         "{}: f32 score error {:e} not below tie tolerance {:e}",
@@ -114,12 +87,7 @@ fn agreement(cx: &mut Context, name: &str, bytes: &[u8], kind: Controller) -> Ou
         tally.max_rel_score_error,
         controller::TIE_RELATIVE
     );
-    ensure!(
-        costs.max <= budget_for(model.len()),
-        "{}: {} instructions per decision",
-        name,
-        costs.max
-    );
+    ensure!(costs.max <= budget_for(model.len()), "{}: {} instructions per decision", name, costs.max);
     Ok(())
 }
 
@@ -133,12 +101,7 @@ fn gpsarsa_controller_agrees_with_host_f64(cx: &mut Context) -> Outcome {
 
 fn stack_high_water_within_8_kib(_: &mut Context) -> Outcome {
     let used = stack::high_water();
-    outln!(
-        "  stack high-water mark {} bytes of {} (region {})",
-        used,
-        STACK_LIMIT,
-        stack::size()
-    );
+    outln!("  stack high-water mark {} bytes of {} (region {})", used, STACK_LIMIT, stack::size());
     ensure!(used <= STACK_LIMIT, "stack high-water mark {} bytes", used);
     Ok(())
 }
@@ -146,25 +109,10 @@ fn stack_high_water_within_8_kib(_: &mut Context) -> Outcome {
 #[entry]
 fn main() -> ! {
     harness::run(&[
-        Test {
-            name: "decisions_file_is_valid",
-            run: decisions_file_is_valid,
-        },
-        Test {
-            name: "models_parse_with_expected_shape",
-            run: models_parse_with_expected_shape,
-        },
-        Test {
-            name: "state_value_controller_agrees_with_host_f64",
-            run: state_value_controller_agrees_with_host_f64,
-        },
-        Test {
-            name: "gpsarsa_controller_agrees_with_host_f64",
-            run: gpsarsa_controller_agrees_with_host_f64,
-        },
-        Test {
-            name: "stack_high_water_within_8_kib",
-            run: stack_high_water_within_8_kib,
-        },
+        Test { name: "decisions_file_is_valid", run: decisions_file_is_valid },
+        Test { name: "models_parse_with_expected_shape", run: models_parse_with_expected_shape },
+        Test { name: "state_value_controller_agrees_with_host_f64", run: state_value_controller_agrees_with_host_f64 },
+        Test { name: "gpsarsa_controller_agrees_with_host_f64", run: gpsarsa_controller_agrees_with_host_f64 },
+        Test { name: "stack_high_water_within_8_kib", run: stack_high_water_within_8_kib },
     ])
 }

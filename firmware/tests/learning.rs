@@ -19,22 +19,9 @@ const STACK_LIMIT: usize = 8 * 1024;
 
 fn stream_matches_the_firmware_learner(_: &mut Context) -> Outcome {
     let file = Transitions::parse(TRANSITIONS)?;
-    ensure!(
-        (32..=64).contains(&LEARN_M),
-        "issue 5 asks for 32 ≤ M ≤ 64, learner has M = {}",
-        LEARN_M
-    );
-    ensure!(
-        file.capacity == LEARN_M,
-        "file capacity {} vs learner {}",
-        file.capacity,
-        LEARN_M
-    );
-    ensure!(
-        file.dictionary_len <= LEARN_M,
-        "host dictionary {} exceeds M",
-        file.dictionary_len
-    );
+    ensure!((32..=64).contains(&LEARN_M), "issue 5 asks for 32 ≤ M ≤ 64, learner has M = {}", LEARN_M);
+    ensure!(file.capacity == LEARN_M, "file capacity {} vs learner {}", file.capacity, LEARN_M);
+    ensure!(file.dictionary_len <= LEARN_M, "host dictionary {} exceeds M", file.dictionary_len);
     Ok(())
 }
 
@@ -49,17 +36,8 @@ fn learner_is_a_static_of_the_documented_size(_: &mut Context) -> Outcome {
     );
     let at = &raw const LEARNER as usize;
     let (lo, hi) = stack::bounds();
-    ensure!(
-        at >= 0x2000_0000 && !(lo..hi).contains(&at),
-        "learner at {:#x} is not a RAM static",
-        at
-    );
-    outln!(
-        "  learner: {} bytes at {:#x} (storage formula {} bytes)",
-        LEARNER_BYTES,
-        at,
-        storage
-    );
+    ensure!(at >= 0x2000_0000 && !(lo..hi).contains(&at), "learner at {:#x} is not a RAM static", at);
+    outln!("  learner: {} bytes at {:#x} (storage formula {} bytes)", LEARNER_BYTES, at, storage);
     Ok(())
 }
 
@@ -89,43 +67,17 @@ fn replay_ends_within_tolerance_of_host_f64(cx: &mut Context) -> Outcome {
         costs.full_mean(),
         costs.full_steps
     );
-    ensure!(
-        len == file.dictionary_len,
-        "dictionary size {} but host {}",
-        len,
-        file.dictionary_len
-    );
-    ensure!(
-        errors.mean <= learn::MEAN_TOLERANCE,
-        "mean error {:e}",
-        errors.mean
-    );
-    ensure!(
-        errors.variance <= learn::VARIANCE_TOLERANCE,
-        "variance error {:e}",
-        errors.variance
-    );
-    ensure!(
-        stats.guard_activations == 0,
-        "{} numerical guards fired in f32",
-        stats.guard_activations
-    );
-    ensure!(
-        costs.max <= INSTRUCTIONS_PER_STEP,
-        "{} instructions in one learning step",
-        costs.max
-    );
+    ensure!(len == file.dictionary_len, "dictionary size {} but host {}", len, file.dictionary_len);
+    ensure!(errors.mean <= learn::MEAN_TOLERANCE, "mean error {:e}", errors.mean);
+    ensure!(errors.variance <= learn::VARIANCE_TOLERANCE, "variance error {:e}", errors.variance);
+    ensure!(stats.guard_activations == 0, "{} numerical guards fired in f32", stats.guard_activations);
+    ensure!(costs.max <= INSTRUCTIONS_PER_STEP, "{} instructions in one learning step", costs.max);
     Ok(())
 }
 
 fn stack_high_water_within_8_kib(_: &mut Context) -> Outcome {
     let used = stack::high_water();
-    outln!(
-        "  stack high-water mark {} bytes of {} (region {})",
-        used,
-        STACK_LIMIT,
-        stack::size()
-    );
+    outln!("  stack high-water mark {} bytes of {} (region {})", used, STACK_LIMIT, stack::size());
     ensure!(used <= STACK_LIMIT, "stack high-water mark {} bytes", used);
     Ok(())
 }
@@ -133,21 +85,9 @@ fn stack_high_water_within_8_kib(_: &mut Context) -> Outcome {
 #[entry]
 fn main() -> ! {
     harness::run(&[
-        Test {
-            name: "stream_matches_the_firmware_learner",
-            run: stream_matches_the_firmware_learner,
-        },
-        Test {
-            name: "learner_is_a_static_of_the_documented_size",
-            run: learner_is_a_static_of_the_documented_size,
-        },
-        Test {
-            name: "replay_ends_within_tolerance_of_host_f64",
-            run: replay_ends_within_tolerance_of_host_f64,
-        },
-        Test {
-            name: "stack_high_water_within_8_kib",
-            run: stack_high_water_within_8_kib,
-        },
+        Test { name: "stream_matches_the_firmware_learner", run: stream_matches_the_firmware_learner },
+        Test { name: "learner_is_a_static_of_the_documented_size", run: learner_is_a_static_of_the_documented_size },
+        Test { name: "replay_ends_within_tolerance_of_host_f64", run: replay_ends_within_tolerance_of_host_f64 },
+        Test { name: "stack_high_water_within_8_kib", run: stack_high_water_within_8_kib },
     ])
 }

@@ -24,13 +24,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, ensure};
 use clap::Parser;
 use gptd_core::{
-    ActionKernel, EpsilonGreedy, GpSarsa, InputScaling, Learner, LearnerConfig, Next, NextPair,
-    NoiseModel, Polynomial, Successor, SuccessorModel, choose_by_lookahead, choose_by_q,
+    ActionKernel, EpsilonGreedy, GpSarsa, InputScaling, Learner, LearnerConfig, Next, NextPair, NoiseModel, Polynomial,
+    Successor, SuccessorModel, choose_by_lookahead, choose_by_q,
 };
 use host_sim::firmware_data::{
-    self, Expectation, Outcome, Record, StreamConfig, TestCase, freeze_state_action,
-    freeze_state_value, host_expectations, reference_replay, write_atomic, write_decisions,
-    write_transitions,
+    self, Expectation, Outcome, Record, StreamConfig, TestCase, freeze_state_action, freeze_state_value,
+    host_expectations, reference_replay, write_decisions, write_file, write_transitions,
 };
 use host_sim::learner_storage::HeapStorage;
 use rand_core::{Rng, SeedableRng};
@@ -118,14 +117,7 @@ impl World {
             scale[i] = [0.25f32, 0.5, 1.0, 2.0, 4.0][(rng.next_u32() % 5) as usize];
             offset[i] = ((rng.next_u32() % 33) as f32 - 16.0) / 8.0;
         }
-        World {
-            centre,
-            linear,
-            quadratic,
-            offset,
-            scale,
-            noise,
-        }
+        World { centre, linear, quadratic, offset, scale, noise }
     }
 
     /// Raw f32 coordinates of latent configuration `z` (with fresh observation noise).
@@ -142,10 +134,7 @@ impl World {
     }
 
     fn scaling_f64(&self) -> InputScaling<f64, D> {
-        InputScaling {
-            offset: self.offset.map(f64::from),
-            scale: self.scale.map(f64::from),
-        }
+        InputScaling { offset: self.offset.map(f64::from), scale: self.scale.map(f64::from) }
     }
 }
 
@@ -201,64 +190,36 @@ impl SuccessorModel<f64, D> for Lookahead<'_> {
     fn successor(&mut self, action: usize) -> Result<Successor<'_, f64, D>, Self::Error> {
         let n = step(&self.z, action);
         if at_goal(&n) {
-            return Ok(Successor {
-                reward: -1.0,
-                next: None,
-            });
+            return Ok(Successor { reward: -1.0, next: None });
         }
         self.buffer = self.world.observe(&n, &mut self.rng).map(f64::from);
-        Ok(Successor {
-            reward: -1.0,
-            next: Some(&self.buffer),
-        })
+        Ok(Successor { reward: -1.0, next: Some(&self.buffer) })
     }
 }
 
 fn config(noise: NoiseModel, nu: f64) -> LearnerConfig<f64> {
-    LearnerConfig {
-        discount: f64::from(DISCOUNT),
-        noise_variance: 0.1,
-        ald_threshold: nu,
-        noise,
-    }
+    LearnerConfig { discount: f64::from(DISCOUNT), noise_variance: 0.1, ald_threshold: nu, noise }
 }
 
 /// Optimistic policy iteration with ε-greedy lookahead (Engel et al. 2005, deterministic GPTD).
-fn train_opi(
-    world: &World,
-    rng: &mut Xoshiro256PlusPlus,
-    episodes: usize,
-    capacity: usize,
-) -> Result<ValueLearner> {
-    let mut l = Learner::new(
-        Polynomial::paper(),
-        config(NoiseModel::Deterministic, 0.01),
-        HeapStorage::new(capacity),
-    )
-    .with_scaling(world.scaling_f64())
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
+fn train_opi(world: &World, rng: &mut Xoshiro256PlusPlus, episodes: usize, capacity: usize) -> Result<ValueLearner> {
+    let mut l = Learner::new(Polynomial::paper(), config(NoiseModel::Deterministic, 0.01), HeapStorage::new(capacity));
+    l.set_scaling(world.scaling_f64()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let explore = EpsilonGreedy::new(0.1).context("epsilon")?;
     for _ in 0..episodes {
         let mut z = start_state(rng, 0.5, 2.0);
-        l.start_episode(&world.observe(&z, rng).map(f64::from))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        l.start_episode(&world.observe(&z, rng).map(f64::from)).map_err(|e| anyhow::anyhow!("{e}"))?;
         for _ in 0..MAX_STEPS {
-            let mut model = Lookahead {
-                world,
-                z,
-                rng: Xoshiro256PlusPlus::seed_from_u64(rng.next_u64()),
-                buffer: [0.0; D],
-            };
+            let mut model =
+                Lookahead { world, z, rng: Xoshiro256PlusPlus::seed_from_u64(rng.next_u64()), buffer: [0.0; D] };
             let choice = choose_by_lookahead(&mut l, &mut model, f64::from(DISCOUNT), explore, rng)
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             z = step(&z, choice.action);
             if at_goal(&z) {
-                l.observe(-1.0, Next::Terminal)
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                l.observe(-1.0, Next::Terminal).map_err(|e| anyhow::anyhow!("{e}"))?;
                 break;
             }
-            l.observe(-1.0, Next::State(&world.observe(&z, rng).map(f64::from)))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            l.observe(-1.0, Next::State(&world.observe(&z, rng).map(f64::from))).map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         l.end_episode();
     }
@@ -274,29 +235,22 @@ fn train_sarsa(world: &World, rng: &mut Xoshiro256PlusPlus, episodes: usize) -> 
         config(NoiseModel::MonteCarlo, 0.01),
         HeapStorage::new(SARSA_CAPACITY),
     );
-    q.set_scaling(world.scaling_f64())
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    q.set_scaling(world.scaling_f64()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let explore = EpsilonGreedy::new(0.1).context("epsilon")?;
     for _ in 0..episodes {
         let mut z = start_state(rng, 0.5, 2.0);
         let mut x = world.observe(&z, rng).map(f64::from);
-        let mut a = choose_by_q(&mut q, &x, explore, rng)
-            .map_err(|e| anyhow::anyhow!("{e}"))?
-            .action;
+        let mut a = choose_by_q(&mut q, &x, explore, rng).map_err(|e| anyhow::anyhow!("{e}"))?.action;
         q.start_episode(&x, a).map_err(|e| anyhow::anyhow!("{e}"))?;
         for _ in 0..MAX_STEPS {
             z = step(&z, a);
             if at_goal(&z) {
-                q.observe(-1.0, NextPair::Terminal)
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                q.observe(-1.0, NextPair::Terminal).map_err(|e| anyhow::anyhow!("{e}"))?;
                 break;
             }
             x = world.observe(&z, rng).map(f64::from);
-            a = choose_by_q(&mut q, &x, explore, rng)
-                .map_err(|e| anyhow::anyhow!("{e}"))?
-                .action;
-            q.observe(-1.0, NextPair::Pair(&x, a))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            a = choose_by_q(&mut q, &x, explore, rng).map_err(|e| anyhow::anyhow!("{e}"))?.action;
+            q.observe(-1.0, NextPair::Pair(&x, a)).map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         q.end_episode();
     }
@@ -306,33 +260,21 @@ fn train_sarsa(world: &World, rng: &mut Xoshiro256PlusPlus, episodes: usize) -> 
 /// A state-value learner filled to exactly `m` dictionary points by random-policy
 /// episodes (the cost benchmark and the budget sweep need that exact size).
 fn train_exact(world: &World, rng: &mut Xoshiro256PlusPlus, m: usize) -> Result<ValueLearner> {
-    let mut l = Learner::new(
-        Polynomial::paper(),
-        config(NoiseModel::Deterministic, 1e-3),
-        HeapStorage::new(m),
-    )
-    .with_scaling(world.scaling_f64())
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut l = Learner::new(Polynomial::paper(), config(NoiseModel::Deterministic, 1e-3), HeapStorage::new(m));
+    l.set_scaling(world.scaling_f64()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut episodes = 0;
     while l.len() < m {
-        ensure!(
-            episodes < 50 * m,
-            "dictionary stuck at {} of {m} points",
-            l.len()
-        );
+        ensure!(episodes < 50 * m, "dictionary stuck at {} of {m} points", l.len());
         episodes += 1;
         let mut z = start_state(rng, 0.4, 2.2);
-        l.start_episode(&world.observe(&z, rng).map(f64::from))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        l.start_episode(&world.observe(&z, rng).map(f64::from)).map_err(|e| anyhow::anyhow!("{e}"))?;
         for _ in 0..MAX_STEPS {
             z = step(&z, (rng.next_u32() % ACTIONS as u32) as usize);
             if at_goal(&z) {
-                l.observe(-1.0, Next::Terminal)
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                l.observe(-1.0, Next::Terminal).map_err(|e| anyhow::anyhow!("{e}"))?;
                 break;
             }
-            l.observe(-1.0, Next::State(&world.observe(&z, rng).map(f64::from)))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            l.observe(-1.0, Next::State(&world.observe(&z, rng).map(f64::from))).map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         l.end_episode();
     }
@@ -344,28 +286,14 @@ fn train_exact(world: &World, rng: &mut Xoshiro256PlusPlus, m: usize) -> Result<
 fn test_cases(world: &World, rng: &mut Xoshiro256PlusPlus) -> Vec<TestCase<D>> {
     (0..100)
         .map(|i| {
-            let z = if i % 10 == 0 {
-                start_state(rng, 0.32, 0.5)
-            } else {
-                start_state(rng, 0.5, 2.0)
-            };
+            let z = if i % 10 == 0 { start_state(rng, 0.32, 0.5) } else { start_state(rng, 0.5, 2.0) };
             let outcomes = (0..ACTIONS)
                 .map(|a| {
                     let n = step(&z, a);
-                    Outcome {
-                        reward: -1.0,
-                        next: if at_goal(&n) {
-                            None
-                        } else {
-                            Some(world.observe(&n, rng))
-                        },
-                    }
+                    Outcome { reward: -1.0, next: if at_goal(&n) { None } else { Some(world.observe(&n, rng)) } }
                 })
                 .collect();
-            TestCase {
-                state: world.observe(&z, rng),
-                outcomes,
-            }
+            TestCase { state: world.observe(&z, rng), outcomes }
         })
         .collect()
 }
@@ -387,9 +315,10 @@ fn stream(world: &World, rng: &mut Xoshiro256PlusPlus) -> (Vec<Record<D>>, Vec<[
             let a = if rng.next_u32().is_multiple_of(4) {
                 (rng.next_u32() % ACTIONS as u32) as usize
             } else {
-                let (k, v) = z[..3].iter().enumerate().fold((0, 0.0f64), |b, (k, v)| {
-                    if v.abs() > b.1.abs() { (k, *v) } else { b }
-                });
+                let (k, v) = z[..3]
+                    .iter()
+                    .enumerate()
+                    .fold((0, 0.0f64), |b, (k, v)| if v.abs() > b.1.abs() { (k, *v) } else { b });
                 2 * k + usize::from(v > 0.0)
             };
             z = step(&z, a);
@@ -400,10 +329,7 @@ fn stream(world: &World, rng: &mut Xoshiro256PlusPlus) -> (Vec<Record<D>>, Vec<[
             }
             let x = world.observe(&z, rng);
             visited.push(x);
-            records.push(Record::Step {
-                reward: -1.0,
-                next: x,
-            });
+            records.push(Record::Step { reward: -1.0, next: x });
         }
         if !ended {
             records.push(Record::TimeOut);
@@ -421,9 +347,7 @@ fn kernel_diag_range(world: &World, rng: &mut Xoshiro256PlusPlus) -> (f64, f64) 
     let scaling = world.scaling_f64();
     let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
     for _ in 0..200 {
-        let x = world
-            .observe(&start_state(rng, 0.0, 2.0), rng)
-            .map(f64::from);
+        let x = world.observe(&start_state(rng, 0.0, 2.0), rng).map(f64::from);
         let mut s = [0.0; D];
         scaling.apply(&x, &mut s);
         let k = (s.iter().map(|v| v * v).sum::<f64>() + 1.0).powi(3);
@@ -437,22 +361,15 @@ fn kernel_diag_range(world: &World, rng: &mut Xoshiro256PlusPlus) -> (f64, f64) 
 /// error of a score is about this factor times the f32 error of one kernel value, which is
 /// what the firmware's tie tolerance has to cover.
 fn cancellation(bytes: &[u8], cases: &[TestCase<D>]) -> Result<f64> {
-    let model =
-        gptd_core::FrozenModel::<f64, D>::parse(bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let model = gptd_core::FrozenModel::<f64, D>::parse(bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
     let scaling = model.scaling();
     let mut worst = 0.0f64;
-    for x in cases
-        .iter()
-        .flat_map(|c| &c.outcomes)
-        .filter_map(|o| o.next.as_ref())
-    {
+    for x in cases.iter().flat_map(|c| &c.outcomes).filter_map(|o| o.next.as_ref()) {
         let mut s = [0.0; D];
         scaling.apply(&x.map(f64::from), &mut s);
         let (mut sum, mut abs) = (0.0, 0.0);
         for i in 0..model.len() {
-            let dot: f64 = (0..D)
-                .map(|j| model.dictionary_value(i, j).unwrap_or(0.0) * s[j])
-                .sum();
+            let dot: f64 = (0..D).map(|j| model.dictionary_value(i, j).unwrap_or(0.0) * s[j]).sum();
             let t = model.weight(i).unwrap_or(0.0) * (dot + 1.0).powi(3);
             sum += t;
             abs += t.abs();
@@ -463,7 +380,7 @@ fn cancellation(bytes: &[u8], cases: &[TestCase<D>]) -> Result<f64> {
 }
 
 fn write_model(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
-    write_atomic(&dir.join(name), bytes)?;
+    write_file(&dir.join(name), bytes)?;
     println!("wrote {} ({} bytes)", dir.join(name).display(), bytes.len());
     Ok(())
 }
@@ -473,60 +390,34 @@ fn shipped(out: &Path, seed: u64) -> Result<()> {
     let world = World::new(&mut rng, 1e-3);
     let (lo, hi) = kernel_diag_range(&world, &mut rng);
     println!("k(x, x) over 200 random states: {lo:.1} … {hi:.1}");
-    ensure!(
-        lo > 3.0 && hi < 40.0,
-        "workload scaling drifted out of the paper's range"
-    );
+    ensure!(lo > 3.0 && hi < 40.0, "workload scaling drifted out of the paper's range");
 
     let mut opi = train_opi(&world, &mut rng, 150, OPI_CAPACITY)?;
     println!("state-value learner: m = {}, {:?}", opi.len(), opi.stats());
     let mut sarsa = train_sarsa(&world, &mut rng, 200)?;
-    println!(
-        "GPSARSA learner: m = {}, {:?}",
-        sarsa.learner().len(),
-        sarsa.learner().stats()
-    );
+    println!("GPSARSA learner: m = {}, {:?}", sarsa.learner().len(), sarsa.learner().stats());
     write_model(out, "model-opi.gptd", &freeze_state_value(&opi, false)?)?;
-    write_model(
-        out,
-        "model-sarsa.gptd",
-        &freeze_state_action(&sarsa, false)?,
-    )?;
+    write_model(out, "model-sarsa.gptd", &freeze_state_action(&sarsa, false)?)?;
 
     let cases = test_cases(&world, &mut rng);
     let expectations: Vec<Expectation> = host_expectations(&mut opi, &mut sarsa, DISCOUNT, &cases)?;
-    let min_margin =
-        |f: fn(&Expectation) -> f64| expectations.iter().map(f).fold(f64::INFINITY, f64::min);
+    let min_margin = |f: fn(&Expectation) -> f64| expectations.iter().map(f).fold(f64::INFINITY, f64::min);
     println!(
         "decisions: smallest host margin opi {:.3e}, sarsa {:.3e}; terminal successors {}",
         min_margin(|e| e.opi.margin()),
         min_margin(|e| e.sarsa.margin()),
-        cases
-            .iter()
-            .flat_map(|c| &c.outcomes)
-            .filter(|o| o.next.is_none())
-            .count()
+        cases.iter().flat_map(|c| &c.outcomes).filter(|o| o.next.is_none()).count()
     );
     let f64_model = firmware_data::freeze_state_value_as(&opi, gptd_core::ScalarKind::F64, false)?;
-    println!(
-        "state-value model: max Σ|αᵢkᵢ|/|V̂| over test successors = {:.1}",
-        cancellation(&f64_model, &cases)?
-    );
+    println!("state-value model: max Σ|αᵢkᵢ|/|V̂| over test successors = {:.1}", cancellation(&f64_model, &cases)?);
     write_decisions(&out.join("decisions.bin"), DISCOUNT, &cases, &expectations)?;
     println!("wrote {}", out.join("decisions.bin").display());
 
     let (records, probes) = stream(&world, &mut rng);
-    let scaling = InputScaling {
-        offset: world.offset,
-        scale: world.scale,
-    };
+    let scaling = InputScaling { offset: world.offset, scale: world.scale };
     let config = StreamConfig {
         noise: NoiseModel::MonteCarlo,
-        kernel: Polynomial {
-            offset: 1.0,
-            degree: 3,
-            amplitude: 1.0,
-        },
+        kernel: Polynomial { offset: 1.0, degree: 3, amplitude: 1.0 },
         discount: DISCOUNT,
         noise_variance: 0.1,
         ald_threshold: 0.005,
@@ -551,11 +442,7 @@ fn shipped(out: &Path, seed: u64) -> Result<()> {
 
     let bench = train_exact(&world, &mut rng, BENCH_M)?;
     write_model(out, "bench-opi.gptd", &freeze_state_value(&bench, false)?)?;
-    write_model(
-        out,
-        "bench-opi-var.gptd",
-        &freeze_state_value(&bench, true)?,
-    )?;
+    write_model(out, "bench-opi-var.gptd", &freeze_state_value(&bench, true)?)?;
     Ok(())
 }
 
@@ -575,10 +462,7 @@ fn budget(dir: &Path, seed: u64) -> Result<()> {
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    ensure!(
-        args.out.is_some() || args.budget.is_some(),
-        "give --out DIR and/or --budget DIR"
-    );
+    ensure!(args.out.is_some() || args.budget.is_some(), "give --out DIR and/or --budget DIR");
     if let Some(out) = &args.out {
         shipped(out, args.seed)?;
     }

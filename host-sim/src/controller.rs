@@ -2,8 +2,8 @@
 
 use anyhow::{Context, Result, bail};
 use gptd_core::{
-    Choice, EpsilonGreedy, FrozenModel, ModelHeader, PredictError, QFunction, ScalarKind, ValueFunction, choose_by_lookahead,
-    choose_by_q,
+    Choice, EpsilonGreedy, FrozenModel, ModelHeader, PredictError, QFunction, ScalarKind, ValueFunction,
+    choose_by_lookahead, choose_by_q,
 };
 use rand_core::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;

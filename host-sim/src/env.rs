@@ -4,7 +4,9 @@
 use anyhow::{Result, ensure};
 use gptd_core::InputScaling;
 
-use crate::arm::{Activations, ArmModel, ArmState, Circle, ContactPart, SimError, StepOptions, StopCondition, Workspace};
+use crate::arm::{
+    Activations, ArmModel, ArmState, Circle, ContactPart, SimError, StepOptions, StopCondition, Workspace,
+};
 use crate::task::TaskSpec;
 
 /// Kernel input dimension: 22 nodes × (x, y, vx, vy) for the paper's 10-compartment arm.

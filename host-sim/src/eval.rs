@@ -95,7 +95,14 @@ pub fn run_episode(env: &Environment, controller: &Controller<'_>, start: &ArmSt
     let episode = env.task().episode;
     let (interval, to_seconds) = (episode.decision_interval, episode.paper_seconds_per_unit());
     let mut state = start.clone();
-    let mut result = EpisodeResult { success: false, obstacle: false, failure: false, time: 0.0, actions: vec![], total_reward: 0.0 };
+    let mut result = EpisodeResult {
+        success: false,
+        obstacle: false,
+        failure: false,
+        time: 0.0,
+        actions: vec![],
+        total_reward: 0.0,
+    };
     for _ in 0..env.task().episode.max_decisions() {
         let decision = controller.decide(env, &state, &mut ws)?;
         result.actions.push(decision.choice.action);

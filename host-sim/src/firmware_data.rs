@@ -17,14 +17,12 @@
 //! interrupted run never leaves a truncated file behind for `include_bytes!`.
 
 use std::fs;
-use std::io::Write as _;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
 use gptd_core::{
-    EpsilonGreedy, FreezeOptions, GpSarsa, InputScaling, Kernel, Learner, LearnerConfig, Next,
-    NoiseModel, Polynomial, QFunction, Real, ScalarKind, Storage, Successor, SuccessorModel,
-    ValueFunction, choose_by_lookahead, choose_by_q,
+    EpsilonGreedy, FreezeOptions, GpSarsa, InputScaling, Kernel, Learner, LearnerConfig, Next, NoiseModel, Polynomial,
+    QFunction, Real, ScalarKind, Storage, Successor, SuccessorModel, ValueFunction, choose_by_lookahead, choose_by_q,
 };
 use rand_core::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -116,10 +114,7 @@ impl<const D: usize> SuccessorModel<f64, D> for WidenedSuccessors<'_, D> {
             }
             None => None,
         };
-        Ok(Successor {
-            reward: f64::from(o.reward),
-            next,
-        })
+        Ok(Successor { reward: f64::from(o.reward), next })
     }
 }
 
@@ -130,14 +125,8 @@ fn greedy_rng() -> Xoshiro256PlusPlus {
 }
 
 fn to_decision(c: gptd_core::Choice<f64>) -> Result<HostDecision> {
-    let runner_up = c
-        .runner_up
-        .context("a decision needs at least two actions")?;
-    Ok(HostDecision {
-        action: u32::try_from(c.action)?,
-        best: c.best_score as f32,
-        runner_up: runner_up as f32,
-    })
+    let runner_up = c.runner_up.context("a decision needs at least two actions")?;
+    Ok(HostDecision { action: u32::try_from(c.action)?, best: c.best_score as f32, runner_up: runner_up as f32 })
 }
 
 /// Greedy f64 lookahead r + γ·V̂(x′) over the case's successor table, with the discount
@@ -151,18 +140,10 @@ where
     V: ValueFunction<f64, D> + ?Sized,
     V::Error: std::fmt::Display,
 {
-    let mut successors = WidenedSuccessors {
-        case,
-        buffer: [0.0; D],
-    };
-    let choice = choose_by_lookahead(
-        values,
-        &mut successors,
-        f64::from(discount),
-        EpsilonGreedy::GREEDY,
-        &mut greedy_rng(),
-    )
-    .map_err(|e| anyhow::anyhow!("lookahead failed: {e}"))?;
+    let mut successors = WidenedSuccessors { case, buffer: [0.0; D] };
+    let choice =
+        choose_by_lookahead(values, &mut successors, f64::from(discount), EpsilonGreedy::GREEDY, &mut greedy_rng())
+            .map_err(|e| anyhow::anyhow!("lookahead failed: {e}"))?;
     to_decision(choice)
 }
 
@@ -204,10 +185,8 @@ where
                 case.outcomes.len(),
                 q.action_count()
             );
-            let opi = host_decision_by_lookahead(values, case, discount)
-                .with_context(|| format!("test case {i}"))?;
-            let sarsa =
-                host_decision_by_q(q, &case.state).with_context(|| format!("test case {i}"))?;
+            let opi = host_decision_by_lookahead(values, case, discount).with_context(|| format!("test case {i}"))?;
+            let sarsa = host_decision_by_q(q, &case.state).with_context(|| format!("test case {i}"))?;
             Ok(Expectation { opi, sarsa })
         })
         .collect()
@@ -244,21 +223,10 @@ pub fn encode_decisions<const D: usize>(
     expectations: &[Expectation],
 ) -> Result<Vec<u8>> {
     ensure!(!cases.is_empty(), "no test cases");
-    ensure!(
-        cases.len() == expectations.len(),
-        "{} test cases but {} expectations",
-        cases.len(),
-        expectations.len()
-    );
-    ensure!(
-        (0.0..=1.0).contains(&discount),
-        "discount {discount} outside [0, 1]"
-    );
+    ensure!(cases.len() == expectations.len(), "{} test cases but {} expectations", cases.len(), expectations.len());
+    ensure!((0.0..=1.0).contains(&discount), "discount {discount} outside [0, 1]");
     let actions = cases[0].outcomes.len();
-    ensure!(
-        (2..=64).contains(&actions),
-        "{actions} actions (2 to 64 supported)"
-    );
+    ensure!((2..=64).contains(&actions), "{actions} actions (2 to 64 supported)");
     let mut out = Vec::with_capacity(28 + cases.len() * (4 * D + actions * (8 + 4 * D) + 24) + 4);
     out.extend_from_slice(&DECISIONS_MAGIC);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -268,18 +236,11 @@ pub fn encode_decisions<const D: usize>(
     put_u32(&mut out, u32::try_from(actions)?);
     put_f32(&mut out, discount);
     for (i, (case, e)) in cases.iter().zip(expectations).enumerate() {
-        ensure!(
-            case.outcomes.len() == actions,
-            "test case {i}: {} outcomes, expected {actions}",
-            case.outcomes.len()
-        );
+        ensure!(case.outcomes.len() == actions, "test case {i}: {} outcomes, expected {actions}", case.outcomes.len());
         ensure!(finite(&case.state), "test case {i}: non-finite state");
         put_state(&mut out, &case.state);
         for (a, o) in case.outcomes.iter().enumerate() {
-            ensure!(
-                o.reward.is_finite(),
-                "test case {i} action {a}: non-finite reward"
-            );
+            ensure!(o.reward.is_finite(), "test case {i} action {a}: non-finite reward");
             put_f32(&mut out, o.reward);
             match &o.next {
                 Some(x) => {
@@ -294,11 +255,7 @@ pub fn encode_decisions<const D: usize>(
             }
         }
         for h in [e.opi, e.sarsa] {
-            ensure!(
-                (h.action as usize) < actions,
-                "test case {i}: expected action {} out of range",
-                h.action
-            );
+            ensure!((h.action as usize) < actions, "test case {i}: expected action {} out of range", h.action);
             put_u32(&mut out, h.action);
             put_f32(&mut out, h.best);
             put_f32(&mut out, h.runner_up);
@@ -314,7 +271,7 @@ pub fn write_decisions<const D: usize>(
     cases: &[TestCase<D>],
     expectations: &[Expectation],
 ) -> Result<()> {
-    write_atomic(path, &encode_decisions(discount, cases, expectations)?)
+    write_file(path, &encode_decisions(discount, cases, expectations)?)
 }
 
 /// A decoded `decisions.bin`.
@@ -337,10 +294,7 @@ struct Reader<'a> {
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8]> {
         let end = self.at.checked_add(n).context("length overflow")?;
-        let s = self
-            .bytes
-            .get(self.at..end)
-            .with_context(|| format!("file truncated at byte {}", self.at))?;
+        let s = self.bytes.get(self.at..end).with_context(|| format!("file truncated at byte {}", self.at))?;
         self.at = end;
         Ok(s)
     }
@@ -373,10 +327,7 @@ fn unseal(bytes: &[u8]) -> Result<&[u8]> {
     let (body, tail) = bytes.split_at(bytes.len() - 4);
     let stored = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
     let computed = CRC.checksum(body);
-    ensure!(
-        stored == computed,
-        "CRC-32 mismatch: stored {stored:#010x}, computed {computed:#010x}"
-    );
+    ensure!(stored == computed, "CRC-32 mismatch: stored {stored:#010x}, computed {computed:#010x}");
     Ok(body)
 }
 
@@ -384,25 +335,16 @@ fn unseal(bytes: &[u8]) -> Result<&[u8]> {
 pub fn decode_decisions<const D: usize>(bytes: &[u8]) -> Result<DecisionsFile<D>> {
     let body = unseal(bytes)?;
     let mut r = Reader { bytes: body, at: 0 };
-    ensure!(
-        r.take(8)? == DECISIONS_MAGIC,
-        "not a decisions file (bad magic)"
-    );
+    ensure!(r.take(8)? == DECISIONS_MAGIC, "not a decisions file (bad magic)");
     let version = r.u16()?;
-    ensure!(
-        version == FORMAT_VERSION,
-        "unsupported decisions version {version}"
-    );
+    ensure!(version == FORMAT_VERSION, "unsupported decisions version {version}");
     ensure!(r.u16()? == 0, "reserved field not zero");
     let d = r.u32()? as usize;
     ensure!(d == D, "decisions file has d = {d}, expected {D}");
     let states = r.u32()? as usize;
     let actions = r.u32()? as usize;
     let discount = r.f32()?;
-    ensure!(
-        states >= 1 && (2..=64).contains(&actions),
-        "bad shape: {states} states, {actions} actions"
-    );
+    ensure!(states >= 1 && (2..=64).contains(&actions), "bad shape: {states} states, {actions} actions");
     let mut cases = Vec::with_capacity(states);
     let mut expectations = Vec::with_capacity(states);
     for _ in 0..states {
@@ -422,16 +364,8 @@ pub fn decode_decisions<const D: usize>(bytes: &[u8]) -> Result<DecisionsFile<D>
             });
         }
         let mut decision = || -> Result<HostDecision> {
-            let h = HostDecision {
-                action: r.u32()?,
-                best: r.f32()?,
-                runner_up: r.f32()?,
-            };
-            ensure!(
-                (h.action as usize) < actions,
-                "expected action {} out of range",
-                h.action
-            );
+            let h = HostDecision { action: r.u32()?, best: r.f32()?, runner_up: r.f32()? };
+            ensure!((h.action as usize) < actions, "expected action {} out of range", h.action);
             Ok(h)
         };
         let opi = decision()?;
@@ -440,11 +374,7 @@ pub fn decode_decisions<const D: usize>(bytes: &[u8]) -> Result<DecisionsFile<D>
         expectations.push(Expectation { opi, sarsa });
     }
     ensure!(r.at == body.len(), "{} trailing bytes", body.len() - r.at);
-    Ok(DecisionsFile {
-        discount,
-        cases,
-        expectations,
-    })
+    Ok(DecisionsFile { discount, cases, expectations })
 }
 
 /// Reads and validates `decisions.bin`.
@@ -529,22 +459,13 @@ pub fn reference_learner<const D: usize>(config: &StreamConfig<D>) -> Result<Ref
         ald_threshold: f64::from(config.ald_threshold),
         noise: config.noise,
     };
-    learner_config
-        .validate()
-        .map_err(|e| anyhow::anyhow!("learner configuration: {e}"))?;
-    let scaling = InputScaling::new(
-        config.scaling.offset.map(f64::from),
-        config.scaling.scale.map(f64::from),
-    )
-    .map_err(|e| anyhow::anyhow!("input scaling: {e}"))?;
+    learner_config.validate().map_err(|e| anyhow::anyhow!("learner configuration: {e}"))?;
+    let scaling = InputScaling::new(config.scaling.offset.map(f64::from), config.scaling.scale.map(f64::from))
+        .map_err(|e| anyhow::anyhow!("input scaling: {e}"))?;
     ensure!(config.capacity >= 1, "capacity must be at least 1");
-    Learner::new(
-        kernel,
-        learner_config,
-        HeapStorage::new(config.capacity as usize),
-    )
-    .with_scaling(scaling)
-    .map_err(|e| anyhow::anyhow!("input scaling: {e}"))
+    let mut learner = Learner::new(kernel, learner_config, HeapStorage::new(config.capacity as usize));
+    learner.set_scaling(scaling).map_err(|e| anyhow::anyhow!("input scaling: {e}"))?;
+    Ok(learner)
 }
 
 /// Feeds one record to a learner.
@@ -555,12 +476,10 @@ pub fn apply_record<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize>(
     let cast = |x: &[f32; D]| x.map(|v| T::from_f64(f64::from(v)));
     let r = match record {
         Record::Start(x) => learner.start_episode(&cast(x)).map(|_| ()),
-        Record::Step { reward, next } => learner
-            .observe(T::from_f64(f64::from(*reward)), Next::State(&cast(next)))
-            .map(|_| ()),
-        Record::Terminal { reward } => learner
-            .observe(T::from_f64(f64::from(*reward)), Next::Terminal)
-            .map(|_| ()),
+        Record::Step { reward, next } => {
+            learner.observe(T::from_f64(f64::from(*reward)), Next::State(&cast(next))).map(|_| ())
+        }
+        Record::Terminal { reward } => learner.observe(T::from_f64(f64::from(*reward)), Next::Terminal).map(|_| ()),
         Record::TimeOut => {
             learner.end_episode();
             Ok(())
@@ -583,20 +502,11 @@ pub fn reference_replay<const D: usize>(
     let probes = probe_states
         .iter()
         .map(|x| {
-            let p = learner
-                .posterior(&x.map(f64::from))
-                .map_err(|e| anyhow::anyhow!("probe posterior: {e}"))?;
-            Ok(Probe {
-                state: *x,
-                mean: p.mean as f32,
-                variance: p.variance as f32,
-            })
+            let p = learner.posterior(&x.map(f64::from)).map_err(|e| anyhow::anyhow!("probe posterior: {e}"))?;
+            Ok(Probe { state: *x, mean: p.mean as f32, variance: p.variance as f32 })
         })
         .collect::<Result<Vec<_>>>()?;
-    Ok(StreamReference {
-        probes,
-        dictionary_len: u32::try_from(learner.len())?,
-    })
+    Ok(StreamReference { probes, dictionary_len: u32::try_from(learner.len())? })
 }
 
 /// Encodes `transitions.bin` (see `firmware/data/FORMAT.md`).
@@ -607,12 +517,8 @@ pub fn encode_transitions<const D: usize>(
 ) -> Result<Vec<u8>> {
     ensure!(!records.is_empty(), "empty stream");
     ensure!(!reference.probes.is_empty(), "no probes");
-    ensure!(
-        config.kernel.degree >= 1,
-        "polynomial degree must be at least 1"
-    );
-    let mut out =
-        Vec::with_capacity(52 + 8 * D + (records.len() + reference.probes.len()) * (8 + 4 * D) + 8);
+    ensure!(config.kernel.degree >= 1, "polynomial degree must be at least 1");
+    let mut out = Vec::with_capacity(52 + 8 * D + (records.len() + reference.probes.len()) * (8 + 4 * D) + 8);
     out.extend_from_slice(&TRANSITIONS_MAGIC);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
     out.push(match config.noise {
@@ -625,13 +531,9 @@ pub fn encode_transitions<const D: usize>(
     put_u32(&mut out, config.capacity);
     put_u32(&mut out, u32::try_from(records.len())?);
     put_u32(&mut out, u32::try_from(reference.probes.len())?);
-    for v in [
-        config.kernel.offset,
-        config.kernel.amplitude,
-        config.discount,
-        config.noise_variance,
-        config.ald_threshold,
-    ] {
+    for v in
+        [config.kernel.offset, config.kernel.amplitude, config.discount, config.noise_variance, config.ald_threshold]
+    {
         ensure!(v.is_finite(), "non-finite learner parameter");
         put_f32(&mut out, v);
     }
@@ -644,10 +546,7 @@ pub fn encode_transitions<const D: usize>(
             Record::Terminal { reward } => (2, *reward, &[0.0; D]),
             Record::TimeOut => (3, 0.0, &[0.0; D]),
         };
-        ensure!(
-            reward.is_finite() && finite(state),
-            "record {i}: non-finite value"
-        );
+        ensure!(reward.is_finite() && finite(state), "record {i}: non-finite value");
         out.extend_from_slice(&[kind, 0, 0, 0]);
         put_f32(&mut out, reward);
         put_state(&mut out, state);
@@ -668,7 +567,7 @@ pub fn write_transitions<const D: usize>(
     records: &[Record<D>],
     reference: &StreamReference<D>,
 ) -> Result<()> {
-    write_atomic(path, &encode_transitions(config, records, reference)?)
+    write_file(path, &encode_transitions(config, records, reference)?)
 }
 
 /// A decoded `transitions.bin`.
@@ -686,15 +585,9 @@ pub struct TransitionsFile<const D: usize> {
 pub fn decode_transitions<const D: usize>(bytes: &[u8]) -> Result<TransitionsFile<D>> {
     let body = unseal(bytes)?;
     let mut r = Reader { bytes: body, at: 0 };
-    ensure!(
-        r.take(8)? == TRANSITIONS_MAGIC,
-        "not a transitions file (bad magic)"
-    );
+    ensure!(r.take(8)? == TRANSITIONS_MAGIC, "not a transitions file (bad magic)");
     let version = r.u16()?;
-    ensure!(
-        version == FORMAT_VERSION,
-        "unsupported transitions version {version}"
-    );
+    ensure!(version == FORMAT_VERSION, "unsupported transitions version {version}");
     let noise = match r.u8()? {
         0 => NoiseModel::Deterministic,
         1 => NoiseModel::MonteCarlo,
@@ -710,10 +603,7 @@ pub fn decode_transitions<const D: usize>(bytes: &[u8]) -> Result<TransitionsFil
     let probe_count = r.u32()? as usize;
     let (offset, amplitude, discount, noise_variance, ald_threshold) =
         (r.f32()?, r.f32()?, r.f32()?, r.f32()?, r.f32()?);
-    let scaling = InputScaling {
-        offset: r.state::<D>()?,
-        scale: r.state::<D>()?,
-    };
+    let scaling = InputScaling { offset: r.state::<D>()?, scale: r.state::<D>()? };
     let mut records = Vec::with_capacity(record_count);
     for i in 0..record_count {
         let kind = r.u8()?;
@@ -722,10 +612,7 @@ pub fn decode_transitions<const D: usize>(bytes: &[u8]) -> Result<TransitionsFil
         let state = r.state::<D>()?;
         records.push(match kind {
             0 => Record::Start(state),
-            1 => Record::Step {
-                reward,
-                next: state,
-            },
+            1 => Record::Step { reward, next: state },
             2 => Record::Terminal { reward },
             3 => Record::TimeOut,
             k => bail!("record {i}: unknown kind {k}"),
@@ -733,22 +620,14 @@ pub fn decode_transitions<const D: usize>(bytes: &[u8]) -> Result<TransitionsFil
     }
     let mut probes = Vec::with_capacity(probe_count);
     for _ in 0..probe_count {
-        probes.push(Probe {
-            state: r.state::<D>()?,
-            mean: r.f32()?,
-            variance: r.f32()?,
-        });
+        probes.push(Probe { state: r.state::<D>()?, mean: r.f32()?, variance: r.f32()? });
     }
     let dictionary_len = r.u32()?;
     ensure!(r.at == body.len(), "{} trailing bytes", body.len() - r.at);
     Ok(TransitionsFile {
         config: StreamConfig {
             noise,
-            kernel: Polynomial {
-                offset,
-                degree,
-                amplitude,
-            },
+            kernel: Polynomial { offset, degree, amplitude },
             discount,
             noise_variance,
             ald_threshold,
@@ -756,10 +635,7 @@ pub fn decode_transitions<const D: usize>(bytes: &[u8]) -> Result<TransitionsFil
             capacity,
         },
         records,
-        reference: StreamReference {
-            probes,
-            dictionary_len,
-        },
+        reference: StreamReference { probes, dictionary_len },
     })
 }
 
@@ -784,15 +660,10 @@ pub fn freeze_state_value_as<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: u
     scalar: ScalarKind,
     include_variance: bool,
 ) -> Result<Vec<u8>> {
-    let options = FreezeOptions {
-        scalar,
-        include_variance,
-    };
-    let mut bytes = vec![0u8; learner.frozen_len(options)];
+    let options = FreezeOptions { scalar, include_variance };
+    let mut bytes = vec![0u8; learner.frozen_len(options).map_err(|e| anyhow::anyhow!("freezing: {e}"))?];
     let mut scratch = vec![0.0f64; learner.len()];
-    let n = learner
-        .freeze_into(options, &mut bytes, &mut scratch)
-        .map_err(|e| anyhow::anyhow!("freezing: {e}"))?;
+    let n = learner.freeze_into(options, &mut bytes, &mut scratch).map_err(|e| anyhow::anyhow!("freezing: {e}"))?;
     bytes.truncate(n);
     Ok(bytes)
 }
@@ -802,50 +673,15 @@ pub fn freeze_state_action<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usi
     learner: &GpSarsa<T, K, S, D>,
     include_variance: bool,
 ) -> Result<Vec<u8>> {
-    let options = FreezeOptions {
-        scalar: ScalarKind::F32,
-        include_variance,
-    };
-    let mut bytes = vec![0u8; learner.frozen_len(options)];
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance };
+    let mut bytes = vec![0u8; learner.frozen_len(options).map_err(|e| anyhow::anyhow!("freezing: {e}"))?];
     let mut scratch = vec![0.0f64; learner.learner().len()];
-    let n = learner
-        .freeze_into(options, &mut bytes, &mut scratch)
-        .map_err(|e| anyhow::anyhow!("freezing: {e}"))?;
+    let n = learner.freeze_into(options, &mut bytes, &mut scratch).map_err(|e| anyhow::anyhow!("freezing: {e}"))?;
     bytes.truncate(n);
     Ok(bytes)
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same directory, flushed,
-/// then renamed over the target.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let name = path
-        .file_name()
-        .with_context(|| format!("{} has no file name", path.display()))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp-{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let result = (|| -> Result<()> {
-        let mut f =
-            fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        f.write_all(bytes)
-            .with_context(|| format!("writing {}", tmp.display()))?;
-        f.sync_all()
-            .with_context(|| format!("syncing {}", tmp.display()))?;
-        fs::rename(&tmp, path)
-            .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result
-}
+pub use crate::run::write_file;
 
 #[cfg(test)]
 mod tests {
@@ -858,53 +694,26 @@ mod tests {
         TestCase {
             state: [s, 0.5, -0.25],
             outcomes: vec![
-                Outcome {
-                    reward: -1.0,
-                    next: Some([s + 0.1, 0.5, -0.25]),
-                },
-                Outcome {
-                    reward: -1.0,
-                    next: Some([s - 0.1, 0.4, -0.2]),
-                },
-                Outcome {
-                    reward: 0.0,
-                    next: None,
-                },
+                Outcome { reward: -1.0, next: Some([s + 0.1, 0.5, -0.25]) },
+                Outcome { reward: -1.0, next: Some([s - 0.1, 0.4, -0.2]) },
+                Outcome { reward: 0.0, next: None },
             ],
         }
     }
 
-    fn trained() -> (
-        ReferenceLearner<D>,
-        GpSarsa<f64, Polynomial<f64>, HeapStorage<f64, D>, D>,
-    ) {
-        let config = LearnerConfig {
-            discount: 0.9,
-            noise_variance: 0.1,
-            ald_threshold: 1e-4,
-            noise: NoiseModel::Deterministic,
-        };
+    fn trained() -> (ReferenceLearner<D>, GpSarsa<f64, Polynomial<f64>, HeapStorage<f64, D>, D>) {
+        let config =
+            LearnerConfig { discount: 0.9, noise_variance: 0.1, ald_threshold: 1e-4, noise: NoiseModel::Deterministic };
         let mut v = Learner::new(Polynomial::paper(), config, HeapStorage::new(16));
-        let mut q = GpSarsa::new(
-            Polynomial::paper(),
-            ActionKernel { cross: 0.2 },
-            3,
-            config,
-            HeapStorage::new(16),
-        );
+        let mut q = GpSarsa::new(Polynomial::paper(), ActionKernel { cross: 0.2 }, 3, config, HeapStorage::new(16));
         for e in 0..6 {
             let x0 = [0.1 * e as f64, 0.5, -0.25];
             v.start_episode(&x0).unwrap();
             q.start_episode(&x0, e % 3).unwrap();
             for t in 1..4 {
-                let x = [
-                    0.1 * e as f64 + 0.05 * t as f64,
-                    0.5 - 0.02 * t as f64,
-                    -0.25,
-                ];
+                let x = [0.1 * e as f64 + 0.05 * t as f64, 0.5 - 0.02 * t as f64, -0.25];
                 v.observe(-1.0, Next::State(&x)).unwrap();
-                q.observe(-1.0, gptd_core::NextPair::Pair(&x, (e + t) % 3))
-                    .unwrap();
+                q.observe(-1.0, gptd_core::NextPair::Pair(&x, (e + t) % 3)).unwrap();
             }
             v.observe(0.0, Next::Terminal).unwrap();
             q.observe(0.0, gptd_core::NextPair::Terminal).unwrap();
@@ -924,35 +733,20 @@ mod tests {
                 .iter()
                 .map(|o| {
                     f64::from(o.reward)
-                        + o.next.map_or(0.0, |x| {
-                            f64::from(0.9f32) * v.value(&x.map(f64::from)).unwrap()
-                        })
+                        + o.next.map_or(0.0, |x| f64::from(0.9f32) * v.value(&x.map(f64::from)).unwrap())
                 })
                 .collect();
             let best = scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
             assert_eq!(e.opi.best, best as f32);
             assert_eq!(scores[e.opi.action as usize] as f32, e.opi.best);
             scores.remove(e.opi.action as usize);
-            assert_eq!(
-                e.opi.runner_up,
-                scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max) as f32
-            );
+            assert_eq!(e.opi.runner_up, scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max) as f32);
             assert!(e.opi.margin() >= 0.0 && e.sarsa.margin() >= 0.0);
         }
         let bytes = encode_decisions(0.9, &cases, &exp).unwrap();
-        assert_eq!(
-            bytes.len(),
-            28 + cases.len() * (4 * D + 3 * (8 + 4 * D) + 24) + 4
-        );
+        assert_eq!(bytes.len(), 28 + cases.len() * (4 * D + 3 * (8 + 4 * D) + 24) + 4);
         let back = decode_decisions::<D>(&bytes).unwrap();
-        assert_eq!(
-            back,
-            DecisionsFile {
-                discount: 0.9,
-                cases,
-                expectations: exp
-            }
-        );
+        assert_eq!(back, DecisionsFile { discount: 0.9, cases, expectations: exp });
     }
 
     #[test]
@@ -961,19 +755,9 @@ mod tests {
         let cases = vec![case(0.2)];
         let exp = host_expectations(&mut v, &mut q, 0.9, &cases).unwrap();
         let mut bytes = encode_decisions(0.9, &cases, &exp).unwrap();
-        assert!(
-            decode_decisions::<4>(&bytes)
-                .unwrap_err()
-                .to_string()
-                .contains("d = 3")
-        );
+        assert!(decode_decisions::<4>(&bytes).unwrap_err().to_string().contains("d = 3"));
         bytes[40] ^= 1;
-        assert!(
-            decode_decisions::<D>(&bytes)
-                .unwrap_err()
-                .to_string()
-                .contains("CRC")
-        );
+        assert!(decode_decisions::<D>(&bytes).unwrap_err().to_string().contains("CRC"));
         assert!(encode_decisions(0.9, &cases, &[]).is_err());
     }
 
@@ -981,41 +765,24 @@ mod tests {
     fn transitions_round_trip_and_reference_matches_learner() {
         let config = StreamConfig::<D> {
             noise: NoiseModel::MonteCarlo,
-            kernel: Polynomial {
-                offset: 1.0,
-                degree: 3,
-                amplitude: 1.0,
-            },
+            kernel: Polynomial { offset: 1.0, degree: 3, amplitude: 1.0 },
             discount: 0.95,
             noise_variance: 0.1,
             ald_threshold: 1e-3,
-            scaling: InputScaling {
-                offset: [0.5, 0.0, -1.0],
-                scale: [2.0, 1.0, 0.5],
-            },
+            scaling: InputScaling { offset: [0.5, 0.0, -1.0], scale: [2.0, 1.0, 0.5] },
             capacity: 4,
         };
         let mut records = Vec::new();
         for e in 0..4 {
             records.push(Record::Start([0.5 + 0.1 * e as f32, 0.2, -1.0]));
             for t in 1..4 {
-                records.push(Record::Step {
-                    reward: -1.0,
-                    next: [0.5 + 0.1 * (e + t) as f32, 0.2 * t as f32, -1.0],
-                });
+                records.push(Record::Step { reward: -1.0, next: [0.5 + 0.1 * (e + t) as f32, 0.2 * t as f32, -1.0] });
             }
-            records.push(if e % 2 == 0 {
-                Record::Terminal { reward: 0.0 }
-            } else {
-                Record::TimeOut
-            });
+            records.push(if e % 2 == 0 { Record::Terminal { reward: 0.0 } } else { Record::TimeOut });
         }
         let probes = [[0.6f32, 0.3, -1.0], [0.8, 0.1, -0.9]];
         let reference = reference_replay(&config, &records, &probes).unwrap();
-        assert_eq!(
-            reference.dictionary_len, 4,
-            "the stream overflows the small capacity"
-        );
+        assert_eq!(reference.dictionary_len, 4, "the stream overflows the small capacity");
         let mut learner = reference_learner(&config).unwrap();
         for r in &records {
             apply_record(&mut learner, r).unwrap();
@@ -1023,19 +790,9 @@ mod tests {
         let p = learner.posterior(&probes[0].map(f64::from)).unwrap();
         assert_eq!(reference.probes[0].mean, p.mean as f32);
         let bytes = encode_transitions(&config, &records, &reference).unwrap();
-        assert_eq!(
-            bytes.len(),
-            52 + 8 * D + (records.len() + probes.len()) * (8 + 4 * D) + 8
-        );
+        assert_eq!(bytes.len(), 52 + 8 * D + (records.len() + probes.len()) * (8 + 4 * D) + 8);
         let back = decode_transitions::<D>(&bytes).unwrap();
-        assert_eq!(
-            back,
-            TransitionsFile {
-                config,
-                records,
-                reference
-            }
-        );
+        assert_eq!(back, TransitionsFile { config, records, reference });
     }
 
     #[test]
@@ -1043,17 +800,12 @@ mod tests {
         let (v, q) = trained();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("sub").join("m.gptd");
-        write_atomic(&path, &freeze_state_value(&v, true).unwrap()).unwrap();
+        write_file(&path, &freeze_state_value(&v, true).unwrap()).unwrap();
         let bytes = fs::read(&path).unwrap();
         let model = FrozenModel::<f32, D>::parse(&bytes).unwrap();
         assert_eq!(model.len(), v.len());
         let sa = freeze_state_action(&q, false).unwrap();
-        assert!(
-            FrozenModel::<f32, D>::parse(&sa)
-                .unwrap()
-                .header()
-                .state_action
-        );
+        assert!(FrozenModel::<f32, D>::parse(&sa).unwrap().header().state_action);
         let leftovers: Vec<_> = fs::read_dir(path.parent().unwrap()).unwrap().collect();
         assert_eq!(leftovers.len(), 1, "no temporary file is left behind");
     }

@@ -127,13 +127,22 @@ pub fn curve_csv(curve: &[CurvePoint]) -> String {
 fn episodes_csv(log: &[EpisodeLog]) -> String {
     let mut s = String::from("episode,epsilon,success,steps,total_reward,dictionary_size\n");
     for e in log {
-        let _ = writeln!(s, "{},{},{},{},{},{}", e.episode, e.epsilon, e.success, e.steps, e.total_reward, e.dictionary_size);
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{}",
+            e.episode, e.epsilon, e.success, e.steps, e.total_reward, e.dictionary_size
+        );
     }
     s
 }
 
 /// Compares the first greedy decision of two controllers on every test state.
-fn first_decisions(env: &Environment, a: &Controller<'_>, b: &Controller<'_>, tests: &TestSet) -> Result<(usize, usize)> {
+fn first_decisions(
+    env: &Environment,
+    a: &Controller<'_>,
+    b: &Controller<'_>,
+    tests: &TestSet,
+) -> Result<(usize, usize)> {
     let mut ws = env.workspace();
     let (mut agree, mut tied) = (0, 0);
     for s in &tests.states {

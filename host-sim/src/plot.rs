@@ -12,8 +12,14 @@ pub struct Series<'a> {
     pub points: &'a [(f64, f64, f64)],
 }
 
-const COLOURS: [RGBColor; 6] =
-    [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189), RGBColor(255, 127, 14), RGBColor(23, 190, 207)];
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
 
 /// An SVG chart of one or more learning curves. `max_time` is the episode duration.
 pub fn curve_svg(title: &str, series: &[Series<'_>], max_time: f64) -> Result<String> {

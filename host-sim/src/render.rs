@@ -31,12 +31,7 @@ pub struct RenderOptions {
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        RenderOptions {
-            width_px: 640.0,
-            stride: 1,
-            title: None,
-            show_nodes: true,
-        }
+        RenderOptions { width_px: 640.0, stride: 1, title: None, show_nodes: true }
     }
 }
 
@@ -55,12 +50,7 @@ fn outline(state: &ArmState) -> Vec<[f64; 2]> {
 /// SVG of a whole trajectory: earlier states as faint outlines, the last one filled with its
 /// transverse edges; the base centre is marked with a cross. An empty trajectory gives an
 /// empty picture with only the circles.
-pub fn trajectory_svg(
-    model: &ArmModel,
-    states: &[ArmState],
-    circles: &[Circle],
-    opts: &RenderOptions,
-) -> String {
+pub fn trajectory_svg(model: &ArmModel, states: &[ArmState], circles: &[Circle], opts: &RenderOptions) -> String {
     // Scene bounds over every drawn point and circle.
     let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
     let mut grow = |x: f64, y: f64| {
@@ -97,10 +87,7 @@ pub fn trajectory_svg(
         svg,
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w:.0}" height="{h:.0}" viewBox="0 0 {w:.2} {h:.2}">"#
     );
-    let _ = writeln!(
-        svg,
-        r##"<rect width="100%" height="100%" fill="#fbfbf8"/>"##
-    );
+    let _ = writeln!(svg, r##"<rect width="100%" height="100%" fill="#fbfbf8"/>"##);
     for (i, k) in circles.iter().enumerate() {
         let col = CIRCLE_COLOURS[i.min(1)];
         let _ = writeln!(
@@ -117,10 +104,7 @@ pub fn trajectory_svg(
         if i != last && i % stride != 0 {
             continue;
         }
-        let pts: Vec<String> = outline(s)
-            .iter()
-            .map(|p| format!("{:.2},{:.2}", px(p[0]), py(p[1])))
-            .collect();
+        let pts: Vec<String> = outline(s).iter().map(|p| format!("{:.2},{:.2}", px(p[0]), py(p[1]))).collect();
         if i == last {
             let _ = writeln!(
                 svg,
@@ -153,11 +137,7 @@ pub fn trajectory_svg(
                 }
             }
         } else {
-            let age = if last == 0 {
-                1.0
-            } else {
-                i as f64 / last as f64
-            };
+            let age = if last == 0 { 1.0 } else { i as f64 / last as f64 };
             let _ = writeln!(
                 svg,
                 r##"<polygon points="{}" fill="none" stroke="#4a6fa5" stroke-opacity="{:.2}" stroke-width="{:.2}"/>"##,
@@ -180,25 +160,14 @@ pub fn trajectory_svg(
         stroke
     );
     if let Some(t) = &opts.title {
-        let t = t
-            .replace('&', "&amp;")
-            .replace('<', "&lt;")
-            .replace('>', "&gt;");
-        let _ = writeln!(
-            svg,
-            r##"<text x="8" y="18" font-family="sans-serif" font-size="13" fill="#222">{t}</text>"##
-        );
+        let t = t.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;");
+        let _ = writeln!(svg, r##"<text x="8" y="18" font-family="sans-serif" font-size="13" fill="#222">{t}</text>"##);
     }
     svg.push_str("</svg>\n");
     svg
 }
 
 /// SVG of a single state.
-pub fn state_svg(
-    model: &ArmModel,
-    state: &ArmState,
-    circles: &[Circle],
-    opts: &RenderOptions,
-) -> String {
+pub fn state_svg(model: &ArmModel, state: &ArmState, circles: &[Circle], opts: &RenderOptions) -> String {
     trajectory_svg(model, std::slice::from_ref(state), circles, opts)
 }

@@ -29,10 +29,7 @@ pub struct RunWriter {
 impl RunWriter {
     /// Starts writing run `name` under `root` (created if missing).
     pub fn create(root: &Path, name: &str) -> Result<RunWriter> {
-        ensure!(
-            !name.is_empty() && !name.starts_with('.') && !name.contains(['/', '\\']),
-            "invalid run name `{name}`"
-        );
+        ensure!(!name.is_empty() && !name.starts_with('.') && !name.contains(['/', '\\']), "invalid run name `{name}`");
         fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
         let temp_dir = root.join(format!(".{name}{PARTIAL_TAG}{}", std::process::id()));
         if temp_dir.exists() {
@@ -89,22 +86,24 @@ impl Drop for RunWriter {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary file and a rename, so that a reader never sees
-/// a half-written file.
+/// Writes `bytes` to `path` atomically: a temporary file in the same directory (created
+/// if missing), flushed, then renamed over the target, so a reader never sees a
+/// half-written file. The temporary file is removed if anything fails.
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let mut tmp = tempfile_in(dir, path)?;
-    tmp.1.write_all(bytes).with_context(|| format!("writing {}", path.display()))?;
-    tmp.1.sync_all().ok();
-    fs::rename(&tmp.0, path).with_context(|| format!("renaming into {}", path.display()))?;
-    Ok(())
-}
-
-fn tempfile_in(dir: &Path, target: &Path) -> Result<(PathBuf, fs::File)> {
-    let stem = target.file_name().and_then(|s| s.to_str()).unwrap_or("file");
-    let tmp = dir.join(format!(".{stem}.tmp-{}", std::process::id()));
-    let file = fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    Ok((tmp, file))
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let name = path.file_name().with_context(|| format!("{} has no file name", path.display()))?;
+    let tmp = dir.join(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
+    let result = (|| -> Result<()> {
+        let mut f = fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        f.write_all(bytes).with_context(|| format!("writing {}", tmp.display()))?;
+        f.sync_all().with_context(|| format!("syncing {}", tmp.display()))?;
+        fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result
 }
 
 /// Partial run directories left under `root` by interrupted or failed runs.
@@ -115,7 +114,10 @@ pub fn interrupted_runs(root: &Path) -> Vec<PathBuf> {
     let mut found: Vec<PathBuf> = entries
         .filter_map(|e| e.ok())
         .map(|e| e.path())
-        .filter(|p| p.is_dir() && p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with('.') && n.contains(PARTIAL_TAG)))
+        .filter(|p| {
+            p.is_dir()
+                && p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with('.') && n.contains(PARTIAL_TAG))
+        })
         .collect();
     found.sort();
     found

@@ -299,11 +299,20 @@ impl TaskSpec {
         let e = &self.episode;
         ensure!(e.duration > 0.0 && e.decision_interval > 0.0, "episode times must be positive");
         let ratio = e.duration / e.decision_interval;
-        ensure!((ratio - ratio.round()).abs() < 1e-9 && ratio >= 1.0, "episode duration must be a whole number of decisions");
+        ensure!(
+            (ratio - ratio.round()).abs() < 1e-9 && ratio >= 1.0,
+            "episode duration must be a whole number of decisions"
+        );
         let g = &self.goal.circle;
-        ensure!(g.radius > 0.0 && g.x.is_finite() && g.y.is_finite(), "the goal needs a finite centre and a positive radius");
+        ensure!(
+            g.radius > 0.0 && g.x.is_finite() && g.y.is_finite(),
+            "the goal needs a finite centre and a positive radius"
+        );
         if let Some(o) = &self.obstacle {
-            ensure!(o.radius > 0.0 && o.x.is_finite() && o.y.is_finite(), "the obstacle needs a finite centre and a positive radius");
+            ensure!(
+                o.radius > 0.0 && o.x.is_finite() && o.y.is_finite(),
+                "the obstacle needs a finite centre and a positive radius"
+            );
         }
         let r = &self.rewards;
         for v in [r.step, r.goal, r.obstacle, r.failure, r.energy_penalty] {
@@ -317,7 +326,10 @@ impl TaskSpec {
         let tr = &self.training;
         ensure!(tr.eval_every >= 1, "eval_every must be at least 1");
         ensure!((0.0..=1.0).contains(&tr.epsilon0) && tr.n_half >= 0.0, "ε₀ in [0, 1], N½ ≥ 0");
-        ensure!(tr.kernel_amplitude > 0.0 && tr.noise_variance > 0.0 && tr.ald_threshold >= 0.0, "kernel amplitude and noise variance positive, ν ≥ 0");
+        ensure!(
+            tr.kernel_amplitude > 0.0 && tr.noise_variance > 0.0 && tr.ald_threshold >= 0.0,
+            "kernel amplitude and noise variance positive, ν ≥ 0"
+        );
         ensure!((1..=u16::MAX as usize).contains(&tr.capacity), "capacity must be in 1..=65535");
         ensure!(
             self.arm.surface_level.is_none() || self.arm.preset == Preset::RlCompetition,
@@ -338,7 +350,9 @@ impl TaskSpec {
         if let Some(dt) = self.arm.dt {
             config = config.with_dt(dt);
         }
-        if let (Some(level), GravityModel::JavaSurface { surface_level, .. }) = (self.arm.surface_level, &mut config.gravity) {
+        if let (Some(level), GravityModel::JavaSurface { surface_level, .. }) =
+            (self.arm.surface_level, &mut config.gravity)
+        {
             *surface_level = level;
         }
         if self.arm.base_torque.is_some() || self.arm.base_damping.is_some() {

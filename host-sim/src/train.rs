@@ -209,7 +209,8 @@ pub struct TrainOutcome {
     pub final_evaluation: Evaluation,
     /// The final estimator frozen in f64 (mean only), as evaluated.
     pub model_f64: Vec<u8>,
-    /// The final estimator frozen in f32 with variance factors (the shipped controller).
+    /// The final estimator frozen in f32, mean only (the shipped controller, as a
+    /// microcontroller embeds it).
     pub model_f32: Vec<u8>,
     /// Learner counters of the final estimator.
     pub stats: LearnerStats,
@@ -306,12 +307,12 @@ impl Learning<'_> {
         let mut scratch = vec![0.0; self.len()];
         let (len, written) = match self {
             Learning::State(l) => {
-                let mut out = vec![0u8; l.frozen_len(options)];
+                let mut out = vec![0u8; l.frozen_len(options).map_err(|e| anyhow!("freezing the model: {e}"))?];
                 let n = l.freeze_into(options, &mut out, &mut scratch);
                 (out, n)
             }
             Learning::Pair(q) => {
-                let mut out = vec![0u8; q.frozen_len(options)];
+                let mut out = vec![0u8; q.frozen_len(options).map_err(|e| anyhow!("freezing the model: {e}"))?];
                 let n = q.freeze_into(options, &mut out, &mut scratch);
                 (out, n)
             }
@@ -374,7 +375,13 @@ impl StartStates {
         }
     }
 
-    fn next(&self, learning: &Learning<'_>, env: &Environment, candidates: usize, rng: &mut Xoshiro256PlusPlus) -> ArmState {
+    fn next(
+        &self,
+        learning: &Learning<'_>,
+        env: &Environment,
+        candidates: usize,
+        rng: &mut Xoshiro256PlusPlus,
+    ) -> ArmState {
         let m = self.by_dictionary_index.len().min(learning.len());
         if m == 0 {
             return self.initial.clone();
@@ -463,7 +470,12 @@ fn lookahead_episode(
 }
 
 /// One GPSARSA episode: ε-greedy on Q̂, one simulation per decision.
-fn sarsa_episode(cx: &mut EpisodeContext<'_>, q: &mut PairLearner, start: &ArmState, epsilon: f64) -> Result<EpisodeOutcome> {
+fn sarsa_episode(
+    cx: &mut EpisodeContext<'_>,
+    q: &mut PairLearner,
+    start: &ArmState,
+    epsilon: f64,
+) -> Result<EpisodeOutcome> {
     let env = cx.env;
     let rng = &mut *cx.rng;
     let starts = &mut *cx.starts;
@@ -471,7 +483,8 @@ fn sarsa_episode(cx: &mut EpisodeContext<'_>, q: &mut PairLearner, start: &ArmSt
     let explore = exploration(epsilon)?;
     let mut state = start.clone();
     let mut x = env.features(&state);
-    let mut action = choose_by_q(&mut QByWeights(q), &x, explore, rng).map_err(|e| anyhow!("action selection: {e}"))?.action;
+    let mut action =
+        choose_by_q(&mut QByWeights(q), &x, explore, rng).map_err(|e| anyhow!("action selection: {e}"))?.action;
     let admission = q.start_episode(&x, action).map_err(|e| anyhow!("learner: {e}"))?;
     starts.record(admission, &state);
     let mut out = EpisodeOutcome { success: false, steps: 0, total_reward: 0.0, failures: 0 };
@@ -482,7 +495,9 @@ fn sarsa_episode(cx: &mut EpisodeContext<'_>, q: &mut PairLearner, start: &ArmSt
         match t.outcome {
             Outcome::Running => {
                 x = env.features(&t.state);
-                action = choose_by_q(&mut QByWeights(q), &x, explore, rng).map_err(|e| anyhow!("action selection: {e}"))?.action;
+                action = choose_by_q(&mut QByWeights(q), &x, explore, rng)
+                    .map_err(|e| anyhow!("action selection: {e}"))?
+                    .action;
                 let admission = q.observe(t.reward, NextPair::Pair(&x, action)).map_err(|e| anyhow!("learner: {e}"))?;
                 starts.record(admission, &t.state);
                 state = t.state;
@@ -620,7 +635,7 @@ pub fn train(
         episodes,
         final_evaluation,
         model_f64: learning.freeze(ScalarKind::F64, false)?,
-        model_f32: learning.freeze(ScalarKind::F32, true)?,
+        model_f32: learning.freeze(ScalarKind::F32, false)?,
         stats: learning.stats(),
         simulation_failures: failures,
         swaps,

@@ -15,78 +15,22 @@ fn parse(args: &[&str]) -> Result<SimulateArgs, clap::Error> {
 
 #[test]
 fn flags_are_validated() {
-    assert!(
-        parse(&[
-            "--preset",
-            "rl-competition",
-            "--steps",
-            "2",
-            "--action",
-            "all-dorsal"
-        ])
-        .is_ok()
-    );
+    assert!(parse(&["--preset", "rl-competition", "--steps", "2", "--action", "all-dorsal"]).is_ok());
     assert!(parse(&["--preset", "java", "--steps", "2", "--action", "zero"]).is_err());
     assert!(parse(&["--preset", "paper-si", "--steps", "0", "--action", "zero"]).is_err());
-    assert!(
-        parse(&["--preset", "paper-si", "--steps", "1"]).is_err(),
-        "an action is required"
-    );
+    assert!(parse(&["--preset", "paper-si", "--steps", "1"]).is_err(), "an action is required");
     assert!(parse(&["--preset", "paper-si", "--steps", "1", "--action", "wave"]).is_err());
-    assert!(
-        parse(&[
-            "--preset",
-            "paper-si",
-            "--steps",
-            "1",
-            "--action",
-            "zero",
-            "--activations",
-            "0"
-        ])
-        .is_err()
-    );
-    assert!(
-        parse(&[
-            "--preset", "paper-si", "--steps", "1", "--action", "zero", "--base", "spinning"
-        ])
-        .is_err()
-    );
+    assert!(parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--activations", "0"]).is_err());
+    assert!(parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--base", "spinning"]).is_err());
     // Values that parse but are wrong for the model are run-time errors, not panics.
-    let a = parse(&[
-        "--preset",
-        "rl-competition",
-        "--steps",
-        "1",
-        "--activations",
-        "0,0,0.5",
-    ])
-    .unwrap();
+    let a = parse(&["--preset", "rl-competition", "--steps", "1", "--activations", "0,0,0.5"]).unwrap();
     assert!(run(&a).unwrap_err().to_string().contains("expected 32"));
     let mut v = vec!["0"; 32];
     v[3] = "1.5";
     let list = v.join(",");
-    let a = parse(&[
-        "--preset",
-        "rl-competition",
-        "--steps",
-        "1",
-        "--activations",
-        &list,
-    ])
-    .unwrap();
+    let a = parse(&["--preset", "rl-competition", "--steps", "1", "--activations", &list]).unwrap();
     assert!(run(&a).unwrap_err().to_string().contains("outside [0, 1]"));
-    let a = parse(&[
-        "--preset",
-        "rl-competition",
-        "--steps",
-        "1",
-        "--dt",
-        "0.3",
-        "--action",
-        "zero",
-    ])
-    .unwrap();
+    let a = parse(&["--preset", "rl-competition", "--steps", "1", "--dt", "0.3", "--action", "zero"]).unwrap();
     assert!(format!("{:#}", run(&a).unwrap_err()).contains("integer number"));
 }
 
@@ -137,16 +81,8 @@ fn records_csv_and_json_lines_atomically() {
         assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
     }
     let bad = dir.path().join("traj.txt");
-    let a = parse(&[
-        "--preset",
-        "rl-competition",
-        "--steps",
-        "1",
-        "--action",
-        "zero",
-        "--record",
-        bad.to_str().unwrap(),
-    ])
-    .unwrap();
+    let a =
+        parse(&["--preset", "rl-competition", "--steps", "1", "--action", "zero", "--record", bad.to_str().unwrap()])
+            .unwrap();
     assert!(run(&a).unwrap_err().to_string().contains("extension"));
 }

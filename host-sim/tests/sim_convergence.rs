@@ -10,9 +10,7 @@ fn tips(m: &ArmModel, sequence: &[&str]) -> (Vec<[f64; 2]>, f64) {
     let mut area: f64 = 0.0;
     for name in sequence {
         let act = Activations::named(name, m.compartments()).unwrap();
-        let r = m
-            .step_with(&s, &act, &[], &StepOptions::default(), &mut ws)
-            .unwrap();
+        let r = m.step_with(&s, &act, &[], &StepOptions::default(), &mut ws).unwrap();
         area = area.max(r.max_area_error);
         s = r.state;
         out.push(s.tip_centre());
@@ -26,16 +24,10 @@ fn worst_gap(base: BaseMode, sequence: &[&str]) -> (f64, f64) {
     let fine = ArmModel::new(cfg.with_substeps(2 * coarse.substeps_per_decision())).unwrap();
     let ((a, ea), (b, eb)) = (tips(&coarse, sequence), tips(&fine, sequence));
     eprintln!("paper-si {base:?}: max area error {ea:.2e} (dt) / {eb:.2e} (dt/2)");
-    let worst = a
-        .iter()
-        .zip(&b)
-        .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt())
-        .fold(0.0, f64::max);
+    let worst =
+        a.iter().zip(&b).map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt()).fold(0.0, f64::max);
     let len = coarse.rest_length();
-    eprintln!(
-        "paper-si {base:?}: max tip gap {worst:.3e} m = {:.3} % of L",
-        100.0 * worst / len
-    );
+    eprintln!("paper-si {base:?}: max tip gap {worst:.3e} m = {:.3} % of L", 100.0 * worst / len);
     assert!(ea.max(eb) < 1e-3, "area error {ea} / {eb}");
     (worst, len)
 }

@@ -27,14 +27,10 @@ fn counts_and_integer_substeps() {
     assert_eq!((m.node_count(), m.activation_len()), (22, 32));
     assert_eq!(m.initial_state().to_vector().len(), 88);
     assert_eq!(m.substeps_per_decision(), 25);
-    let r = m
-        .step(&m.initial_state(), &Activations::zero(10), &[])
-        .unwrap();
+    let r = m.step(&m.initial_state(), &Activations::zero(10), &[]).unwrap();
     assert_eq!(r.substeps, 25);
     assert!((r.duration - 5.0).abs() < 1e-12);
-    let fine =
-        ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed).with_dt(0.05))
-            .unwrap();
+    let fine = ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed).with_dt(0.05)).unwrap();
     // Java's `t += dt` loop would take 101 steps here; the model takes exactly 100.
     assert_eq!(fine.substeps_per_decision(), 100);
     let si = model(Preset::PaperSi, BaseMode::Fixed);
@@ -45,40 +41,19 @@ fn counts_and_integer_substeps() {
 #[test]
 fn invalid_configurations_are_rejected() {
     let base = || ArmConfig::preset(Preset::RlCompetition, BaseMode::Rotating);
-    assert!(matches!(
-        ArmModel::new(base().with_dt(0.3)),
-        Err(ConfigError::NonIntegerSubsteps { .. })
-    ));
-    assert!(matches!(
-        ArmModel::new(base().with_dt(0.5)),
-        Err(ConfigError::UnstableTimeStep { .. })
-    ));
-    assert!(matches!(
-        ArmModel::new(base().with_dt(-0.1)),
-        Err(ConfigError::BadParameter { name: "dt", .. })
-    ));
+    assert!(matches!(ArmModel::new(base().with_dt(0.3)), Err(ConfigError::NonIntegerSubsteps { .. })));
+    assert!(matches!(ArmModel::new(base().with_dt(0.5)), Err(ConfigError::UnstableTimeStep { .. })));
+    assert!(matches!(ArmModel::new(base().with_dt(-0.1)), Err(ConfigError::BadParameter { name: "dt", .. })));
     let mut c = base();
     c.geometry.masses[4] = 0.0;
-    assert!(matches!(
-        ArmModel::new(c),
-        Err(ConfigError::BadMass { node: 4, .. })
-    ));
+    assert!(matches!(ArmModel::new(c), Err(ConfigError::BadMass { node: 4, .. })));
     let mut c = base();
     c.geometry.positions.truncate(2);
     c.geometry.masses.truncate(2);
     c.geometry.depths.truncate(1);
     assert_eq!(ArmModel::new(c).unwrap_err(), ConfigError::NoCompartments);
-    assert!(matches!(
-        ArmModel::new(base().with_integrator(Integrator::Ros2)),
-        Err(ConfigError::Unsupported(_))
-    ));
-    let si = ArmConfig::paper_si(
-        PaperSiGeometry {
-            compartments: 0,
-            ..Default::default()
-        },
-        BaseMode::Fixed,
-    );
+    assert!(matches!(ArmModel::new(base().with_integrator(Integrator::Ros2)), Err(ConfigError::Unsupported(_))));
+    let si = ArmConfig::paper_si(PaperSiGeometry { compartments: 0, ..Default::default() }, BaseMode::Fixed);
     assert_eq!(ArmModel::new(si).unwrap_err(), ConfigError::NoCompartments);
     // The exact area constraint needs the implicit Euler projection.
     let si = ArmConfig::preset(Preset::PaperSi, BaseMode::Fixed).with_integrator(Integrator::Rk4);
@@ -87,10 +62,7 @@ fn invalid_configurations_are_rejected() {
     // the stability estimate.
     let mut si = ArmConfig::preset(Preset::PaperSi, BaseMode::Fixed).with_integrator(Integrator::Rk4);
     si.pressure = PressureLaw::LinearPenalty { bulk_modulus: 1e9 };
-    assert!(matches!(
-        ArmModel::new(si),
-        Err(ConfigError::UnstableTimeStep { .. })
-    ));
+    assert!(matches!(ArmModel::new(si), Err(ConfigError::UnstableTimeStep { .. })));
 }
 
 #[test]
@@ -100,47 +72,21 @@ fn behaviour_transverse_elongates_dorsal_bends_up_ccw_turns_left() {
         let s0 = m.initial_state();
         let steps = if preset == Preset::PaperSi { 1 } else { 10 };
         let t = run(&m, "all-transverse", steps);
-        assert!(
-            t.tip()[0] > s0.tip()[0] * 1.05,
-            "{preset}: tip x {} → {}",
-            s0.tip()[0],
-            t.tip()[0]
-        );
+        assert!(t.tip()[0] > s0.tip()[0] * 1.05, "{preset}: tip x {} → {}", s0.tip()[0], t.tip()[0]);
         // Bending moves the arm's node centroid to the contracted side.
-        let mean_y =
-            |s: &ArmState| s.nodes().iter().map(|n| n[1]).sum::<f64>() / s.nodes().len() as f64;
+        let mean_y = |s: &ArmState| s.nodes().iter().map(|n| n[1]).sum::<f64>() / s.nodes().len() as f64;
         let d = run(&m, "all-dorsal", steps);
         // The tip rises (a partial bend) or, for a full curl, the whole arm lies on the +y side.
-        let up = |s: &ArmState| {
-            s.tip_centre()[1] > 0.05 * m.rest_length() || mean_y(s) > 0.05 * m.rest_length()
-        };
-        assert!(
-            up(&d),
-            "{preset}: dorsal tip {:?}, mean y {}",
-            d.tip_centre(),
-            mean_y(&d)
-        );
+        let up = |s: &ArmState| s.tip_centre()[1] > 0.05 * m.rest_length() || mean_y(s) > 0.05 * m.rest_length();
+        assert!(up(&d), "{preset}: dorsal tip {:?}, mean y {}", d.tip_centre(), mean_y(&d));
         let v = run(&m, "all-ventral", steps);
-        assert!(
-            up(&v.mirrored()),
-            "{preset}: ventral tip {:?}, mean y {}",
-            v.tip_centre(),
-            mean_y(&v)
-        );
+        assert!(up(&v.mirrored()), "{preset}: ventral tip {:?}, mean y {}", v.tip_centre(), mean_y(&v));
         let m = model(preset, BaseMode::Rotating);
         // One interval only: Java's torque is unclamped and undamped, so θ soon passes ±π.
         let ccw = run(&m, "ccw", 1);
-        assert!(
-            ccw.base_angle() > s0.base_angle() + 0.05,
-            "{preset}: θ {}",
-            ccw.base_angle()
-        );
+        assert!(ccw.base_angle() > s0.base_angle() + 0.05, "{preset}: θ {}", ccw.base_angle());
         let cw = run(&m, "cw", 1);
-        assert!(
-            cw.base_angle() < s0.base_angle() - 0.05,
-            "{preset}: θ {}",
-            cw.base_angle()
-        );
+        assert!(cw.base_angle() < s0.base_angle() - 0.05, "{preset}: θ {}", cw.base_angle());
         // With a fixed base the torque actions do nothing.
         let f = model(preset, BaseMode::Fixed);
         let fz = run(&f, "zero", 1);
@@ -166,10 +112,7 @@ fn dorsal_ventral_mirror_symmetry() {
         }
         let mb = b.mirrored();
         let gap = max_position_gap(&a, &mb);
-        assert!(
-            gap < 1e-8 * m.rest_length(),
-            "{preset} {base:?}: mirror gap {gap}"
-        );
+        assert!(gap < 1e-8 * m.rest_length(), "{preset} {base:?}: mirror gap {gap}");
         if base == BaseMode::Rotating {
             let sum = a.base_angle() + b.base_angle();
             let wrapped = (sum - PI + PI).rem_euclid(2.0 * PI) - PI;
@@ -204,9 +147,7 @@ fn random_run(m: &ArmModel, seed: u64, steps: usize, continuous: bool) -> f64 {
             let name = DISCRETE[(rng.next_u64() % DISCRETE.len() as u64) as usize];
             Activations::named(name, m.compartments()).unwrap()
         };
-        let r = m
-            .step(&s, &act, &[])
-            .unwrap_or_else(|e| panic!("step {k}: {e}"));
+        let r = m.step(&s, &act, &[]).unwrap_or_else(|e| panic!("step {k}: {e}"));
         assert!(r.energy >= 0.0 && r.energy.is_finite());
         worst = worst.max(r.max_area_error);
         s = r.state;
@@ -217,9 +158,7 @@ fn random_run(m: &ArmModel, seed: u64, steps: usize, continuous: bool) -> f64 {
 
 #[test]
 fn area_conservation_rl_competition_dt_005() {
-    let m =
-        ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Rotating).with_dt(0.05))
-            .unwrap();
+    let m = ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Rotating).with_dt(0.05)).unwrap();
     // The spec reports "well below 1e-3" for Java; this port measures ≈ 2.0e-3 (see README).
     let worst = random_run(&m, 2024, 400, false);
     assert!(worst < 3e-3, "area error {worst}");
@@ -249,23 +188,9 @@ fn area_conservation_paper_si_episodes() {
 #[test]
 fn energy_does_not_increase_with_zero_activation() {
     for (cfg, steps, rel) in [
-        (
-            ArmConfig::preset(Preset::RlCompetition, BaseMode::Rotating).with_dt(0.05),
-            20,
-            1e-6,
-        ),
-        (
-            ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed).with_dt(0.05),
-            20,
-            1e-6,
-        ),
-        (
-            ArmConfig::preset(Preset::PaperSi, BaseMode::Rotating)
-                .with_decision_interval(0.04)
-                .with_dt(1e-4),
-            10,
-            1e-4,
-        ),
+        (ArmConfig::preset(Preset::RlCompetition, BaseMode::Rotating).with_dt(0.05), 20, 1e-6),
+        (ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed).with_dt(0.05), 20, 1e-6),
+        (ArmConfig::preset(Preset::PaperSi, BaseMode::Rotating).with_decision_interval(0.04).with_dt(1e-4), 10, 1e-4),
     ] {
         let m = ArmModel::new(cfg).unwrap();
         let zero = Activations::zero(m.compartments());
@@ -273,18 +198,9 @@ fn energy_does_not_increase_with_zero_activation() {
         let mut s = m.initial_state();
         // Start from a moving state: a few random steps, then relax.
         for _ in 0..2 {
-            s = m
-                .step(&s, &random_activations(&mut rng, m.compartments()), &[])
-                .unwrap()
-                .state;
+            s = m.step(&s, &random_activations(&mut rng, m.compartments()), &[]).unwrap().state;
         }
-        let s = m
-            .set_state(&ArmState::new(
-                s.nodes().to_vec(),
-                s.base_angle(),
-                s.base_omega(),
-            ))
-            .unwrap();
+        let s = m.set_state(&ArmState::new(s.nodes().to_vec(), s.base_angle(), s.base_omega())).unwrap();
         let mut e = m.mechanical_energy(&s, zero.as_slice()).total();
         let e0 = e;
         let mut s = s;
@@ -310,13 +226,7 @@ fn stepping_is_deterministic_and_pure() {
         let a = m.step(&s, &act, &[]).unwrap();
         let b = m.step(&s, &act, &[]).unwrap();
         assert_eq!(a, b);
-        let bits = |r: &StepReport| {
-            r.state
-                .to_vector()
-                .iter()
-                .map(|v| v.to_bits())
-                .collect::<Vec<_>>()
-        };
+        let bits = |r: &StepReport| r.state.to_vector().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&a), bits(&b));
         // A state survives a serde round trip bit for bit.
         let json = serde_json::to_string(&a.state).unwrap();
@@ -345,43 +255,24 @@ fn contacts_are_detected_at_substeps_and_can_stop_integration() {
     assert_eq!(r.contacts[1].any.unwrap().substep, 0);
     assert!(r.contacts[1].tip.is_none());
     assert!(r.contacts[2].any.is_none() && r.contacts[2].tip.is_none());
-    let hit = r.contacts[3]
-        .tip
-        .expect("elongation reaches the circle ahead");
+    let hit = r.contacts[3].tip.expect("elongation reaches the circle ahead");
     assert!(hit.substep > 0 && hit.substep <= 25);
     assert!((hit.time - hit.substep as f64 * 0.2).abs() < 1e-12);
     let mut ws = m.workspace();
-    let stop = m
-        .step_with(
-            &s,
-            &act,
-            &circles,
-            &StepOptions::stop_at(3, ContactPart::Tip),
-            &mut ws,
-        )
-        .unwrap();
+    let stop = m.step_with(&s, &act, &circles, &StepOptions::stop_at(3, ContactPart::Tip), &mut ws).unwrap();
     let ev = stop.stopped.unwrap();
     assert_eq!(ev.substep, hit.substep);
     assert_eq!(stop.substeps, hit.substep);
     assert!(tip_distance(&stop.state, &circles[3]) <= circles[3].r);
     assert!(matches!(
-        m.step_with(
-            &s,
-            &act,
-            &circles,
-            &StepOptions::stop_at(9, ContactPart::Any),
-            &mut ws
-        ),
+        m.step_with(&s, &act, &circles, &StepOptions::stop_at(9, ContactPart::Any), &mut ws),
         Err(SimError::NoSuchCircle { index: 9, count: 4 })
     ));
 }
 
 fn tip_distance(s: &ArmState, c: &Circle) -> f64 {
     let n = s.nodes();
-    n[n.len() - 2..]
-        .iter()
-        .map(|p| ((p[0] - c.x).powi(2) + (p[1] - c.y).powi(2)).sqrt())
-        .fold(f64::MAX, f64::min)
+    n[n.len() - 2..].iter().map(|p| ((p[0] - c.x).powi(2) + (p[1] - c.y).powi(2)).sqrt()).fold(f64::MAX, f64::min)
 }
 
 #[test]
@@ -390,65 +281,35 @@ fn bad_inputs_give_typed_errors() {
     let s = m.initial_state();
     let mut v = vec![0.0; 32];
     v[5] = 1.5;
-    assert!(matches!(
-        Activations::new(v.clone()),
-        Err(ActivationError::OutOfRange { index: 5, .. })
-    ));
+    assert!(matches!(Activations::new(v.clone()), Err(ActivationError::OutOfRange { index: 5, .. })));
     v[5] = f64::NAN;
-    assert!(matches!(
-        Activations::new(v),
-        Err(ActivationError::OutOfRange { index: 5, .. })
-    ));
-    assert!(matches!(
-        Activations::new(vec![0.0; 31]),
-        Err(ActivationError::WrongLength { .. })
-    ));
-    assert!(matches!(
-        Activations::named("wave", 10),
-        Err(ActivationError::UnknownName { .. })
-    ));
+    assert!(matches!(Activations::new(v), Err(ActivationError::OutOfRange { index: 5, .. })));
+    assert!(matches!(Activations::new(vec![0.0; 31]), Err(ActivationError::WrongLength { .. })));
+    assert!(matches!(Activations::named("wave", 10), Err(ActivationError::UnknownName { .. })));
     assert!(serde_json::from_str::<Activations>("[0, 0, 2, 0, 0]").is_err());
     let short = Activations::zero(9);
-    assert!(matches!(
-        m.step(&s, &short, &[]),
-        Err(SimError::Activation(ActivationError::WrongLength { .. }))
-    ));
+    assert!(matches!(m.step(&s, &short, &[]), Err(SimError::Activation(ActivationError::WrongLength { .. }))));
 
     let mut bad = s.clone();
     bad.nodes_mut()[7][2] = f64::NAN;
-    assert!(matches!(
-        m.step(&bad, &Activations::zero(10), &[]),
-        Err(SimError::State(StateError::NonFinite { .. }))
-    ));
+    assert!(matches!(m.step(&bad, &Activations::zero(10), &[]), Err(SimError::State(StateError::NonFinite { .. }))));
     let mut inv = s.clone();
     // Mirror pairs 2 and 3: compartment 3 is turned inside out (and its neighbours twisted).
     inv.nodes_mut().swap(4, 5);
     inv.nodes_mut().swap(6, 7);
-    assert!(matches!(
-        m.check_state(&inv),
-        Err(StateError::InvertedCompartment { .. })
-    ));
+    assert!(matches!(m.check_state(&inv), Err(StateError::InvertedCompartment { .. })));
     assert!(matches!(
         m.step(&inv, &Activations::zero(10), &[]),
         Err(SimError::State(StateError::InvertedCompartment { .. }))
     ));
     let mut off = s.clone();
     off.nodes_mut()[0][0] += 0.01;
-    assert!(matches!(
-        m.check_state(&off),
-        Err(StateError::InconsistentBase { node: 0, .. })
-    ));
+    assert!(matches!(m.check_state(&off), Err(StateError::InconsistentBase { node: 0, .. })));
     let f = model(Preset::RlCompetition, BaseMode::Fixed);
     let mut moving = f.initial_state();
     moving.nodes_mut()[1][3] = 0.1;
-    assert!(matches!(
-        f.check_state(&moving),
-        Err(StateError::MovingFixedBase { node: 1 })
-    ));
-    assert!(matches!(
-        ArmState::from_vector(&[0.0; 20]),
-        Err(StateError::WrongLength { .. })
-    ));
+    assert!(matches!(f.check_state(&moving), Err(StateError::MovingFixedBase { node: 1 })));
+    assert!(matches!(ArmState::from_vector(&[0.0; 20]), Err(StateError::WrongLength { .. })));
 
     // A violent state that inverts a compartment within the interval is reported, not hidden.
     let mut wild = s.clone();
@@ -456,12 +317,7 @@ fn bad_inputs_give_typed_errors() {
     wild.nodes_mut()[21][3] = 40.0;
     let e = m.step(&wild, &Activations::zero(10), &[]).unwrap_err();
     assert!(
-        matches!(
-            e,
-            SimError::InvertedCompartment { .. }
-                | SimError::AreaTolerance { .. }
-                | SimError::NonFinite { .. }
-        ),
+        matches!(e, SimError::InvertedCompartment { .. } | SimError::AreaTolerance { .. } | SimError::NonFinite { .. }),
         "{e}"
     );
 }

@@ -33,14 +33,8 @@ fn internal_forces_sum_to_zero_with_zero_torque() {
             }
             assert!(scale > 0.0);
             let len = m.rest_length();
-            assert!(
-                fx.abs() < 1e-12 * scale,
-                "{preset}: Σfx = {fx} (scale {scale})"
-            );
-            assert!(
-                fy.abs() < 1e-12 * scale,
-                "{preset}: Σfy = {fy} (scale {scale})"
-            );
+            assert!(fx.abs() < 1e-12 * scale, "{preset}: Σfx = {fx} (scale {scale})");
+            assert!(fy.abs() < 1e-12 * scale, "{preset}: Σfy = {fy} (scale {scale})");
             assert!(tau.abs() < 1e-12 * scale * len, "{preset}: Στ = {tau}");
         }
     }
@@ -56,16 +50,12 @@ fn pressure_only(preset: Preset) -> ArmConfig {
         c = c.with_integrator(Integrator::Ros2);
     }
     c.muscles.strength = match c.muscles.strength {
-        MuscleStrength::JavaGeometric { .. } => MuscleStrength::JavaGeometric {
-            active: 0.0,
-            passive: 0.0,
-            damping: 0.0,
-        },
-        MuscleStrength::CrossSection { .. } => MuscleStrength::CrossSection {
-            active_stress: 0.0,
-            passive_stress: 0.0,
-            damping: 0.0,
-        },
+        MuscleStrength::JavaGeometric { .. } => {
+            MuscleStrength::JavaGeometric { active: 0.0, passive: 0.0, damping: 0.0 }
+        }
+        MuscleStrength::CrossSection { .. } => {
+            MuscleStrength::CrossSection { active_stress: 0.0, passive_stress: 0.0, damping: 0.0 }
+        }
     };
     c
 }
@@ -109,8 +99,7 @@ fn java_pressure_is_minus_two_p_area_gradient() {
     let mut rng = SplitMix(5);
     let s = perturbed_state(&m, &mut rng, 0.05, 0.0);
     let mut out = vec![[0.0; 2]; m.node_count()];
-    m.forces_raw(s.nodes(), &Activations::zero(10), 0.0, &mut out)
-        .unwrap();
+    m.forces_raw(s.nodes(), &Activations::zero(10), 0.0, &mut out).unwrap();
     // Sum of the two compartments' contributions on pair 5; test the tip pair instead, which
     // belongs to compartment 10 only.
     let n = s.nodes();

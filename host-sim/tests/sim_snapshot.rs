@@ -86,12 +86,8 @@ fn snapshot_of_seeded_random_trajectories() {
         eprintln!("wrote {}", path.display());
         return;
     }
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-        panic!(
-            "{}: {e}; regenerate with UPDATE_SIM_SNAPSHOT=1",
-            path.display()
-        )
-    });
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}; regenerate with UPDATE_SIM_SNAPSHOT=1", path.display()));
     let stored: Vec<Case> = serde_json::from_str(&text).unwrap();
     assert_eq!(stored.len(), now.len());
     for (s, n) in stored.iter().zip(&now) {

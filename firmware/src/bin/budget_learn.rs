@@ -27,11 +27,7 @@ fn run(clock: &Clock) -> Result<(), Failure> {
     let (r, stack_bytes) = stack::measure(|| -> Result<(), Failure> {
         let mut t = 0usize;
         while full.count < EXTRA as u64 {
-            ensure!(
-                t < 4 * LEARN_M + 100,
-                "dictionary did not fill: {} steps",
-                t
-            );
+            ensure!(t < 4 * LEARN_M + 100, "dictionary did not fill: {} steps", t);
             stream.next(&mut x);
             let state = core::hint::black_box(&x);
             let was_full = with_learner(|l| l.len() == l.capacity())?;
@@ -46,11 +42,7 @@ fn run(clock: &Clock) -> Result<(), Failure> {
             });
             res??;
             if !t.is_multiple_of(EPISODE) {
-                if was_full {
-                    full.add(n)
-                } else {
-                    growing.add(n)
-                }
+                if was_full { full.add(n) } else { growing.add(n) }
             }
             t += 1;
         }

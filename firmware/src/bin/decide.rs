@@ -24,10 +24,8 @@ use panic_semihosting as _;
 
 fn run(clock: &Clock) -> Result<(), Failure> {
     let file = Decisions::parse(DECISIONS)?;
-    for (name, bytes, kind) in [
-        ("opi", MODEL_OPI, Controller::Lookahead),
-        ("sarsa", MODEL_SARSA, Controller::QValues),
-    ] {
+    for (name, bytes, kind) in [("opi", MODEL_OPI, Controller::Lookahead), ("sarsa", MODEL_SARSA, Controller::QValues)]
+    {
         let model = FrozenModel::<f32, D>::parse(bytes)?;
         let mut rng = XorShift32::new(1);
         let mut tally = Tally::default();
@@ -44,14 +42,7 @@ fn run(clock: &Clock) -> Result<(), Failure> {
                 n
             );
             let (host_opi, host_sarsa) = file.case(i).expectations();
-            tally.add(
-                &choice,
-                if kind == Controller::Lookahead {
-                    &host_opi
-                } else {
-                    &host_sarsa
-                },
-            );
+            tally.add(&choice, if kind == Controller::Lookahead { &host_opi } else { &host_sarsa });
         }
         outln!(
             "summary {} states={} agree={} ties={} disagree={} agreement={} max_rel_score_error={:e} tie_relative={:e}",

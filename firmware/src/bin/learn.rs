@@ -36,14 +36,7 @@ fn main() -> ! {
         learn::configure(&file)?;
         let costs = learn::replay(&file, &clock)?;
         let errors = learn::compare_probes(&file, |i, p, e| {
-            outln!(
-                "probe {} mean={} expected={} variance={} expected={}",
-                i,
-                p.mean,
-                e.mean,
-                p.variance,
-                e.variance
-            );
+            outln!("probe {} mean={} expected={} variance={} expected={}", i, p.mean, e.mean, p.variance, e.variance);
         })?;
         let (len, stats) = with_learner(|l| (l.len(), l.stats()))?;
         outln!(

@@ -31,10 +31,8 @@ fn run(clock: &Clock) -> Result<(), Failure> {
         cal.nops_1000
     );
     let file = Decisions::parse(DECISIONS)?;
-    for (name, bytes, kind) in [
-        ("opi", MODEL_OPI, Controller::Lookahead),
-        ("sarsa", MODEL_SARSA, Controller::QValues),
-    ] {
+    for (name, bytes, kind) in [("opi", MODEL_OPI, Controller::Lookahead), ("sarsa", MODEL_SARSA, Controller::QValues)]
+    {
         let model = FrozenModel::<f32, D>::parse(bytes)?;
         let c = bench::decisions_on_file(kind, &model, &file, clock, |_, _, _| ())?;
         outln!(
@@ -66,11 +64,7 @@ fn run(clock: &Clock) -> Result<(), Failure> {
         stack_bytes,
         learn::LEARNER_BYTES
     );
-    outln!(
-        "measure stack high_water_bytes={} region_bytes={}",
-        stack::high_water(),
-        stack::size()
-    );
+    outln!("measure stack high_water_bytes={} region_bytes={}", stack::high_water(), stack::size());
     Ok(())
 }
 

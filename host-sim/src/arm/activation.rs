@@ -37,10 +37,7 @@ impl Activations {
     pub fn new(values: Vec<f64>) -> Result<Self, ActivationError> {
         if values.len() < 5 || !(values.len() - 2).is_multiple_of(3) {
             let n = values.len().saturating_sub(2).div_ceil(3).max(1);
-            return Err(ActivationError::WrongLength {
-                expected: 3 * n + 2,
-                got: values.len(),
-            });
+            return Err(ActivationError::WrongLength { expected: 3 * n + 2, got: values.len() });
         }
         for (index, &value) in values.iter().enumerate() {
             if !(0.0..=1.0).contains(&value) {
@@ -53,19 +50,14 @@ impl Activations {
     /// Validates a vector for an arm of exactly `n` compartments.
     pub fn for_compartments(n: usize, values: Vec<f64>) -> Result<Self, ActivationError> {
         if values.len() != 3 * n + 2 {
-            return Err(ActivationError::WrongLength {
-                expected: 3 * n + 2,
-                got: values.len(),
-            });
+            return Err(ActivationError::WrongLength { expected: 3 * n + 2, got: values.len() });
         }
         Self::new(values)
     }
 
     /// All muscles relaxed, no torque.
     pub fn zero(n: usize) -> Self {
-        Activations {
-            values: vec![0.0; 3 * n + 2],
-        }
+        Activations { values: vec![0.0; 3 * n + 2] }
     }
 
     /// A named activation pattern for an arm of `n` compartments (see [`ACTION_NAMES`]).
@@ -100,10 +92,7 @@ impl Activations {
             "ccw" => a.values[0] = 1.0,
             "cw" => a.values[1] = 1.0,
             other => {
-                return Err(ActivationError::UnknownName {
-                    name: other.to_string(),
-                    known: ACTION_NAMES.join(", "),
-                });
+                return Err(ActivationError::UnknownName { name: other.to_string(), known: ACTION_NAMES.join(", ") });
             }
         }
         Ok(a)

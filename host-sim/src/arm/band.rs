@@ -19,11 +19,7 @@ pub(crate) struct Band {
 
 impl Band {
     pub fn new(n: usize, b: usize) -> Self {
-        Band {
-            n,
-            b,
-            a: vec![0.0; n * (2 * b + 1)],
-        }
+        Band { n, b, a: vec![0.0; n * (2 * b + 1)] }
     }
 
     pub fn clear(&mut self) {
@@ -46,11 +42,7 @@ impl Band {
     /// Entry (i, j) (zero outside the band).
     #[cfg(test)]
     pub fn get(&self, i: usize, j: usize) -> f64 {
-        if i.abs_diff(j) > self.b {
-            0.0
-        } else {
-            self.a[self.idx(i, j)]
-        }
+        if i.abs_diff(j) > self.b { 0.0 } else { self.a[self.idx(i, j)] }
     }
 
     /// out = self · x.
@@ -131,11 +123,7 @@ mod tests {
         let mut m = Band::new(n, b);
         for i in 0..n {
             for j in i.saturating_sub(b)..(i + b + 1).min(n) {
-                let v = if i == j {
-                    10.0 + i as f64
-                } else {
-                    ((i * 7 + j * 3) % 5) as f64 - 2.0
-                };
+                let v = if i == j { 10.0 + i as f64 } else { ((i * 7 + j * 3) % 5) as f64 - 2.0 };
                 m.add(i, j, v);
             }
         }

@@ -43,9 +43,7 @@ impl FromStr for Preset {
         match s {
             "rl-competition" => Ok(Preset::RlCompetition),
             "paper-si" => Ok(Preset::PaperSi),
-            other => Err(format!(
-                "unknown preset `{other}` (expected `rl-competition` or `paper-si`)"
-            )),
+            other => Err(format!("unknown preset `{other}` (expected `rl-competition` or `paper-si`)")),
         }
     }
 }
@@ -68,9 +66,7 @@ impl FromStr for BaseMode {
         match s {
             "fixed" => Ok(BaseMode::Fixed),
             "rotating" => Ok(BaseMode::Rotating),
-            other => Err(format!(
-                "unknown base mode `{other}` (expected `fixed` or `rotating`)"
-            )),
+            other => Err(format!("unknown base mode `{other}` (expected `fixed` or `rotating`)")),
         }
     }
 }
@@ -474,11 +470,7 @@ impl ArmConfig {
         }
         ArmConfig {
             preset: Preset::RlCompetition,
-            geometry: Geometry {
-                positions,
-                masses,
-                depths,
-            },
+            geometry: Geometry { positions, masses, depths },
             muscles: MuscleParams {
                 strength: MuscleStrength::JavaGeometric {
                     active: c::MUSCLE_ACTIVE,
@@ -488,17 +480,9 @@ impl ArmConfig {
                 lambda_min: c::MUSCLE_MIN_LENGTH,
                 shear_damping_ratio: 0.0,
             },
-            pressure: PressureLaw::JavaSqrt {
-                coefficient: c::PRESSURE,
-            },
-            drag: DragModel::JavaAxial {
-                tangential: c::FRICTION_TANGENTIAL,
-                perpendicular: c::FRICTION_PERPENDICULAR,
-            },
-            gravity: GravityModel::JavaSurface {
-                g: c::GRAVITY,
-                surface_level: c::SURFACE_LEVEL,
-            },
+            pressure: PressureLaw::JavaSqrt { coefficient: c::PRESSURE },
+            drag: DragModel::JavaAxial { tangential: c::FRICTION_TANGENTIAL, perpendicular: c::FRICTION_PERPENDICULAR },
+            gravity: GravityModel::JavaSurface { g: c::GRAVITY, surface_level: c::SURFACE_LEVEL },
             base: BaseParams {
                 mode: base,
                 torque_coefficient: c::TORQUE_COEFFICIENT,
@@ -552,11 +536,7 @@ impl ArmConfig {
         }
         ArmConfig {
             preset: Preset::PaperSi,
-            geometry: Geometry {
-                positions,
-                masses,
-                depths,
-            },
+            geometry: Geometry { positions, masses, depths },
             muscles: MuscleParams {
                 strength: MuscleStrength::CrossSection {
                     active_stress: c::ACTIVE_STRESS,
@@ -572,11 +552,7 @@ impl ArmConfig {
                 tangential: c::C_TANGENTIAL,
                 perpendicular: c::C_PERPENDICULAR,
             },
-            gravity: GravityModel::NetWeight {
-                g: 0.0,
-                arm_density: geom.arm_density,
-                fluid_density: c::SEA_DENSITY,
-            },
+            gravity: GravityModel::NetWeight { g: 0.0, arm_density: geom.arm_density, fluid_density: c::SEA_DENSITY },
             base: BaseParams {
                 mode: base,
                 torque_coefficient: c::TORQUE_COEFFICIENT,
@@ -599,9 +575,7 @@ impl ArmConfig {
     /// Sets the gravity constant g, keeping the gravity model (Java surface or net weight).
     pub fn with_gravity(mut self, g: f64) -> Self {
         match &mut self.gravity {
-            GravityModel::JavaSurface { g: gg, .. } | GravityModel::NetWeight { g: gg, .. } => {
-                *gg = g
-            }
+            GravityModel::JavaSurface { g: gg, .. } | GravityModel::NetWeight { g: gg, .. } => *gg = g,
         }
         self
     }

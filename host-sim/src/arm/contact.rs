@@ -64,11 +64,7 @@ fn dist2_point_segment(px: f64, py: f64, a: [f64; 4], b: [f64; 4]) -> f64 {
     let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
     let (wx, wy) = (px - a[0], py - a[1]);
     let len2 = ex * ex + ey * ey;
-    let t = if len2 > 0.0 {
-        ((wx * ex + wy * ey) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
+    let t = if len2 > 0.0 { ((wx * ex + wy * ey) / len2).clamp(0.0, 1.0) } else { 0.0 };
     let (dx, dy) = (wx - t * ex, wy - t * ey);
     dx * dx + dy * dy
 }
@@ -109,12 +105,7 @@ pub fn arm_touches(nodes: &[[f64; 4]], c: &Circle) -> bool {
         }
     }
     (1..pairs).any(|i| {
-        let q = [
-            nodes[2 * i - 2],
-            nodes[2 * i],
-            nodes[2 * i + 1],
-            nodes[2 * i - 1],
-        ];
+        let q = [nodes[2 * i - 2], nodes[2 * i], nodes[2 * i + 1], nodes[2 * i - 1]];
         inside_quad(c.x, c.y, q)
     })
 }

@@ -141,9 +141,7 @@ pub enum StateError {
         rest_area: f64,
     },
     /// With a rotating base, base node positions/velocities disagree with (angle, omega).
-    #[error(
-        "base node {node} is inconsistent with the base angle/angular velocity by {mismatch:e}"
-    )]
+    #[error("base node {node} is inconsistent with the base angle/angular velocity by {mismatch:e}")]
     InconsistentBase {
         /// 0 (dorsal) or 1 (ventral).
         node: usize,
@@ -186,9 +184,7 @@ pub enum SimError {
         time: f64,
     },
     /// A compartment turned inside out (signed area changed sign).
-    #[error(
-        "compartment {compartment} inverted after substep {substep} (t = {time}): signed area {area}"
-    )]
+    #[error("compartment {compartment} inverted after substep {substep} (t = {time}): signed area {area}")]
     InvertedCompartment {
         /// Compartment index, 1..=N.
         compartment: usize,

@@ -70,11 +70,7 @@ impl ArmModel {
                 // a = rot270(cur − prev), b = rot270(next − cur); F = a·pf + b·pf.
                 let (ax, ay) = (cur[1] - prev[1], -(cur[0] - prev[0]));
                 let (bx, by) = (next[1] - cur[1], -(next[0] - cur[0]));
-                add(
-                    out,
-                    idx[(i + 1) % 4],
-                    (ax * pf + bx * pf, ay * pf + by * pf),
-                );
+                add(out, idx[(i + 1) % 4], (ax * pf + bx * pf, ay * pf + by * pf));
             }
             // Muscles: dorsal (d→dt), transverse (dt→tv), ventral (tv→v). The unit vectors of
             // the longitudinal ones are also the axes of the Java drag on dt and tv.
@@ -160,10 +156,7 @@ impl ArmModel {
                 tau - self.base.damping * omega
             }
         };
-        ForceSummary {
-            muscle_power: power,
-            base_torque,
-        }
+        ForceSummary { muscle_power: power, base_torque }
     }
 }
 
@@ -200,11 +193,7 @@ pub(crate) fn segment_axes(c: [[f64; 4]; 4]) -> ([f64; 2], [f64; 2], f64) {
     let ex = 0.5 * ((c[1][0] - c[0][0]) + (c[2][0] - c[3][0]));
     let ey = 0.5 * ((c[1][1] - c[0][1]) + (c[2][1] - c[3][1]));
     let len = (ex * ex + ey * ey).sqrt();
-    let (ux, uy) = if len > 0.0 {
-        (ex / len, ey / len)
-    } else {
-        (1.0, 0.0)
-    };
+    let (ux, uy) = if len > 0.0 { (ex / len, ey / len) } else { (1.0, 0.0) };
     let dorsal = ((c[1][0] - c[0][0]).powi(2) + (c[1][1] - c[0][1]).powi(2)).sqrt();
     let ventral = ((c[2][0] - c[3][0]).powi(2) + (c[2][1] - c[3][1]).powi(2)).sqrt();
     ([ux, uy], [-uy, ux], 0.5 * (dorsal + ventral))
@@ -222,10 +211,7 @@ fn segment_drag(c: [[f64; 4]; 4], area: f64, depth: f64, ca: f64, cp: f64) -> (f
     let s_surf = 2.0 * area.abs() + 2.0 * depth * la;
     let fa = -ca * s_surf * sa.abs() * sa;
     let fp = -cp * s_proj * sp.abs() * sp;
-    (
-        0.25 * (fa * ea[0] + fp * ep[0]),
-        0.25 * (fa * ea[1] + fp * ep[1]),
-    )
+    (0.25 * (fa * ea[0] + fp * ep[0]), 0.25 * (fa * ea[1] + fp * ep[1]))
 }
 
 /// Coefficients of the segment drag, for the Jacobian: (ea, ep, c_a·S_surf, c_p·S_proj, v̄).
@@ -240,11 +226,5 @@ pub(crate) fn segment_drag_coefs(
     let (ea, ep, la) = segment_axes(c);
     let vx = 0.25 * (c[0][2] + c[1][2] + c[2][2] + c[3][2]);
     let vy = 0.25 * (c[0][3] + c[1][3] + c[2][3] + c[3][3]);
-    (
-        ea,
-        ep,
-        ca * (2.0 * area.abs() + 2.0 * depth * la),
-        cp * la * depth,
-        [vx, vy],
-    )
+    (ea, ep, ca * (2.0 * area.abs() + 2.0 * depth * la), cp * la * depth, [vx, vy])
 }

@@ -76,12 +76,7 @@ impl ArmModel {
     /// Allocates scratch memory sized for this model.
     pub fn workspace(&self) -> Workspace {
         let nn = self.node_count();
-        let ny = 4 * (nn - 2)
-            + if self.base.mode == BaseMode::Rotating {
-                2
-            } else {
-                0
-            };
+        let ny = 4 * (nn - 2) + if self.base.mode == BaseMode::Rotating { 2 } else { 0 };
         let (nd, _) = self.dofs();
         let zero = |n: usize| vec![0.0; n];
         Workspace {
@@ -153,7 +148,9 @@ impl ArmModel {
         match (self.base.mode, self.config.integrator) {
             (BaseMode::Fixed, _) => (0.0, 0.0),
             (BaseMode::Rotating, Integrator::Rk4) => (ws.y[0], ws.y[1]),
-            (BaseMode::Rotating, Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler) => (ws.q[0], ws.u[0]),
+            (BaseMode::Rotating, Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler) => {
+                (ws.q[0], ws.u[0])
+            }
         }
     }
 
@@ -200,19 +197,11 @@ impl ArmModel {
     pub(crate) fn sync_nodes(&self, ws: &mut Workspace) {
         match self.config.integrator {
             Integrator::Rk4 => {
-                let Workspace {
-                    y, pinned, nodes, ..
-                } = ws;
+                let Workspace { y, pinned, nodes, .. } = ws;
                 self.nodes_from_y(y, pinned, nodes);
             }
             Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler => {
-                let Workspace {
-                    q,
-                    u,
-                    pinned,
-                    nodes,
-                    ..
-                } = ws;
+                let Workspace { q, u, pinned, nodes, .. } = ws;
                 self.nodes_from_qu(q, u, pinned, nodes);
             }
         }
@@ -249,15 +238,7 @@ impl ArmModel {
 
     /// One classical RK4 step of length h, in Java's `RungeKutta4Solver` operation order.
     fn rk4_substep(&self, ws: &mut Workspace, act: &[f64], h: f64) -> f64 {
-        let Workspace {
-            nodes,
-            forces,
-            pinned,
-            y,
-            k,
-            tmp,
-            ..
-        } = ws;
+        let Workspace { nodes, forces, pinned, y, k, tmp, .. } = ws;
         let [k1, k2, k3, k4] = k;
         let half = h / 2.0;
         let p1 = self.rk4_deriv(y, act, pinned, nodes, forces, k1);
@@ -301,11 +282,7 @@ impl ArmModel {
     #[inline]
     pub(crate) fn gen_mass(&self, i: usize) -> f64 {
         if self.base.mode == BaseMode::Rotating {
-            if i == 0 {
-                self.base.inertia
-            } else {
-                self.mass[2 + (i - 1) / 2]
-            }
+            if i == 0 { self.base.inertia } else { self.mass[2 + (i - 1) / 2] }
         } else {
             self.mass[2 + i / 2]
         }
@@ -318,11 +295,7 @@ impl ArmModel {
         let nd = ws.q.len();
         // Stage 1 at y_n.
         self.nodes_from_qu(&ws.q, &ws.u, &ws.pinned, &mut ws.nodes);
-        let omega = if self.base.mode == BaseMode::Rotating {
-            ws.u[0]
-        } else {
-            0.0
-        };
+        let omega = if self.base.mode == BaseMode::Rotating { ws.u[0] } else { 0.0 };
         let s0 = self.eval_forces(&ws.nodes, act, omega, &mut ws.forces);
         self.begin_projection(ws);
         self.assemble_jacobians(&ws.nodes, &ws.forces, act, &mut ws.k_band, &mut ws.c_band);
@@ -357,11 +330,7 @@ impl ArmModel {
         }
         // Stage 2 at y_n + h·k1.
         self.nodes_from_qu(&ws.q2, &ws.u2, &ws.pinned, &mut ws.nodes);
-        let omega2 = if self.base.mode == BaseMode::Rotating {
-            ws.u2[0]
-        } else {
-            0.0
-        };
+        let omega2 = if self.base.mode == BaseMode::Rotating { ws.u2[0] } else { 0.0 };
         let s1 = self.eval_forces(&ws.nodes, act, omega2, &mut ws.forces);
         for i in 0..nd {
             ws.rq2[i] = ws.u2[i] - 2.0 * ws.kq1[i];
@@ -378,15 +347,9 @@ impl ArmModel {
             ws.u[i] += h * (1.5 * ws.kv1[i] + 0.5 * ws.kv2[i]);
         }
         if !self.project_areas(ws) {
-            return Substep::Singular {
-                unknown: nd,
-                pivot: f64::NAN,
-            };
+            return Substep::Singular { unknown: nd, pivot: f64::NAN };
         }
-        Substep::Ok {
-            energy: 0.5 * h * (s0.muscle_power + s1.muscle_power),
-            steps: 1,
-        }
+        Substep::Ok { energy: 0.5 * h * (s0.muscle_power + s1.muscle_power), steps: 1 }
     }
 
     /// Whether the first stage's predicted motion h·k_q changes some muscle's edge vector by
@@ -424,10 +387,7 @@ impl ArmModel {
                 let mut steps = 0;
                 for _ in 0..2 {
                     match self.ros2_adaptive(ws, act, 0.5 * h, depth + 1) {
-                        Substep::Ok {
-                            energy: e,
-                            steps: s,
-                        } => {
+                        Substep::Ok { energy: e, steps: s } => {
                             energy += e;
                             steps += s;
                         }
@@ -443,10 +403,7 @@ impl ArmModel {
     /// Advances the workspace's integrator state by one substep of length h.
     pub(crate) fn substep(&self, ws: &mut Workspace, act: &[f64], h: f64) -> Substep {
         match self.config.integrator {
-            Integrator::Rk4 => Substep::Ok {
-                energy: self.rk4_substep(ws, act, h),
-                steps: 1,
-            },
+            Integrator::Rk4 => Substep::Ok { energy: self.rk4_substep(ws, act, h), steps: 1 },
             Integrator::Ros2 => self.ros2_adaptive(ws, act, h, 0),
             Integrator::ImplicitEuler => self.implicit_euler_substep(ws, act, h),
             Integrator::ExtrapolatedEuler => self.extrapolated_substep(ws, act, h),
@@ -462,10 +419,7 @@ impl ArmModel {
                 if rot && !(ws.y[0].is_finite() && ws.y[1].is_finite()) {
                     return Some(self.node_count());
                 }
-                ws.y[o..]
-                    .chunks_exact(4)
-                    .position(|c| c.iter().any(|v| !v.is_finite()))
-                    .map(|p| p + 2)
+                ws.y[o..].chunks_exact(4).position(|c| c.iter().any(|v| !v.is_finite())).map(|p| p + 2)
             }
             Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler => {
                 let o = usize::from(rot);

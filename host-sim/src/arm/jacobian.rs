@@ -141,19 +141,10 @@ impl ArmModel {
             let beta = -m.k_damp;
             let (dvx, dvy) = (p2[2] - p1[2], p2[3] - p1[3]);
             let along = dvx * nx + dvy * ny;
-            let (px, py) = (
-                (dvx - along * nx) * beta / len,
-                (dvy - along * ny) * beta / len,
-            );
+            let (px, py) = ((dvx - along * nx) * beta / len, (dvy - along * ny) * beta / len);
             let kb = [
-                [
-                    kl * nn[0][0] + geo * (1.0 - nn[0][0]) + nx * px,
-                    (kl - geo) * nn[0][1] + nx * py,
-                ],
-                [
-                    (kl - geo) * nn[1][0] + ny * px,
-                    kl * nn[1][1] + geo * (1.0 - nn[1][1]) + ny * py,
-                ],
+                [kl * nn[0][0] + geo * (1.0 - nn[0][0]) + nx * px, (kl - geo) * nn[0][1] + nx * py],
+                [(kl - geo) * nn[1][0] + ny * px, kl * nn[1][1] + geo * (1.0 - nn[1][1]) + ny * py],
             ];
             let ma = self.map(m.n1, nodes, off);
             let mb = self.map(m.n2, nodes, off);
@@ -231,17 +222,10 @@ impl ArmModel {
                     let sp = v[0] * ep[0] + v[1] * ep[1];
                     let (wa, wp) = (-ka * sa.abs() / 8.0, -kp * sp.abs() / 8.0);
                     let blk = [
-                        [
-                            wa * ea[0] * ea[0] + wp * ep[0] * ep[0],
-                            wa * ea[0] * ea[1] + wp * ep[0] * ep[1],
-                        ],
-                        [
-                            wa * ea[1] * ea[0] + wp * ep[1] * ep[0],
-                            wa * ea[1] * ea[1] + wp * ep[1] * ep[1],
-                        ],
+                        [wa * ea[0] * ea[0] + wp * ep[0] * ep[0], wa * ea[0] * ea[1] + wp * ep[0] * ep[1]],
+                        [wa * ea[1] * ea[0] + wp * ep[1] * ep[0], wa * ea[1] * ea[1] + wp * ep[1] * ep[1]],
                     ];
-                    let maps: [Map; 4] =
-                        std::array::from_fn(|j| self.map(c.corners[j], nodes, off));
+                    let maps: [Map; 4] = std::array::from_fn(|j| self.map(c.corners[j], nodes, off));
                     for j in 0..4 {
                         for k in 0..4 {
                             add_block(c_band, maps[j], maps[k], blk);
@@ -280,11 +264,7 @@ mod tests {
         ws.u.copy_from_slice(u);
         ws.pinned = [m.initial.nodes()[0], m.initial.nodes()[1]];
         m.sync_nodes(&mut ws);
-        let omega = if m.base.mode == BaseMode::Rotating {
-            u[0]
-        } else {
-            0.0
-        };
+        let omega = if m.base.mode == BaseMode::Rotating { u[0] } else { 0.0 };
         let s = m.eval_forces(&ws.nodes, act, omega, &mut ws.forces);
         let (nd, off) = m.dofs();
         let mut out = vec![0.0; nd];
@@ -320,9 +300,7 @@ mod tests {
             ws.q[i] += scale * wiggle(i) * if i < off { 1.0 / 0.0075 } else { 1.0 };
             ws.u[i] += 0.05 * wiggle(i + 1000);
         }
-        let act: Vec<f64> = (0..m.activation_len())
-            .map(|i| 0.5 + 0.5 * wiggle(i + 77))
-            .collect();
+        let act: Vec<f64> = (0..m.activation_len()).map(|i| 0.5 + 0.5 * wiggle(i + 77)).collect();
         m.sync_nodes(&mut ws);
         let omega = if off == 1 { ws.u[0] } else { 0.0 };
         let _ = m.eval_forces(&ws.nodes, &act, omega, &mut ws.forces);

@@ -42,8 +42,8 @@ mod step;
 
 pub use activation::{ACTION_NAMES, Activations};
 pub use config::{
-    ArmConfig, BaseMode, BaseParams, DragModel, EnergyModel, Geometry, GravityModel, Integrator,
-    MuscleParams, MuscleStrength, PaperSiGeometry, Preset, PressureLaw,
+    ArmConfig, BaseMode, BaseParams, DragModel, EnergyModel, Geometry, GravityModel, Integrator, MuscleParams,
+    MuscleStrength, PaperSiGeometry, Preset, PressureLaw,
 };
 pub use contact::{Circle, CircleContact, ContactEvent, ContactPart};
 pub use energy::MechanicalEnergy;

@@ -4,9 +4,7 @@
 use std::f64::consts::PI;
 
 use super::activation::Activations;
-use super::config::{
-    ArmConfig, BaseMode, DragModel, GravityModel, Integrator, MuscleStrength, PressureLaw,
-};
+use super::config::{ArmConfig, BaseMode, DragModel, GravityModel, Integrator, MuscleStrength, PressureLaw};
 use super::error::{ActivationError, ConfigError, StateError};
 use super::geometry::signed_area;
 use super::state::ArmState;
@@ -111,11 +109,7 @@ fn positive(name: &'static str, value: f64) -> Result<(), ConfigError> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::BadParameter {
-            name,
-            value,
-            reason: "must be positive and finite",
-        })
+        Err(ConfigError::BadParameter { name, value, reason: "must be positive and finite" })
     }
 }
 
@@ -123,11 +117,7 @@ fn non_negative(name: &'static str, value: f64) -> Result<(), ConfigError> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::BadParameter {
-            name,
-            value,
-            reason: "must be non-negative and finite",
-        })
+        Err(ConfigError::BadParameter { name, value, reason: "must be non-negative and finite" })
     }
 }
 
@@ -148,11 +138,7 @@ impl ArmModel {
             if g.positions.len() <= 2 {
                 return Err(ConfigError::NoCompartments);
             }
-            return Err(ConfigError::WrongLength {
-                what: "geometry.positions",
-                expected: 4,
-                got: g.positions.len(),
-            });
+            return Err(ConfigError::WrongLength { what: "geometry.positions", expected: 4, got: g.positions.len() });
         }
         if !g.positions.len().is_multiple_of(2) {
             return Err(ConfigError::WrongLength {
@@ -164,18 +150,10 @@ impl ArmModel {
         let n = g.compartments();
         let nn = 2 * n + 2;
         if g.masses.len() != nn {
-            return Err(ConfigError::WrongLength {
-                what: "geometry.masses",
-                expected: nn,
-                got: g.masses.len(),
-            });
+            return Err(ConfigError::WrongLength { what: "geometry.masses", expected: nn, got: g.masses.len() });
         }
         if g.depths.len() != n + 1 {
-            return Err(ConfigError::WrongLength {
-                what: "geometry.depths",
-                expected: n + 1,
-                got: g.depths.len(),
-            });
+            return Err(ConfigError::WrongLength { what: "geometry.depths", expected: n + 1, got: g.depths.len() });
         }
         for (node, &mass) in g.masses.iter().enumerate() {
             if !(mass.is_finite() && mass > 0.0) {
@@ -200,11 +178,7 @@ impl ArmModel {
         let ratio = config.decision_interval / config.dt;
         let substeps = ratio.round();
         if substeps < 1.0 || ((ratio - substeps) / substeps).abs() > 1e-9 {
-            return Err(ConfigError::NonIntegerSubsteps {
-                interval: config.decision_interval,
-                dt: config.dt,
-                ratio,
-            });
+            return Err(ConfigError::NonIntegerSubsteps { interval: config.decision_interval, dt: config.dt, ratio });
         }
         let substeps = substeps as usize;
         let lambda_min = config.muscles.lambda_min;
@@ -221,17 +195,9 @@ impl ArmModel {
         let mut comps = Vec::with_capacity(n);
         for i in 1..=n {
             let corners = [2 * (i - 1), 2 * i, 2 * i + 1, 2 * (i - 1) + 1];
-            let area = signed_area(
-                pos(corners[0]),
-                pos(corners[1]),
-                pos(corners[2]),
-                pos(corners[3]),
-            );
+            let area = signed_area(pos(corners[0]), pos(corners[1]), pos(corners[2]), pos(corners[3]));
             if !is_positive(area) {
-                return Err(ConfigError::DegenerateGeometry {
-                    compartment: i,
-                    area,
-                });
+                return Err(ConfigError::DegenerateGeometry { compartment: i, area });
             }
             let depth = 0.5 * (g.depths[i - 1] + g.depths[i]);
             let pressure_coef = match config.pressure {
@@ -245,12 +211,7 @@ impl ArmModel {
                 }
                 PressureLaw::Constraint => 0.0,
             };
-            comps.push(Compartment {
-                corners,
-                rest_area: area,
-                pressure_coef,
-                depth,
-            });
+            comps.push(Compartment { corners, rest_area: area, pressure_coef, depth });
         }
 
         // Muscles, per compartment in Java's order: dorsal, transverse, ventral.
@@ -260,71 +221,49 @@ impl ArmModel {
             let act = 2 + 3 * (i - 1);
             let width = dist(pos(dt), pos(tv));
             let seg = 0.5 * (dist(pos(d), pos(dt)) + dist(pos(v), pos(tv)));
-            let mut push =
-                |n1: usize, n2: usize, act: usize, transverse: bool| -> Result<(), ConfigError> {
-                    let l0 = dist(pos(n1), pos(n2));
-                    positive("rest muscle length", l0)?;
-                    let (k_act, k_pas, k_damp) = match config.muscles.strength {
-                        MuscleStrength::JavaGeometric {
-                            active,
-                            passive,
-                            damping,
-                        } => {
-                            non_negative("muscles.active", active)?;
-                            non_negative("muscles.passive", passive)?;
-                            if !(damping.is_finite() && damping <= 0.0) {
-                                return Err(ConfigError::BadParameter {
-                                    name: "muscles.damping",
-                                    value: damping,
-                                    reason: "Java stores −c: must be ≤ 0",
-                                });
-                            }
-                            if transverse {
-                                // TransversalMuscleInfluence: constants × the muscle's own L0.
-                                (active * l0, passive * l0, damping * l0)
-                            } else {
-                                // LongitudinalMuscleInfluence: 0.5·k·w·w/L0, evaluated left to right.
-                                (
-                                    0.5 * active * width * width / l0,
-                                    0.5 * passive * width * width / l0,
-                                    0.5 * damping * width * width / l0,
-                                )
-                            }
+            let mut push = |n1: usize, n2: usize, act: usize, transverse: bool| -> Result<(), ConfigError> {
+                let l0 = dist(pos(n1), pos(n2));
+                positive("rest muscle length", l0)?;
+                let (k_act, k_pas, k_damp) = match config.muscles.strength {
+                    MuscleStrength::JavaGeometric { active, passive, damping } => {
+                        non_negative("muscles.active", active)?;
+                        non_negative("muscles.passive", passive)?;
+                        if !(damping.is_finite() && damping <= 0.0) {
+                            return Err(ConfigError::BadParameter {
+                                name: "muscles.damping",
+                                value: damping,
+                                reason: "Java stores −c: must be ≤ 0",
+                            });
                         }
-                        MuscleStrength::CrossSection {
-                            active_stress,
-                            passive_stress,
-                            damping,
-                        } => {
-                            non_negative("muscles.active_stress", active_stress)?;
-                            non_negative("muscles.passive_stress", passive_stress)?;
-                            non_negative("muscles.damping", damping)?;
-                            let cross = if transverse {
-                                seg * g.depths[i]
-                            } else {
-                                let w = 0.5 * (g.depths[i - 1] + g.depths[i]);
-                                0.5 * w * w
-                            };
-                            // F = z·T·(ℓ − λmin·L0) = (A_cs·T)·(ℓ/L0 − λmin); damping z·α0·dℓ/dt.
+                        if transverse {
+                            // TransversalMuscleInfluence: constants × the muscle's own L0.
+                            (active * l0, passive * l0, damping * l0)
+                        } else {
+                            // LongitudinalMuscleInfluence: 0.5·k·w·w/L0, evaluated left to right.
                             (
-                                active_stress * cross,
-                                passive_stress * cross,
-                                -damping * cross / l0,
+                                0.5 * active * width * width / l0,
+                                0.5 * passive * width * width / l0,
+                                0.5 * damping * width * width / l0,
                             )
                         }
-                    };
-                    muscles.push(Muscle {
-                        n1,
-                        n2,
-                        act,
-                        k_act,
-                        k_pas,
-                        k_damp,
-                        l0,
-                        inv_l0: 1.0 / l0,
-                    });
-                    Ok(())
+                    }
+                    MuscleStrength::CrossSection { active_stress, passive_stress, damping } => {
+                        non_negative("muscles.active_stress", active_stress)?;
+                        non_negative("muscles.passive_stress", passive_stress)?;
+                        non_negative("muscles.damping", damping)?;
+                        let cross = if transverse {
+                            seg * g.depths[i]
+                        } else {
+                            let w = 0.5 * (g.depths[i - 1] + g.depths[i]);
+                            0.5 * w * w
+                        };
+                        // F = z·T·(ℓ − λmin·L0) = (A_cs·T)·(ℓ/L0 − λmin); damping z·α0·dℓ/dt.
+                        (active_stress * cross, passive_stress * cross, -damping * cross / l0)
+                    }
                 };
+                muscles.push(Muscle { n1, n2, act, k_act, k_pas, k_damp, l0, inv_l0: 1.0 / l0 });
+                Ok(())
+            };
             push(d, dt, act, false)?;
             push(dt, tv, act + 1, true)?;
             push(tv, v, act + 2, false)?;
@@ -364,29 +303,16 @@ impl ArmModel {
         };
         let drag = match config.drag {
             DragModel::None => Drag::None,
-            DragModel::JavaAxial {
-                tangential,
-                perpendicular,
-            } => {
+            DragModel::JavaAxial { tangential, perpendicular } => {
                 non_negative("drag.tangential", tangential)?;
                 non_negative("drag.perpendicular", perpendicular)?;
-                Drag::Axial {
-                    ft: tangential,
-                    fp: perpendicular,
-                }
+                Drag::Axial { ft: tangential, fp: perpendicular }
             }
-            DragModel::Segment {
-                fluid_density,
-                tangential,
-                perpendicular,
-            } => {
+            DragModel::Segment { fluid_density, tangential, perpendicular } => {
                 non_negative("drag.fluid_density", fluid_density)?;
                 non_negative("drag.tangential", tangential)?;
                 non_negative("drag.perpendicular", perpendicular)?;
-                Drag::Segment {
-                    ca: 0.5 * fluid_density * tangential,
-                    cp: 0.5 * fluid_density * perpendicular,
-                }
+                Drag::Segment { ca: 0.5 * fluid_density * tangential, cp: 0.5 * fluid_density * perpendicular }
             }
         };
         let mut weight = vec![0.0; nn];
@@ -400,16 +326,9 @@ impl ArmModel {
                         reason: "must be finite",
                     });
                 }
-                Gravity::Surface {
-                    g,
-                    level: surface_level,
-                }
+                Gravity::Surface { g, level: surface_level }
             }
-            GravityModel::NetWeight {
-                g,
-                arm_density,
-                fluid_density,
-            } => {
+            GravityModel::NetWeight { g, arm_density, fluid_density } => {
                 non_negative("gravity.g", g)?;
                 positive("gravity.arm_density", arm_density)?;
                 non_negative("gravity.fluid_density", fluid_density)?;
@@ -446,7 +365,9 @@ impl ArmModel {
         };
         let initial_angle = rad[1].atan2(rad[0]);
 
-        if matches!(config.integrator, Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler) != (pressure == Pressure::Constraint) {
+        if matches!(config.integrator, Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler)
+            != (pressure == Pressure::Constraint)
+        {
             return Err(ConfigError::Unsupported(
                 "the exact area constraint and the implicit Euler integrator go together: \
                  the constraint needs the integrator's projection, and the integrator has no \
@@ -462,11 +383,7 @@ impl ArmModel {
 
         let mass = g.masses.clone();
         let inv_mass = mass.iter().map(|m| 1.0 / m).collect();
-        let initial = ArmState::new(
-            g.positions.iter().map(|p| [p[0], p[1], 0.0, 0.0]).collect(),
-            initial_angle,
-            0.0,
-        );
+        let initial = ArmState::new(g.positions.iter().map(|p| [p[0], p[1], 0.0, 0.0]).collect(), initial_angle, 0.0);
         let mut model = ArmModel {
             config,
             n,
@@ -538,19 +455,14 @@ impl ArmModel {
             }
         }
         let mut rate: f64 = 0.0;
-        let first = if self.base.mode == BaseMode::Fixed {
-            2
-        } else {
-            0
-        };
+        let first = if self.base.mode == BaseMode::Fixed { 2 } else { 0 };
         for k in first..nn {
             let r = damp[k] / self.mass[k] + (stiff[k] / self.mass[k]).sqrt();
             rate = rate.max(r);
         }
         if self.base.mode == BaseMode::Rotating {
             let msum = self.mass[0] + self.mass[1];
-            let r = (damp[0] + damp[1] + self.base.damping / (self.base.radius * self.base.radius))
-                / msum
+            let r = (damp[0] + damp[1] + self.base.damping / (self.base.radius * self.base.radius)) / msum
                 + ((stiff[0] + stiff[1]) / msum).sqrt();
             rate = rate.max(r);
         }
@@ -622,10 +534,7 @@ impl ArmModel {
     pub fn rest_length(&self) -> f64 {
         let p = &self.config.geometry.positions;
         let k = p.len();
-        let tip = [
-            0.5 * (p[k - 2][0] + p[k - 1][0]),
-            0.5 * (p[k - 2][1] + p[k - 1][1]),
-        ];
+        let tip = [0.5 * (p[k - 2][0] + p[k - 1][0]), 0.5 * (p[k - 2][1] + p[k - 1][1])];
         dist(tip, self.base.center)
     }
 
@@ -637,10 +546,7 @@ impl ArmModel {
     /// Checks that activations fit this arm.
     pub fn check_activations(&self, act: &Activations) -> Result<(), ActivationError> {
         if act.as_slice().len() != self.activation_len() {
-            return Err(ActivationError::WrongLength {
-                expected: self.activation_len(),
-                got: act.as_slice().len(),
-            });
+            return Err(ActivationError::WrongLength { expected: self.activation_len(), got: act.as_slice().len() });
         }
         Ok(())
     }
@@ -652,32 +558,19 @@ impl ArmModel {
     pub fn check_state(&self, state: &ArmState) -> Result<(), StateError> {
         let nodes = state.nodes();
         if nodes.len() != self.node_count() {
-            return Err(StateError::WrongLength {
-                what: "nodes",
-                expected: self.node_count(),
-                got: nodes.len(),
-            });
+            return Err(StateError::WrongLength { what: "nodes", expected: self.node_count(), got: nodes.len() });
         }
         const NAMES: [&str; 4] = ["x", "y", "vx", "vy"];
         for (k, node) in nodes.iter().enumerate() {
             for (c, &value) in node.iter().enumerate() {
                 if !value.is_finite() {
-                    return Err(StateError::NonFinite {
-                        what: format!("node {k} {}", NAMES[c]),
-                        value,
-                    });
+                    return Err(StateError::NonFinite { what: format!("node {k} {}", NAMES[c]), value });
                 }
             }
         }
-        for (what, value) in [
-            ("base angle", state.base_angle()),
-            ("base omega", state.base_omega()),
-        ] {
+        for (what, value) in [("base angle", state.base_angle()), ("base omega", state.base_omega())] {
             if !value.is_finite() {
-                return Err(StateError::NonFinite {
-                    what: what.to_string(),
-                    value,
-                });
+                return Err(StateError::NonFinite { what: what.to_string(), value });
             }
         }
         for (i, c) in self.comps.iter().enumerate() {
@@ -687,11 +580,7 @@ impl ArmModel {
             };
             let area = signed_area(p(0), p(1), p(2), p(3));
             if !is_positive(area) {
-                return Err(StateError::InvertedCompartment {
-                    compartment: i + 1,
-                    area,
-                    rest_area: c.rest_area,
-                });
+                return Err(StateError::InvertedCompartment { compartment: i + 1, area, rest_area: c.rest_area });
             }
         }
         match self.base.mode {
@@ -710,17 +599,10 @@ impl ArmModel {
                 let tol = 1e-9 * (1.0 + self.base.radius);
                 let vtol = 1e-9 * (1.0 + self.base.radius * state.base_omega().abs());
                 for k in 0..2 {
-                    let pm = (0..2)
-                        .map(|c| (nodes[k][c] - expected[k][c]).abs())
-                        .fold(0.0, f64::max);
-                    let vm = (2..4)
-                        .map(|c| (nodes[k][c] - expected[k][c]).abs())
-                        .fold(0.0, f64::max);
+                    let pm = (0..2).map(|c| (nodes[k][c] - expected[k][c]).abs()).fold(0.0, f64::max);
+                    let vm = (2..4).map(|c| (nodes[k][c] - expected[k][c]).abs()).fold(0.0, f64::max);
                     if pm > tol || vm > vtol {
-                        return Err(StateError::InconsistentBase {
-                            node: k,
-                            mismatch: pm.max(vm),
-                        });
+                        return Err(StateError::InconsistentBase { node: k, mismatch: pm.max(vm) });
                     }
                 }
             }
@@ -777,10 +659,7 @@ impl ArmModel {
         let c = self.base.center;
         let (sin, cos) = theta.sin_cos();
         let (rx, ry) = (self.base.radius * cos, self.base.radius * sin);
-        [
-            [c[0] + rx, c[1] + ry, -ry * omega, rx * omega],
-            [c[0] - rx, c[1] - ry, ry * omega, -rx * omega],
-        ]
+        [[c[0] + rx, c[1] + ry, -ry * omega, rx * omega], [c[0] - rx, c[1] - ry, ry * omega, -rx * omega]]
     }
 }
 

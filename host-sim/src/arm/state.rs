@@ -23,11 +23,7 @@ pub struct ArmState {
 impl ArmState {
     /// Builds a state from its parts (not validated against any model).
     pub fn new(nodes: Vec<[f64; 4]>, base_angle: f64, base_omega: f64) -> Self {
-        ArmState {
-            nodes,
-            base_angle,
-            base_omega,
-        }
+        ArmState { nodes, base_angle, base_omega }
     }
 
     /// Builds a state from the 4(2N + 2)-vector of [`ArmState::to_vector`]; the base angle and
@@ -41,29 +37,18 @@ impl ArmState {
                 got: v.len(),
             });
         }
-        let nodes: Vec<[f64; 4]> = v
-            .chunks_exact(4)
-            .map(|c| [c[0], c[1], c[2], c[3]])
-            .collect();
+        let nodes: Vec<[f64; 4]> = v.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
         let (u, l) = (nodes[0], nodes[1]);
         let (dx, dy) = (u[0] - l[0], u[1] - l[1]);
         let (dvx, dvy) = (u[2] - l[2], u[3] - l[3]);
         let r2 = dx * dx + dy * dy;
         let angle = dy.atan2(dx);
-        let omega = if r2 > 0.0 {
-            (dx * dvy - dy * dvx) / r2
-        } else {
-            0.0
-        };
+        let omega = if r2 > 0.0 { (dx * dvy - dy * dvx) / r2 } else { 0.0 };
         Ok(ArmState::new(nodes, angle, omega))
     }
 
     /// Same as [`ArmState::from_vector`] but with the base angle and angular velocity given.
-    pub fn from_vector_with_base(
-        v: &[f64],
-        base_angle: f64,
-        base_omega: f64,
-    ) -> Result<Self, StateError> {
+    pub fn from_vector_with_base(v: &[f64], base_angle: f64, base_omega: f64) -> Result<Self, StateError> {
         let mut s = Self::from_vector(v)?;
         s.base_angle = base_angle;
         s.base_omega = base_omega;
@@ -131,10 +116,6 @@ impl ArmState {
             nodes.push(m(pair[1]));
             nodes.push(m(pair[0]));
         }
-        ArmState::new(
-            nodes,
-            std::f64::consts::PI - self.base_angle,
-            -self.base_omega,
-        )
+        ArmState::new(nodes, std::f64::consts::PI - self.base_angle, -self.base_omega)
     }
 }

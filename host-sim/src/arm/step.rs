@@ -35,9 +35,7 @@ pub struct StepOptions {
 impl StepOptions {
     /// Options that stop at the first contact of `part` with circle `circle`.
     pub fn stop_at(circle: usize, part: ContactPart) -> Self {
-        StepOptions {
-            stop_at: vec![StopCondition { circle, part }],
-        }
+        StepOptions { stop_at: vec![StopCondition { circle, part }] }
     }
 }
 
@@ -78,12 +76,7 @@ impl ArmModel {
     /// Advances `state` by one decision interval with activations `act` held constant,
     /// reporting contacts with `circles`. Pure and deterministic: equal inputs give
     /// bit-identical outputs. Allocates one [`Workspace`]; use [`ArmModel::step_with`] to reuse one.
-    pub fn step(
-        &self,
-        state: &ArmState,
-        act: &Activations,
-        circles: &[Circle],
-    ) -> Result<StepReport, SimError> {
+    pub fn step(&self, state: &ArmState, act: &Activations, circles: &[Circle]) -> Result<StepReport, SimError> {
         let mut ws = self.workspace();
         self.step_with(state, act, circles, &StepOptions::default(), &mut ws)
     }
@@ -101,10 +94,7 @@ impl ArmModel {
         self.check_activations(act)?;
         for c in &opts.stop_at {
             if c.circle >= circles.len() {
-                return Err(SimError::NoSuchCircle {
-                    index: c.circle,
-                    count: circles.len(),
-                });
+                return Err(SimError::NoSuchCircle { index: c.circle, count: circles.len() });
             }
         }
         let a = act.as_slice();
@@ -139,21 +129,13 @@ impl ArmModel {
                         internal += steps;
                     }
                     Substep::Singular { unknown, pivot } => {
-                        return Err(SimError::SingularMatrix {
-                            substep: s,
-                            unknown,
-                            pivot,
-                        });
+                        return Err(SimError::SingularMatrix { substep: s, unknown, pivot });
                     }
                     // `substep` resolves TooLarge by splitting; it never reaches here.
                     Substep::TooLarge => {}
                 }
                 if let Some(node) = self.first_non_finite(ws) {
-                    return Err(SimError::NonFinite {
-                        node,
-                        substep: s,
-                        time,
-                    });
+                    return Err(SimError::NonFinite { node, substep: s, time });
                 }
                 self.sync_nodes(ws);
                 let err = self.check_areas(&ws.nodes, s, time)?;
@@ -165,17 +147,9 @@ impl ArmModel {
                 }
             }
         }
-        let (theta_out, omega_out) = if rotating {
-            self.base_of(ws)
-        } else {
-            (state.base_angle(), 0.0)
-        };
+        let (theta_out, omega_out) = if rotating { self.base_of(ws) } else { (state.base_angle(), 0.0) };
         if !energy.is_finite() {
-            return Err(SimError::NonFinite {
-                node: self.node_count(),
-                substep: done,
-                time: done as f64 * dt,
-            });
+            return Err(SimError::NonFinite { node: self.node_count(), substep: done, time: done as f64 * dt });
         }
         Ok(StepReport {
             state: ArmState::new(ws.nodes.clone(), theta_out, omega_out),
@@ -199,12 +173,7 @@ impl ArmModel {
             };
             let area = signed_area(p(0), p(1), p(2), p(3));
             if !super::model::is_positive(area) {
-                return Err(SimError::InvertedCompartment {
-                    compartment: i + 1,
-                    substep,
-                    time,
-                    area,
-                });
+                return Err(SimError::InvertedCompartment { compartment: i + 1, substep, time, area });
             }
             let err = (area / c.rest_area - 1.0).abs();
             if err > self.config.area_tolerance {
@@ -241,23 +210,14 @@ impl ArmModel {
         }
         opts.stop_at.iter().find_map(|cond| {
             let hit = contacts[cond.circle].get(cond.part);
-            (hit.map(|e| e.substep) == Some(substep)).then_some(StopEvent {
-                condition: *cond,
-                substep,
-                time,
-            })
+            (hit.map(|e| e.substep) == Some(substep)).then_some(StopEvent { condition: *cond, substep, time })
         })
     }
 
     /// Evaluates the net force on every node of `state` (written to `out`, 2N + 2 entries)
     /// for activations `act`: muscles, pressure, drag, gravity and buoyancy. Returns the
     /// muscle power and base torque. No allocation.
-    pub fn forces(
-        &self,
-        state: &ArmState,
-        act: &Activations,
-        out: &mut [[f64; 2]],
-    ) -> Result<ForceSummary, SimError> {
+    pub fn forces(&self, state: &ArmState, act: &Activations, out: &mut [[f64; 2]]) -> Result<ForceSummary, SimError> {
         self.check_state(state)?;
         self.check_activations(act)?;
         if out.len() != self.node_count() {
@@ -267,11 +227,7 @@ impl ArmModel {
                 got: out.len(),
             }));
         }
-        let omega = if self.base.mode == BaseMode::Rotating {
-            state.base_omega()
-        } else {
-            0.0
-        };
+        let omega = if self.base.mode == BaseMode::Rotating { state.base_omega() } else { 0.0 };
         Ok(self.eval_forces(state.nodes(), act.as_slice(), omega, out))
     }
 
@@ -308,36 +264,20 @@ impl ArmModel {
     ) -> Result<(ArmState, f64), SimError> {
         self.check_state(state)?;
         self.check_activations(act)?;
-        let omega = if self.base.mode == BaseMode::Rotating {
-            state.base_omega()
-        } else {
-            0.0
-        };
+        let omega = if self.base.mode == BaseMode::Rotating { state.base_omega() } else { 0.0 };
         self.load(ws, state.nodes(), state.base_angle(), omega);
         let e = match self.substep(ws, act.as_slice(), self.config.dt) {
             Substep::Ok { energy, .. } => energy,
             Substep::TooLarge => 0.0,
             Substep::Singular { unknown, pivot } => {
-                return Err(SimError::SingularMatrix {
-                    substep: 1,
-                    unknown,
-                    pivot,
-                });
+                return Err(SimError::SingularMatrix { substep: 1, unknown, pivot });
             }
         };
         if let Some(node) = self.first_non_finite(ws) {
-            return Err(SimError::NonFinite {
-                node,
-                substep: 1,
-                time: self.config.dt,
-            });
+            return Err(SimError::NonFinite { node, substep: 1, time: self.config.dt });
         }
         self.sync_nodes(ws);
-        let (t, w) = if self.base.mode == BaseMode::Rotating {
-            self.base_of(ws)
-        } else {
-            (state.base_angle(), 0.0)
-        };
+        let (t, w) = if self.base.mode == BaseMode::Rotating { self.base_of(ws) } else { (state.base_angle(), 0.0) };
         Ok((ArmState::new(ws.nodes.clone(), t, w), e))
     }
 }

@@ -52,7 +52,12 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
         None if run_states.exists() => TestSet::load(&run_states)?,
         None => TestSet::generate(&env, &env.task().test_states)?,
     };
-    anyhow::ensure!(tests.task == env.task().name, "test states belong to task `{}`, not `{}`", tests.task, env.task().name);
+    anyhow::ensure!(
+        tests.task == env.task().name,
+        "test states belong to task `{}`, not `{}`",
+        tests.task,
+        env.task().name
+    );
     let e = evaluate(&env, &controller, &tests)?;
     if args.verbose {
         for (i, ep) in e.episodes.iter().enumerate() {
@@ -83,13 +88,17 @@ pub struct InspectArgs {
 /// Runs `octo inspect`.
 pub fn run_inspect(args: &InspectArgs) -> Result<()> {
     let bytes = std::fs::read(&args.model).with_context(|| format!("reading {}", args.model.display()))?;
-    let (header, layout) =
-        gptd_core::frozen::validate(&bytes).with_context(|| format!("{} is not a valid model", args.model.display()))?;
+    let (header, layout) = gptd_core::frozen::validate(&bytes)
+        .with_context(|| format!("{} is not a valid model", args.model.display()))?;
     println!("{}: valid GPTD model, format version {}", args.model.display(), header.version);
     println!("  scalar type       {}", header.scalar);
     println!(
         "  kind              {}",
-        if header.state_action { format!("state-action (GPSARSA), {} actions", header.action_count) } else { "state-value".into() }
+        if header.state_action {
+            format!("state-action (GPSARSA), {} actions", header.action_count)
+        } else {
+            "state-value".into()
+        }
     );
     println!("  input dimension   {}", header.dimension);
     println!("  dictionary size   {}", header.dictionary_len);

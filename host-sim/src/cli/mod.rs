@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod eval;
+pub mod firmware;
 pub mod reproduce;
 pub mod simulate;
 pub mod train;
@@ -25,6 +26,8 @@ pub enum Command {
     Inspect(eval::InspectArgs),
     /// Run all four tasks over several seeds and write a Markdown report against the paper.
     Reproduce(reproduce::ReproduceArgs),
+    /// Write the firmware's embedded data (models, test decisions, learning stream) from two runs.
+    FirmwareData(firmware::FirmwareDataArgs),
     /// Advance the arm simulator from a preset's initial state and print the final state.
     Simulate(simulate::SimulateArgs),
 }
@@ -37,6 +40,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Eval(args) => eval::run_eval(args),
         Command::Inspect(args) => eval::run_inspect(args),
         Command::Reproduce(args) => reproduce::run(args),
+        Command::FirmwareData(args) => firmware::run(args),
         Command::Simulate(args) => simulate::run(args),
     }
 }

@@ -130,7 +130,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             curves.push((format!("seed {seed}"), points));
             summaries.push(summary);
         }
-        let to_target: Vec<f64> = summaries.iter().filter_map(|s| episodes_to(s, paper.target)).map(|e| e as f64).collect();
+        let to_target: Vec<f64> =
+            summaries.iter().filter_map(|s| episodes_to(s, paper.target)).map(|e| e as f64).collect();
         let reached = format!("{}/{} seeds", to_target.len(), summaries.len());
         let pct = |v: f64| format!("{:.0} %", 100.0 * v);
         let int = |v: f64| format!("{v:.0}");
@@ -157,7 +158,11 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             stat(&walls, |v| format!("{v:.0}")),
         );
         let series: Vec<Series<'_>> = curves.iter().map(|(l, p)| Series { label: l, points: p }).collect();
-        let svg = curve_svg(&format!("{name} ({})", args.method.name()), &series, task.episode.duration * task.episode.paper_seconds_per_unit())?;
+        let svg = curve_svg(
+            &format!("{name} ({})", args.method.name()),
+            &series,
+            task.episode.duration * task.episode.paper_seconds_per_unit(),
+        )?;
         let file = format!("curve-{name}.svg");
         write_file(&args.out.join(&file), svg.as_bytes())?;
         let _ = writeln!(sections, "\n## {name}\n\n{}\n\n![{name} learning curves]({file})\n", task.description);
@@ -179,7 +184,11 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             name,
             args.method.name()
         );
-        let _ = writeln!(sections, "Seed 1: final dictionary {}, learner guards fired {}.", first.final_dictionary_size, first.learner.guard_activations);
+        let _ = writeln!(
+            sections,
+            "Seed 1: final dictionary {}, learner guards fired {}.",
+            first.final_dictionary_size, first.learner.guard_activations
+        );
     }
     let _ = writeln!(report, "{sections}");
     let _ = writeln!(report, "Total wall time: {:.0} s on this machine.", started.elapsed().as_secs_f64());

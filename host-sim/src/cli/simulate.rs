@@ -1,15 +1,12 @@
 //! `octo simulate`: advance the arm from a preset's initial state and print the final state.
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde_json::json;
 
-use crate::arm::{
-    ACTION_NAMES, Activations, ArmConfig, ArmModel, ArmState, BaseMode, Circle, Preset,
-};
+use crate::arm::{ACTION_NAMES, Activations, ArmConfig, ArmModel, ArmState, BaseMode, Circle, Preset};
 use crate::render::{RenderOptions, trajectory_svg};
 
 /// Arguments of `octo simulate`.
@@ -59,11 +56,7 @@ pub struct SimulateArgs {
 
 fn parse_floats(s: &str, what: &str) -> Result<Vec<f64>> {
     s.split(',')
-        .map(|t| {
-            t.trim()
-                .parse::<f64>()
-                .with_context(|| format!("{what}: `{}` is not a number", t.trim()))
-        })
+        .map(|t| t.trim().parse::<f64>().with_context(|| format!("{what}: `{}` is not a number", t.trim())))
         .collect()
 }
 
@@ -76,32 +69,8 @@ struct Row {
     state: ArmState,
 }
 
-/// Writes `contents` to a temporary file next to `path` and renames it over `path`, so a
-/// reader never sees a half-written file.
-fn write_atomically(path: &Path, contents: &[u8]) -> Result<()> {
-    let name = path
-        .file_name()
-        .with_context(|| format!("{} is not a file path", path.display()))?
-        .to_string_lossy();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(contents)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.with_context(|| format!("cannot write {}", path.display()))
-}
-
 fn record(path: &Path, rows: &[Row]) -> Result<()> {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
     let mut out = String::new();
     match ext.as_str() {
         "csv" => {
@@ -148,7 +117,7 @@ fn record(path: &Path, rows: &[Row]) -> Result<()> {
         }
         other => bail!("--record: unknown file extension `{other}` (use .csv, .jsonl or .json)"),
     }
-    write_atomically(path, out.as_bytes())
+    crate::run::write_file(path, out.as_bytes())
 }
 
 /// Runs `octo simulate`.
@@ -165,11 +134,7 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     let framed = if args.frames > 1 {
         let sub = model.substeps_per_decision() as u64;
         if !sub.is_multiple_of(args.frames) {
-            bail!(
-                "--frames {} does not divide the {} substeps of a decision interval",
-                args.frames,
-                sub
-            );
+            bail!("--frames {} does not divide the {} substeps of a decision interval", args.frames, sub);
         }
         let part = config.decision_interval / args.frames as f64;
         ArmModel::new(config.with_decision_interval(part)).context("invalid frame split")?
@@ -179,9 +144,7 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     let n = model.compartments();
     let act = match (&args.action, &args.activations) {
         (Some(name), _) => Activations::named(name, n)?,
-        (None, Some(list)) => {
-            Activations::for_compartments(n, parse_floats(list, "--activations")?)?
-        }
+        (None, Some(list)) => Activations::for_compartments(n, parse_floats(list, "--activations")?)?,
         (None, None) => bail!("give --action NAME or --activations LIST"),
     };
     let mut circles = Vec::new();
@@ -194,13 +157,7 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     }
     let mut state = model.initial_state();
     let (mut energy, mut area_error, mut substeps) = (0.0, 0.0f64, 0usize);
-    let mut rows = vec![Row {
-        step: 0,
-        time: 0.0,
-        energy: 0.0,
-        area_error: 0.0,
-        state: state.clone(),
-    }];
+    let mut rows = vec![Row { step: 0, time: 0.0, energy: 0.0, area_error: 0.0, state: state.clone() }];
     let mut first_contacts: Vec<Option<(u64, f64)>> = vec![None; circles.len()];
     let mut ws = framed.workspace();
     let frame_len = framed.decision_interval();
@@ -242,18 +199,11 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
                 args.action.as_deref().unwrap_or("custom activations"),
                 args.steps,
                 model.decision_interval(),
-                if args.preset == Preset::PaperSi {
-                    "s"
-                } else {
-                    "time units"
-                }
+                if args.preset == Preset::PaperSi { "s" } else { "time units" }
             )),
             ..RenderOptions::default()
         };
-        write_atomically(
-            path,
-            trajectory_svg(&model, &states, &circles, &opts).as_bytes(),
-        )?;
+        crate::run::write_file(path, trajectory_svg(&model, &states, &circles, &opts).as_bytes())?;
     }
     let tip = state.tip();
     if args.json {
@@ -270,31 +220,14 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
         });
         println!("{out}");
     } else {
-        println!(
-            "{} after {} steps ({} substeps of dt = {}):",
-            args.preset,
-            args.steps,
-            substeps,
-            model.dt()
-        );
-        println!(
-            "  base angle {:.6} rad, base omega {:.6e}",
-            state.base_angle(),
-            state.base_omega()
-        );
+        println!("{} after {} steps ({} substeps of dt = {}):", args.preset, args.steps, substeps, model.dt());
+        println!("  base angle {:.6} rad, base omega {:.6e}", state.base_angle(), state.base_omega());
         println!("  dorsal tip ({:.6}, {:.6})", tip[0], tip[1]);
         println!("  max area error {area_error:.3e}, muscle energy {energy:.6e}");
         println!("  node   x            y            vx           vy");
         for (k, nd) in state.nodes().iter().enumerate() {
             let tag = if k % 2 == 0 { 'u' } else { 'l' };
-            println!(
-                "  {tag}{:<4} {:>12.6} {:>12.6} {:>12.4e} {:>12.4e}",
-                k / 2,
-                nd[0],
-                nd[1],
-                nd[2],
-                nd[3]
-            );
+            println!("  {tag}{:<4} {:>12.6} {:>12.6} {:>12.4e} {:>12.4e}", k / 2, nd[0], nd[1], nd[2], nd[3]);
         }
         for (i, c) in first_contacts.iter().enumerate() {
             match c {

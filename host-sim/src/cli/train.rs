@@ -90,7 +90,8 @@ impl TrainArgs {
             ($($field:ident),*) => { $( if let Some(v) = self.$field { s.$field = v; } )* };
         }
         set!(episodes, eval_every, epsilon0, n_half, kernel_amplitude, noise_variance, ald_threshold, capacity, noise);
-        let name = self.name.clone().unwrap_or_else(|| format!("{}-{}-seed{}", task.name, self.method.name(), self.seed));
+        let name =
+            self.name.clone().unwrap_or_else(|| format!("{}-{}-seed{}", task.name, self.method.name(), self.seed));
         Ok(TrainJob { task, settings: s, runs_root: self.runs_dir.clone(), name, reproducible: self.reproducible })
     }
 }
@@ -155,10 +156,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let pct = |r: f64| format!("{:.0}%", 100.0 * r);
     let eps = |e: Option<usize>| e.map_or("never".to_string(), |e| e.to_string());
     println!("run written to {}", dir.display());
-    println!(
-        "task {} · method {} · seed {} · {} episodes in {:.1} s",
-        s.task, s.method, s.seed, s.episodes, s.wall_s
-    );
+    println!("task {} · method {} · seed {} · {} episodes in {:.1} s", s.task, s.method, s.seed, s.episodes, s.wall_s);
     println!(
         "success: final {} · best {} · reached 90% at {} · 99% at {} · 100% at {} (episodes)",
         pct(s.final_success_rate),
@@ -177,6 +175,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         s.shipped_model.test_states,
         s.shipped_model.first_decisions_tied
     );
-    println!("files: curve.csv curve.svg policy.svg summary.json model.gptd model-f64.gptd test-states.json task.toml episodes.csv");
+    println!(
+        "files: curve.csv curve.svg policy.svg summary.json model.gptd model-f64.gptd test-states.json task.toml episodes.csv"
+    );
     Ok(())
 }

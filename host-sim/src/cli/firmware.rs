@@ -1,0 +1,190 @@
+//! `octo firmware-data`: turn two trained runs into the firmware's embedded data.
+//!
+//! Writes `model-opi.gptd` (the state-value controller) and `model-sarsa.gptd` (the GPSARSA
+//! controller), both f32 as trained; `decisions.bin`, every test state with its simulated
+//! successors under every action (what an onboard predictor would supply) and the host's
+//! f64 decisions; and `transitions.bin`, a recorded stream of arm transitions for the
+//! on-chip f32 learner with the f64 reference result. See firmware/data/FORMAT.md.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, ensure};
+use clap::Args;
+use gptd_core::{EpsilonGreedy, FrozenModel, InputScaling, ModelHeader, NoiseModel, Polynomial, choose_by_lookahead};
+use rand_core::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+use crate::env::{Environment, Features, Outcome, STATE_DIM};
+use crate::eval::TestSet;
+use crate::firmware_data::{
+    Outcome as FirmwareOutcome, Record, StreamConfig, TestCase, host_expectations, reference_replay, write_decisions,
+    write_file, write_transitions,
+};
+use crate::lookahead::Lookahead;
+use crate::run::require_complete;
+use crate::task::TaskSpec;
+
+/// Write the firmware's data files from a trained state-value run and a trained GPSARSA run.
+#[derive(Debug, Args)]
+pub struct FirmwareDataArgs {
+    /// Run directory of an `octo train --method opi` (or actor-critic) run.
+    #[arg(long, default_value = "runs/fixed-zero-g-opi-seed1")]
+    pub opi_run: PathBuf,
+    /// Run directory of an `octo train --method sarsa` run on the same task.
+    #[arg(long, default_value = "runs/fixed-zero-g-sarsa-seed1")]
+    pub sarsa_run: PathBuf,
+    /// Output directory.
+    #[arg(long, default_value = "firmware/data")]
+    pub out: PathBuf,
+    /// Episodes of the recorded transition stream.
+    #[arg(long, default_value_t = 40)]
+    pub stream_episodes: usize,
+    /// Dictionary capacity of the on-chip learner (32 to 64).
+    #[arg(long, default_value_t = 64)]
+    pub stream_capacity: u32,
+    /// Seed of the recorded stream's exploration.
+    #[arg(long, default_value_t = 5)]
+    pub seed: u64,
+}
+
+fn features_f32(x: &Features) -> [f32; STATE_DIM] {
+    x.map(|v| v as f32)
+}
+
+fn read_model(dir: &Path, file: &str, state_action: bool) -> Result<Vec<u8>> {
+    let path = dir.join(file);
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let header = ModelHeader::parse(&bytes).with_context(|| format!("{} is not a model", path.display()))?;
+    ensure!(
+        header.state_action == state_action,
+        "{} is a {} model; expected a {} model",
+        path.display(),
+        if header.state_action { "state-action" } else { "state-value" },
+        if state_action { "state-action (GPSARSA)" } else { "state-value" }
+    );
+    Ok(bytes)
+}
+
+/// Every test state with its successors under every action.
+fn test_cases(env: &Environment, tests: &TestSet) -> Result<Vec<TestCase<STATE_DIM>>> {
+    let mut ws = env.workspace();
+    tests
+        .states
+        .iter()
+        .map(|s| {
+            let outcomes = (0..env.action_count())
+                .map(|a| {
+                    let t = env.step(s, a, &mut ws)?;
+                    let next = (!t.outcome.is_terminal()).then(|| features_f32(&env.features(&t.state)));
+                    Ok(FirmwareOutcome { reward: t.reward as f32, next })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            Ok(TestCase { state: features_f32(&env.features(s)), outcomes })
+        })
+        .collect()
+}
+
+/// Episodes of the trained state-value controller, ε-greedy so that the stream mixes goal
+/// reaches and time-outs, from the test states in turn.
+fn record_stream(
+    env: &Environment,
+    tests: &TestSet,
+    model: &mut FrozenModel<'_, f64, STATE_DIM>,
+    episodes: usize,
+    seed: u64,
+) -> Result<(Vec<Record<STATE_DIM>>, Vec<[f32; STATE_DIM]>)> {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    let explore = EpsilonGreedy::new(0.3).context("ε")?;
+    let mut ws = env.workspace();
+    let mut records = Vec::new();
+    let mut visited = Vec::new();
+    for e in 0..episodes {
+        let mut state = tests.states[e % tests.states.len()].clone();
+        let x0 = features_f32(&env.features(&state));
+        records.push(Record::Start(x0));
+        visited.push(x0);
+        let mut ended = false;
+        for _ in 0..env.task().episode.max_decisions() {
+            let mut look = Lookahead::simulate(env, &state, false, &mut ws)?;
+            let choice = choose_by_lookahead(model, &mut look, 1.0, explore, &mut rng)
+                .map_err(|e| anyhow::anyhow!("action selection: {e}"))?;
+            let t = look.into_transition(choice.action);
+            match t.outcome {
+                Outcome::Running => {
+                    let x = features_f32(&env.features(&t.state));
+                    records.push(Record::Step { reward: t.reward as f32, next: x });
+                    visited.push(x);
+                    state = t.state;
+                }
+                _ => {
+                    records.push(Record::Terminal { reward: t.reward as f32 });
+                    ended = true;
+                    break;
+                }
+            }
+        }
+        if !ended {
+            records.push(Record::TimeOut);
+        }
+    }
+    // Probes: every 15th visited state and the first few test states.
+    let mut probes: Vec<[f32; STATE_DIM]> = visited.iter().step_by(15).copied().collect();
+    probes.extend(tests.states.iter().rev().take(8).map(|s| features_f32(&env.features(s))));
+    Ok((records, probes))
+}
+
+/// Runs `octo firmware-data`.
+pub fn run(args: &FirmwareDataArgs) -> Result<()> {
+    ensure!((32..=64).contains(&args.stream_capacity), "--stream-capacity must be 32 to 64");
+    for dir in [&args.opi_run, &args.sarsa_run] {
+        require_complete(dir)?;
+    }
+    let task = TaskSpec::load(&args.opi_run.join("task.toml"))?;
+    let sarsa_task = TaskSpec::load(&args.sarsa_run.join("task.toml"))?;
+    ensure!(task == sarsa_task, "the two runs were trained on different task definitions");
+    let env = Environment::new(task.clone())?;
+    let tests = TestSet::load(&args.opi_run.join("test-states.json"))?;
+
+    let opi_f32 = read_model(&args.opi_run, "model.gptd", false)?;
+    let opi_f64 = read_model(&args.opi_run, "model-f64.gptd", false)?;
+    let sarsa_f32 = read_model(&args.sarsa_run, "model.gptd", true)?;
+    let sarsa_f64 = read_model(&args.sarsa_run, "model-f64.gptd", true)?;
+    let mut opi = FrozenModel::<f64, STATE_DIM>::parse(&opi_f64).context("OPI f64 model")?;
+    let mut sarsa = FrozenModel::<f64, STATE_DIM>::parse(&sarsa_f64).context("GPSARSA f64 model")?;
+
+    let cases = test_cases(&env, &tests)?;
+    let discount = opi.header().discount as f32;
+    let expectations = host_expectations(&mut opi, &mut sarsa, discount, &cases)?;
+    write_file(&args.out.join("model-opi.gptd"), &opi_f32)?;
+    write_file(&args.out.join("model-sarsa.gptd"), &sarsa_f32)?;
+    write_decisions(&args.out.join("decisions.bin"), discount, &cases, &expectations)?;
+
+    let (records, probes) = record_stream(&env, &tests, &mut opi, args.stream_episodes, args.seed)?;
+    let training = &task.training;
+    let scaling = env.scaling();
+    let config = StreamConfig {
+        noise: NoiseModel::Deterministic,
+        kernel: Polynomial { offset: 1.0, degree: 3, amplitude: training.kernel_amplitude as f32 },
+        discount: 1.0,
+        noise_variance: training.noise_variance as f32,
+        ald_threshold: training.ald_threshold as f32,
+        scaling: InputScaling { offset: scaling.offset.map(|v| v as f32), scale: scaling.scale.map(|v| v as f32) },
+        capacity: args.stream_capacity,
+    };
+    let reference = reference_replay(&config, &records, &probes)?;
+    write_transitions(&args.out.join("transitions.bin"), &config, &records, &reference)?;
+    println!(
+        "wrote {}: models m = {} (OPI) and {} (GPSARSA, {} actions); {} test states × {} actions; \
+         stream of {} records (host dictionary {} of {})",
+        args.out.display(),
+        opi.len(),
+        sarsa.len(),
+        sarsa.header().action_count,
+        cases.len(),
+        env.action_count(),
+        records.len(),
+        reference.dictionary_len,
+        args.stream_capacity
+    );
+    Ok(())
+}
