@@ -20,9 +20,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use gptd_core::{
-    EpsilonGreedy, FrozenModel, Successor, SuccessorModel, choose_by_lookahead, choose_by_q,
-};
+use gptd_core::{EpsilonGreedy, FrozenModel, Successor, SuccessorModel, choose_by_lookahead, choose_by_q};
 use host_sim::firmware_data::{DecisionsFile, HostDecision, TestCase, read_decisions};
 use rand_core::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -38,9 +36,7 @@ fn firmware_dir() -> PathBuf {
 }
 
 fn on_path(tool: &str) -> bool {
-    std::env::var_os("PATH")
-        .map(|p| std::env::split_paths(&p).any(|d| d.join(tool).is_file()))
-        .unwrap_or(false)
+    std::env::var_os("PATH").map(|p| std::env::split_paths(&p).any(|d| d.join(tool).is_file())).unwrap_or(false)
 }
 
 /// Fails with the install command for every missing prerequisite.
@@ -50,9 +46,7 @@ fn require_tools() {
         missing.push("qemu-system-arm not found: apt-get install qemu-system-arm".to_string());
     }
     if !on_path("flip-link") {
-        missing.push(
-            "flip-link (the firmware's linker) not found: cargo install flip-link".to_string(),
-        );
+        missing.push("flip-link (the firmware's linker) not found: cargo install flip-link".to_string());
     }
     let libdir = Command::new("rustc")
         .args(["--print", "target-libdir", "--target", TARGET])
@@ -62,22 +56,12 @@ fn require_tools() {
         .map(|o| PathBuf::from(String::from_utf8_lossy(&o.stdout).trim()));
     let has_core = libdir
         .and_then(|d| std::fs::read_dir(d).ok())
-        .map(|entries| {
-            entries
-                .flatten()
-                .any(|e| e.file_name().to_string_lossy().starts_with("libcore-"))
-        })
+        .map(|entries| entries.flatten().any(|e| e.file_name().to_string_lossy().starts_with("libcore-")))
         .unwrap_or(false);
     if !has_core {
-        missing.push(format!(
-            "Rust target {TARGET} not installed: rustup target add {TARGET}"
-        ));
+        missing.push(format!("Rust target {TARGET} not installed: rustup target add {TARGET}"));
     }
-    assert!(
-        missing.is_empty(),
-        "firmware test prerequisites missing:\n  {}",
-        missing.join("\n  ")
-    );
+    assert!(missing.is_empty(), "firmware test prerequisites missing:\n  {}", missing.join("\n  "));
 }
 
 /// Builds `firmware/` (its own workspace, target and runner) and returns the ELF.
@@ -103,11 +87,7 @@ fn build_firmware(bin: &str) -> PathBuf {
         .env_remove("FIRMWARE_LEARN_M")
         .output()
         .expect("running cargo for the firmware");
-    assert!(
-        out.status.success(),
-        "building the firmware failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "building the firmware failed:\n{}", String::from_utf8_lossy(&out.stderr));
     target_dir.join(TARGET).join("release").join(bin)
 }
 
@@ -116,13 +96,7 @@ fn build_firmware(bin: &str) -> PathBuf {
 fn run_qemu(elf: &Path) -> String {
     let mut child = Command::new("qemu-system-arm")
         .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
-        .args([
-            "-semihosting-config",
-            "enable=on,target=native",
-            "-icount",
-            "shift=6",
-            "-kernel",
-        ])
+        .args(["-semihosting-config", "enable=on,target=native", "-icount", "shift=6", "-kernel"])
         .arg(elf)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -152,10 +126,7 @@ fn run_qemu(elf: &Path) -> String {
     if let Some(mut e) = child.stderr.take() {
         let _ = e.read_to_string(&mut err);
     }
-    assert!(
-        status.success(),
-        "firmware exited with {status}\nstdout:\n{output}\nstderr:\n{err}"
-    );
+    assert!(status.success(), "firmware exited with {status}\nstdout:\n{output}\nstderr:\n{err}");
     output
 }
 
@@ -180,19 +151,12 @@ fn parse_decisions(output: &str) -> HashMap<(String, usize), Printed> {
                 .unwrap_or_else(|e| panic!("bad {key} in {line}: {e}"))
         };
         let p = Printed {
-            action: f[3]
-                .parse()
-                .unwrap_or_else(|e| panic!("bad action in {line}: {e}")),
+            action: f[3].parse().unwrap_or_else(|e| panic!("bad action in {line}: {e}")),
             best: value("best="),
             runner_up: value("runner_up="),
         };
-        let index: usize = f[2]
-            .parse()
-            .unwrap_or_else(|e| panic!("bad index in {line}: {e}"));
-        assert!(
-            map.insert((f[1].to_string(), index), p).is_none(),
-            "duplicate decision line: {line}"
-        );
+        let index: usize = f[2].parse().unwrap_or_else(|e| panic!("bad index in {line}: {e}"));
+        assert!(map.insert((f[1].to_string(), index), p).is_none(), "duplicate decision line: {line}");
     }
     map
 }
@@ -204,15 +168,9 @@ struct Tally {
 }
 
 fn tally(kind: &str, printed: &HashMap<(String, usize), Printed>, host: &[HostDecision]) -> Tally {
-    let mut t = Tally {
-        agree: 0,
-        ties: 0,
-        disagree: Vec::new(),
-    };
+    let mut t = Tally { agree: 0, ties: 0, disagree: Vec::new() };
     for (i, h) in host.iter().enumerate() {
-        let p = printed
-            .get(&(kind.to_string(), i))
-            .unwrap_or_else(|| panic!("no {kind} decision for state {i}"));
+        let p = printed.get(&(kind.to_string(), i)).unwrap_or_else(|| panic!("no {kind} decision for state {i}"));
         let scale = f64::from(h.best).abs().max(f64::from(h.runner_up).abs());
         if p.action == h.action as usize {
             t.agree += 1;
@@ -255,37 +213,19 @@ impl SuccessorModel<f32, D> for Table<'_> {
 fn firmware_decisions_agree_with_host_f64_and_match_host_f32_bit_for_bit() {
     require_tools();
     let data = firmware_dir().join("data");
-    let file: DecisionsFile<D> =
-        read_decisions(&data.join("decisions.bin")).expect("reading decisions.bin");
+    let file: DecisionsFile<D> = read_decisions(&data.join("decisions.bin")).expect("reading decisions.bin");
     let elf = build_firmware("decide");
     let output = run_qemu(&elf);
     let printed = parse_decisions(&output);
-    assert_eq!(
-        printed.len(),
-        2 * file.cases.len(),
-        "one opi and one sarsa line per test state:\n{output}"
-    );
+    assert_eq!(printed.len(), 2 * file.cases.len(), "one opi and one sarsa line per test state:\n{output}");
 
     for (kind, host) in [
-        (
-            "opi",
-            file.expectations.iter().map(|e| e.opi).collect::<Vec<_>>(),
-        ),
-        (
-            "sarsa",
-            file.expectations
-                .iter()
-                .map(|e| e.sarsa)
-                .collect::<Vec<_>>(),
-        ),
+        ("opi", file.expectations.iter().map(|e| e.opi).collect::<Vec<_>>()),
+        ("sarsa", file.expectations.iter().map(|e| e.sarsa).collect::<Vec<_>>()),
     ] {
         let t = tally(kind, &printed, &host);
         let decided = host.len() - t.ties;
-        let agreement = if decided == 0 {
-            1.0
-        } else {
-            t.agree as f64 / decided as f64
-        };
+        let agreement = if decided == 0 { 1.0 } else { t.agree as f64 / decided as f64 };
         eprintln!(
             "{kind}: {} states, {} agree, {} ties (margin ≤ {TIE_RELATIVE:e} of the score), {} disagree: agreement {:.4}",
             host.len(),
@@ -308,20 +248,10 @@ fn firmware_decisions_agree_with_host_f64_and_match_host_f32_bit_for_bit() {
     let mut sarsa = FrozenModel::<f32, D>::parse(&sarsa_bytes).expect("parsing model-sarsa.gptd");
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
     for (i, case) in file.cases.iter().enumerate() {
-        let mut table = Table {
-            case,
-            buffer: [0.0; D],
-        };
-        let c = choose_by_lookahead(
-            &mut opi,
-            &mut table,
-            file.discount,
-            EpsilonGreedy::GREEDY,
-            &mut rng,
-        )
-        .expect("host f32 lookahead");
-        let q = choose_by_q(&mut sarsa, &case.state, EpsilonGreedy::GREEDY, &mut rng)
-            .expect("host f32 Q choice");
+        let mut table = Table { case, buffer: [0.0; D] };
+        let c = choose_by_lookahead(&mut opi, &mut table, file.discount, EpsilonGreedy::GREEDY, &mut rng)
+            .expect("host f32 lookahead");
+        let q = choose_by_q(&mut sarsa, &case.state, EpsilonGreedy::GREEDY, &mut rng).expect("host f32 Q choice");
         for (kind, host) in [("opi", c), ("sarsa", q)] {
             let p = printed[&(kind.to_string(), i)];
             let runner_up = host.runner_up.unwrap_or(f32::NEG_INFINITY);

@@ -68,7 +68,11 @@ fn the_frozen_model_decides_like_the_learner() {
         for (s, &(learner_action, margin)) in tests.states.iter().zip(&out.learner_decisions) {
             let d = controller.decide(&env, s, &mut ws).unwrap();
             if d.choice.action != learner_action {
-                assert!(margin < 1e-3, "{method:?}: frozen model chose {} , learner {learner_action} with margin {margin}", d.choice.action);
+                assert!(
+                    margin < 1e-3,
+                    "{method:?}: frozen model chose {} , learner {learner_action} with margin {margin}",
+                    d.choice.action
+                );
             } else {
                 compared += 1;
             }
@@ -151,7 +155,11 @@ fn evaluation_is_independent_of_the_thread_count() {
     let out = train(&env, &tests, &settings, true, &mut (), &AtomicBool::new(false)).unwrap();
     let controller = Controller::new(ModelRef::parse(&out.model_f64).unwrap(), &env).unwrap();
     let run = |threads| {
-        rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| evaluate(&env, &controller, &tests).unwrap())
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| evaluate(&env, &controller, &tests).unwrap())
     };
     assert_eq!(run(1), run(3));
 }
