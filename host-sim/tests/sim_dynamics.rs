@@ -297,10 +297,24 @@ fn bad_inputs_give_typed_errors() {
     // Mirror pairs 2 and 3: compartment 3 is turned inside out (and its neighbours twisted).
     inv.nodes_mut().swap(4, 5);
     inv.nodes_mut().swap(6, 7);
-    assert!(matches!(m.check_state(&inv), Err(StateError::InvertedCompartment { .. })));
+    let flipped =
+        |e: &StateError| matches!(e, StateError::InvertedCompartment { .. } | StateError::TwistedCompartment { .. });
+    assert!(m.check_state(&inv).as_ref().is_err_and(flipped));
+    assert!(matches!(m.step(&inv, &Activations::zero(10), &[]), Err(SimError::State(ref e)) if flipped(e)));
+    // A bow-tie: the tip pair crossed so that the last compartment's dorsal and ventral
+    // edges intersect while its signed area stays positive; the sign test alone misses it.
+    let mut bow = s.clone();
+    let (u9, l9) = (bow.nodes()[18], bow.nodes()[19]);
+    bow.nodes_mut()[20] = [u9[0] + 0.9, -0.5, 0.0, 0.0];
+    bow.nodes_mut()[21] = [u9[0] + 0.4, 0.2, 0.0, 0.0];
+    let n = bow.nodes();
+    let corner = |k: usize| [n[k][0], n[k][1]];
+    let area = signed_area(corner(18), corner(20), corner(21), corner(19));
+    assert!(area > 0.0 && l9[1] < u9[1], "the constructed bow-tie keeps a positive area ({area})");
+    assert!(matches!(m.check_state(&bow), Err(StateError::TwistedCompartment { compartment: 10 })));
     assert!(matches!(
-        m.step(&inv, &Activations::zero(10), &[]),
-        Err(SimError::State(StateError::InvertedCompartment { .. }))
+        m.step(&bow, &Activations::zero(10), &[]),
+        Err(SimError::State(StateError::TwistedCompartment { compartment: 10 }))
     ));
     let mut off = s.clone();
     off.nodes_mut()[0][0] += 0.01;
@@ -317,7 +331,52 @@ fn bad_inputs_give_typed_errors() {
     wild.nodes_mut()[21][3] = 40.0;
     let e = m.step(&wild, &Activations::zero(10), &[]).unwrap_err();
     assert!(
-        matches!(e, SimError::InvertedCompartment { .. } | SimError::AreaTolerance { .. } | SimError::NonFinite { .. }),
+        matches!(
+            e,
+            SimError::InvertedCompartment { .. }
+                | SimError::TwistedCompartment { .. }
+                | SimError::AreaTolerance { .. }
+                | SimError::Constraint { .. }
+                | SimError::NonFinite { .. }
+        ),
         "{e}"
     );
+}
+
+#[test]
+fn misuse_of_the_api_is_an_error_not_a_panic() {
+    let rot = model(Preset::RlCompetition, BaseMode::Rotating);
+    let fixed = model(Preset::RlCompetition, BaseMode::Fixed);
+    let zero = Activations::zero(10);
+    // A workspace of another arm.
+    let mut other = fixed.workspace();
+    let s = rot.initial_state();
+    assert!(matches!(
+        rot.step_with(&s, &zero, &[], &StepOptions::default(), &mut other),
+        Err(SimError::WrongWorkspace)
+    ));
+    assert!(matches!(rot.substep_once(&s, &zero, &mut other), Err(SimError::WrongWorkspace)));
+    // Circles must have finite centres and non-negative radii.
+    for bad in [Circle::new(0.0, 0.0, -1.0), Circle::new(f64::NAN, 0.0, 1.0), Circle::new(0.0, 0.0, f64::INFINITY)] {
+        assert!(matches!(
+            rot.step(&s, &zero, &[Circle::new(0.0, 9.0, 1.0), bad]),
+            Err(SimError::BadCircle { index: 1 })
+        ));
+    }
+    // Absurdly small steps are a configuration error, not a step that never returns.
+    let tiny = ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed).with_dt(5.0 / 1e9);
+    assert!(matches!(ArmModel::new(tiny), Err(ConfigError::BadParameter { name: "dt", .. })));
+    // Accessors outside their range answer None (or NaN for an empty state), never panic.
+    assert_eq!(rot.rest_area(0), None);
+    assert_eq!(rot.rest_area(11), None);
+    assert!(rot.rest_area(10).is_some());
+    assert_eq!(zero.dorsal(0), None);
+    assert_eq!(zero.ventral(11), None);
+    assert_eq!(zero.transverse(10), Some(0.0));
+    assert_eq!(Activations::zero(0).as_slice().len(), 5);
+    let empty = ArmState::new(vec![], 0.0, 0.0);
+    assert!(empty.tip()[0].is_nan() && empty.tip_centre()[1].is_nan());
+    assert_eq!(empty.dorsal(0), None);
+    let e = rot.mechanical_energy(&empty, zero.as_slice());
+    assert!(e.total().is_nan(), "the energy of another arm's state is reported as NaN");
 }

@@ -106,7 +106,7 @@ fn java_pressure_is_minus_two_p_area_gradient() {
     let corners = [18, 20, 21, 19];
     let pos = |k: usize| [n[k][0], n[k][1]];
     let area = signed_area(pos(18), pos(20), pos(21), pos(19));
-    let a0 = m.rest_area(10);
+    let a0 = m.rest_area(10).unwrap();
     let p = area.signum() * (area.abs() - a0).signum() * (10.0 * (area.abs() - a0).abs()).sqrt();
     let h = 1e-7;
     for (j, &k) in corners.iter().enumerate().skip(1).take(2) {

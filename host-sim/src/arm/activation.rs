@@ -55,9 +55,9 @@ impl Activations {
         Self::new(values)
     }
 
-    /// All muscles relaxed, no torque.
+    /// All muscles relaxed, no torque, for an arm of `n` compartments (at least one).
     pub fn zero(n: usize) -> Self {
-        Activations { values: vec![0.0; 3 * n + 2] }
+        Activations { values: vec![0.0; 3 * n.max(1) + 2] }
     }
 
     /// A named activation pattern for an arm of `n` compartments (see [`ACTION_NAMES`]).
@@ -119,18 +119,21 @@ impl Activations {
     }
 
     /// Dorsal longitudinal activation of compartment `i` (1..=N).
-    pub fn dorsal(&self, i: usize) -> f64 {
-        self.values[2 + 3 * (i - 1)]
+    pub fn dorsal(&self, i: usize) -> Option<f64> {
+        let k = i.checked_sub(1)?;
+        self.values.get(2 + 3 * k).copied()
     }
 
     /// Transverse activation of compartment `i` (1..=N), the muscle u_i–l_i.
-    pub fn transverse(&self, i: usize) -> f64 {
-        self.values[2 + 3 * (i - 1) + 1]
+    pub fn transverse(&self, i: usize) -> Option<f64> {
+        let k = i.checked_sub(1)?;
+        self.values.get(2 + 3 * k + 1).copied()
     }
 
     /// Ventral longitudinal activation of compartment `i` (1..=N).
-    pub fn ventral(&self, i: usize) -> f64 {
-        self.values[2 + 3 * (i - 1) + 2]
+    pub fn ventral(&self, i: usize) -> Option<f64> {
+        let k = i.checked_sub(1)?;
+        self.values.get(2 + 3 * k + 2).copied()
     }
 
     /// The dorsal/ventral mirror image: dorsal ↔ ventral and ccw ↔ cw swapped.

@@ -63,7 +63,7 @@ impl Band {
 
     /// In-place LU (Doolittle, no pivoting): afterwards the strict lower band holds L (unit
     /// diagonal implied) and the rest U. Returns the row and value of the first pivot that is
-    /// not finite or negligible relative to the row's original diagonal.
+    /// not finite or whose magnitude is below 1e-300.
     pub fn factor_lu(&mut self) -> Result<(), (usize, f64)> {
         let (n, b) = (self.n, self.b);
         let w = 2 * b + 1;

@@ -428,18 +428,22 @@ pub mod paper_si {
     /// Area penalty B (N/m²) for the optional [`PressureLaw::LinearPenalty`] with ROS2
     /// (the default is the exact constraint).
     pub const BULK_MODULUS: f64 = 1.0e9;
-    /// Base torque per unit (a_ccw − a_cw) (N·m). With [`ANGULAR_DAMPING`] a full ccw
-    /// decision turns the base by ≈ 0.47 rad (steady ω ≈ 1.2 rad/s): 90° in about 3–4 of the
-    /// paper's 0.4 s decisions.
-    pub const TORQUE_COEFFICIENT: f64 = 2.0e-3;
+    /// Base torque per unit (a_ccw − a_cw) (N·m), with [`ANGULAR_DAMPING`]: a terminal base
+    /// speed τ/b = 2 rad/s, about 0.8 rad per 0.4 s decision before the arm's own reaction
+    /// torque. The muscles of compartment 1 pull with up to ≈ 8 N about 7.5 mm from the
+    /// pivot (≈ 0.06 N·m), so a weaker base (the earlier 2e-3 N·m with b = 1e-3) was spun
+    /// by the arm's own bending rather than by the torque actions.
+    pub const TORQUE_COEFFICIENT: f64 = 2.0e-2;
     /// Base rotational damping b (N·m·s): the Technion simulator's `slow_base`, value unknown;
-    /// it sets the terminal base speed τ/b = 2 rad/s before the arm's drag adds its share.
-    pub const ANGULAR_DAMPING: f64 = 1.0e-3;
+    /// chosen with the torque above so that the base answers the torque actions and resists
+    /// being back-driven by the muscles.
+    pub const ANGULAR_DAMPING: f64 = 1.0e-2;
     /// Decision interval (s).
     pub const DECISION_INTERVAL: f64 = 0.4;
-    /// Default substeps per decision: dt = 0.125 ms. The arm's drag-limited motions reach
-    /// ≈ 1 m/s (distal segments turn at tens of rad/s), so first-order accuracy needs sub-ms
-    /// steps; see the README notes on convergence and speed.
+    /// Default substeps per decision: dt = 0.125 ms. Full-activation reversals reach tip
+    /// speeds of 4–5 m/s with distal segments turning at ≈ 100 rad/s, so the first-order
+    /// implicit Euler needs sub-millisecond steps: halving dt from here moves the tip by
+    /// < 0.5 % of the arm length over a demanding 4 s sequence (`tests/sim_convergence.rs`).
     pub const SUBSTEPS: usize = 3200;
     /// Default area tolerance.
     pub const AREA_TOLERANCE: f64 = 0.01;

@@ -26,8 +26,11 @@ use super::geometry::signed_area;
 use super::integrator::{BANDWIDTH, Substep, Workspace};
 use super::model::ArmModel;
 
-/// Gauss–Newton passes of the position projection (bilinear areas converge quadratically).
-const PROJECTION_ITERATIONS: usize = 2;
+/// Most Gauss–Newton passes of the position projection; bilinear areas converge
+/// quadratically, so two or three suffice unless a step is far too long for the motion.
+const PROJECTION_MAX_ITERATIONS: usize = 8;
+/// The projection stops when every |A/A0 − 1| is below this.
+const PROJECTION_TOLERANCE: f64 = 1e-12;
 
 /// Scratch for the constrained step.
 #[derive(Debug, Clone)]
@@ -39,6 +42,10 @@ pub(crate) struct ConstraintScratch {
     multipliers: Vec<f64>,
     column: Vec<f64>,
     pivots: Vec<usize>,
+    /// Pressures p_i = −λ_i/h of the previous step, for the curvature term of the next
+    /// iteration matrix; zeroed when a decision interval starts, so every step stays a pure
+    /// function of its inputs.
+    pub(crate) pressure: Vec<f64>,
 }
 
 impl ConstraintScratch {
@@ -49,6 +56,7 @@ impl ConstraintScratch {
             multipliers: vec![0.0; n],
             column: vec![0.0; nd],
             pivots: vec![0; n],
+            pressure: vec![0.0; n],
         }
     }
 }
@@ -162,6 +170,7 @@ impl ArmModel {
         let omega = if rotating { ws.u[0] } else { 0.0 };
         let s0 = self.eval_forces(&ws.nodes, act, omega, &mut ws.forces);
         self.assemble_jacobians(&ws.nodes, &ws.forces, act, &mut ws.k_band, &mut ws.c_band);
+        self.add_constraint_curvature(&ws.nodes, &ws.constraint.pressure, &mut ws.k_band);
         let h2 = h * h;
         {
             let w = 2 * BANDWIDTH + 1;
@@ -209,10 +218,11 @@ impl ArmModel {
         if !ok {
             ws.constraint.column = column;
             ws.constraint.directions = directions;
-            return Substep::Singular { unknown: nd, pivot: f64::NAN };
+            return Substep::Constraint { reason: "singular Lagrange system", residual: f64::NAN };
         }
         for j in 0..n {
             let lam = ws.constraint.multipliers[j];
+            ws.constraint.pressure[j] = -lam / h;
             for i in 0..nd {
                 ws.kv1[i] -= directions[j * nd + i] * lam;
             }
@@ -225,34 +235,13 @@ impl ArmModel {
         for i in 0..nd {
             ws.q[i] += h * ws.u[i];
         }
-        for _ in 0..PROJECTION_ITERATIONS {
-            self.nodes_from_qu(&ws.q, &ws.u, &ws.pinned, &mut ws.nodes);
-            self.area_gradients(ws);
-            self.areas_error(&ws.nodes, &mut ws.constraint.multipliers);
-            for i in 0..n {
-                for j in 0..n {
-                    ws.constraint.schur[i * n + j] = self.constraint_dot(ws, i, &directions[j * nd..(j + 1) * nd]);
-                }
-            }
-            let ok = {
-                let c = &mut ws.constraint;
-                dense_solve(&mut c.schur, &mut c.multipliers, &mut c.pivots, n)
-            };
-            if !ok {
-                ws.constraint.column = column;
-                ws.constraint.directions = directions;
-                return Substep::Singular { unknown: nd, pivot: f64::NAN };
-            }
-            for j in 0..n {
-                let mu = ws.constraint.multipliers[j];
-                for i in 0..nd {
-                    ws.q[i] -= directions[j * nd + i] * mu;
-                }
-            }
-        }
+        let projected = self.project_positions(ws, &directions);
         ws.constraint.column = column;
         ws.constraint.directions = directions;
-        Substep::Ok { energy, steps: 1 }
+        match projected {
+            Ok(()) => Substep::Ok { energy, steps: 1 },
+            Err(failure) => failure,
+        }
     }
 }
 
@@ -279,21 +268,36 @@ impl ArmModel {
             ws.q[i] = 2.0 * ws.q[i] - q1[i];
             ws.u[i] = 2.0 * ws.u[i] - u1[i];
         }
-        if !self.reproject(ws) {
-            return Substep::Singular { unknown: ws.q.len(), pivot: f64::NAN };
+        let directions = std::mem::take(&mut ws.constraint.directions);
+        let projected = self.project_positions(ws, &directions);
+        ws.constraint.directions = directions;
+        if let Err(failure) = projected {
+            return failure;
         }
-        Substep::Ok { energy: 2.0 * e_half - e_full, steps: 3 }
+        // The extrapolated energy 2·e_half − e_full can come out negative; the two half steps'
+        // energy is the better-behaved estimate.
+        let _ = e_full;
+        Substep::Ok { energy: e_half, steps: 3 }
     }
 
-    /// Gauss–Newton onto the rest areas along the last step's directions W⁻¹∇A.
-    fn reproject(&self, ws: &mut Workspace) -> bool {
+    /// Gauss–Newton onto the rest areas along the directions W⁻¹∇A (column j of
+    /// `directions` for compartment j), until every relative residual is below
+    /// [`PROJECTION_TOLERANCE`].
+    fn project_positions(&self, ws: &mut Workspace, directions: &[f64]) -> Result<(), Substep> {
         let (n, nd) = (self.n, ws.q.len());
-        let directions = std::mem::take(&mut ws.constraint.directions);
-        let mut ok = true;
-        for _ in 0..PROJECTION_ITERATIONS {
+        let mut residual = f64::INFINITY;
+        for _ in 0..PROJECTION_MAX_ITERATIONS {
             self.nodes_from_qu(&ws.q, &ws.u, &ws.pinned, &mut ws.nodes);
-            self.area_gradients(ws);
             self.areas_error(&ws.nodes, &mut ws.constraint.multipliers);
+            residual =
+                (0..n).map(|i| (ws.constraint.multipliers[i] / self.comps[i].rest_area).abs()).fold(0.0, f64::max);
+            if !residual.is_finite() {
+                break;
+            }
+            if residual < PROJECTION_TOLERANCE {
+                return Ok(());
+            }
+            self.area_gradients(ws);
             for i in 0..n {
                 for j in 0..n {
                     ws.constraint.schur[i * n + j] = self.constraint_dot(ws, i, &directions[j * nd..(j + 1) * nd]);
@@ -301,8 +305,7 @@ impl ArmModel {
             }
             let c = &mut ws.constraint;
             if !dense_solve(&mut c.schur, &mut c.multipliers, &mut c.pivots, n) {
-                ok = false;
-                break;
+                return Err(Substep::Constraint { reason: "singular projection system", residual });
             }
             for j in 0..n {
                 let mu = ws.constraint.multipliers[j];
@@ -311,8 +314,7 @@ impl ArmModel {
                 }
             }
         }
-        ws.constraint.directions = directions;
-        ok
+        Err(Substep::Constraint { reason: "position projection did not converge", residual })
     }
 }
 

@@ -30,8 +30,15 @@ impl ArmModel {
     /// Mechanical energy of `state` with muscle activations `act` (3N + 2 values) setting the
     /// spring constants. With zero activation and no torque it can only decrease in time
     /// (damping and drag dissipate), up to integration error.
+    ///
+    /// A state of another arm (a different node count) has no meaning here: its energy is
+    /// reported as NaN.
     pub fn mechanical_energy(&self, state: &ArmState, act: &[f64]) -> MechanicalEnergy {
         let nodes = state.nodes();
+        if nodes.len() != self.node_count() {
+            let nan = f64::NAN;
+            return MechanicalEnergy { kinetic: nan, elastic: nan, pressure: nan, gravity: nan };
+        }
         let mut e = MechanicalEnergy::default();
         for (k, n) in nodes.iter().enumerate() {
             e.kinetic += 0.5 * self.mass[k] * (n[2] * n[2] + n[3] * n[3]);

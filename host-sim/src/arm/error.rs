@@ -140,6 +140,13 @@ pub enum StateError {
         /// Rest area.
         rest_area: f64,
     },
+    /// A compartment's outline crosses itself (a "bow-tie"): opposite edges intersect. Its
+    /// signed area can still be positive, so the sign test alone would miss it.
+    #[error("compartment {compartment} is twisted (two of its edges cross)")]
+    TwistedCompartment {
+        /// Compartment index, 1..=N.
+        compartment: usize,
+    },
     /// With a rotating base, base node positions/velocities disagree with (angle, omega).
     #[error("base node {node} is inconsistent with the base angle/angular velocity by {mismatch:e}")]
     InconsistentBase {
@@ -195,6 +202,25 @@ pub enum SimError {
         /// Signed area.
         area: f64,
     },
+    /// A compartment's outline came to cross itself (two opposite edges intersect).
+    #[error("compartment {compartment} twisted after substep {substep} (t = {time})")]
+    TwistedCompartment {
+        /// Compartment index, 1..=N.
+        compartment: usize,
+        /// 1-based substep index.
+        substep: usize,
+        /// Time since the start of the interval.
+        time: f64,
+    },
+    /// A circle has a NaN or infinite coordinate or a negative radius.
+    #[error("circle {index} needs a finite centre and a non-negative radius")]
+    BadCircle {
+        /// Its index in the slice passed to the step.
+        index: usize,
+    },
+    /// The workspace was made for an arm of another shape.
+    #[error("the workspace was made for another arm (compartment count or base mode differ)")]
+    WrongWorkspace,
     /// |A/A0 − 1| exceeded the configured tolerance.
     #[error(
         "area error {error:e} of compartment {compartment} after substep {substep} (t = {time}) \
@@ -211,6 +237,21 @@ pub enum SimError {
         error: f64,
         /// Configured tolerance.
         tolerance: f64,
+    },
+    /// The exact area constraint could not be satisfied: its Lagrange system was singular, or
+    /// the position projection did not converge (a step too long for the motion).
+    #[error(
+        "area constraint failed in substep {substep} (t = {time}): {reason}; largest relative area residual {residual:e}"
+    )]
+    Constraint {
+        /// 1-based substep index.
+        substep: usize,
+        /// Time since the start of the interval.
+        time: f64,
+        /// Singular Lagrange system or non-converged projection.
+        reason: &'static str,
+        /// Largest |A/A0 − 1| left.
+        residual: f64,
     },
     /// The implicit integrator met a singular (or non-finite) iteration matrix.
     #[error("singular iteration matrix in substep {substep} (pivot {pivot} at unknown {unknown})")]

@@ -23,3 +23,40 @@ pub fn area_gradient(c: [[f64; 2]; 4]) -> [[f64; 2]; 4] {
     }
     g
 }
+
+/// Twice the signed area of the triangle (a, b, c).
+#[inline]
+fn orient(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
+    (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+}
+
+/// True if the closed segments pq and rs share a point in their interiors (a proper crossing).
+#[inline]
+fn segments_cross(p: [f64; 2], q: [f64; 2], r: [f64; 2], s: [f64; 2]) -> bool {
+    let (d1, d2) = (orient(p, q, r), orient(p, q, s));
+    let (d3, d4) = (orient(r, s, p), orient(r, s, q));
+    d1 * d2 < 0.0 && d3 * d4 < 0.0
+}
+
+/// True if the quadrilateral d, dt, tv, v crosses itself (a "bow-tie": an edge crosses the
+/// opposite one). A crossed compartment can keep a positive signed area, so this completes the
+/// inversion test.
+#[inline]
+pub fn is_twisted(d: [f64; 2], dt: [f64; 2], tv: [f64; 2], v: [f64; 2]) -> bool {
+    segments_cross(d, dt, tv, v) || segments_cross(dt, tv, v, d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn twisted_quadrilaterals_are_detected() {
+        let (d, dt, tv, v) = ([0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]);
+        assert!(!is_twisted(d, dt, tv, v));
+        // Swap the distal pair: dorsal and ventral edges now cross.
+        assert!(is_twisted(d, tv, dt, v));
+        // A concave (but simple) quadrilateral is not twisted.
+        assert!(!is_twisted(d, dt, [0.5, 0.8], v));
+    }
+}

@@ -46,6 +46,8 @@ pub struct Workspace {
     pub(crate) s_band: Band,
     pub(crate) proj: super::projection::ProjectionScratch,
     pub(crate) constraint: super::constrained::ConstraintScratch,
+    /// (compartments, rotating base): a workspace only fits models of this shape.
+    shape: (usize, bool),
 }
 
 /// Outcome of one substep.
@@ -62,6 +64,11 @@ pub(crate) enum Substep {
     /// ROS2's first stage predicted a displacement beyond the linearisation limit; nothing
     /// was changed.
     TooLarge,
+    /// The exact area constraint failed (see [`super::error::SimError::Constraint`]).
+    Constraint {
+        reason: &'static str,
+        residual: f64,
+    },
 }
 
 /// Largest change of a muscle's edge vector predicted by ROS2's first stage, as a fraction of
@@ -101,11 +108,18 @@ impl ArmModel {
             s_band: Band::new(nd, BANDWIDTH),
             proj: super::projection::ProjectionScratch::new(self.n, nd),
             constraint: super::constrained::ConstraintScratch::new(self.n, nd),
+            shape: (self.n, self.base.mode == BaseMode::Rotating),
         }
+    }
+
+    /// True if `ws` was made by [`ArmModel::workspace`] for a model of this shape.
+    pub(crate) fn fits(&self, ws: &Workspace) -> bool {
+        ws.shape == (self.n, self.base.mode == BaseMode::Rotating)
     }
 
     /// Loads the integrator's generalised state from node states (base angle/omega given).
     pub(crate) fn load(&self, ws: &mut Workspace, nodes: &[[f64; 4]], theta: f64, omega: f64) {
+        ws.constraint.pressure.iter_mut().for_each(|p| *p = 0.0);
         ws.pinned = [nodes[0], nodes[1]];
         ws.pinned[0][2..].copy_from_slice(&[0.0, 0.0]);
         ws.pinned[1][2..].copy_from_slice(&[0.0, 0.0]);

@@ -86,6 +86,38 @@ fn add_pair(g: &mut Band, a: Map, b: Map, m: Block) {
 }
 
 impl ArmModel {
+    /// Adds the curvature of the constraint forces, Σ_i p_i·∇²A_i, to K (p_i the pressure of
+    /// compartment i, lagged by one step). A is bilinear, so ∇²A_i is constant: ∓½R⁻ blocks
+    /// between neighbouring corners, plus the base-angle term for compartment 1. The pressure
+    /// is of the order of the muscle tensions, so leaving this term out of the iteration matrix
+    /// (while keeping the muscles' geometric stiffness) costs accuracy, not stability.
+    pub(crate) fn add_constraint_curvature(&self, nodes: &[[f64; 4]], pressure: &[f64], k_band: &mut Band) {
+        let (_, off) = self.dofs();
+        for (ci, c) in self.comps.iter().enumerate() {
+            let p = pressure[ci];
+            if p == 0.0 {
+                continue;
+            }
+            let maps: [Map; 4] = std::array::from_fn(|j| self.map(c.corners[j], nodes, off));
+            for j in 0..4 {
+                for (k, h) in [((j + 1) % 4, -0.5), ((j + 3) % 4, 0.5)] {
+                    add_block(k_band, maps[j], maps[k], [[0.0, p * h], [-p * h, 0.0]]);
+                }
+            }
+            if self.base.mode == BaseMode::Rotating && ci == 0 {
+                // ∂²(A∘x(θ))/∂θ² = ∇A·∂²x/∂θ² = −∇A·(x − c) for the two base corners.
+                let pts: [[f64; 2]; 4] = std::array::from_fn(|j| [nodes[c.corners[j]][0], nodes[c.corners[j]][1]]);
+                let g = super::geometry::area_gradient(pts);
+                let cc = self.base.center;
+                let mut v = 0.0;
+                for (j, node) in [(0usize, 0usize), (3, 1)] {
+                    v -= g[j][0] * (nodes[node][0] - cc[0]) + g[j][1] * (nodes[node][1] - cc[1]);
+                }
+                k_band.add(0, 0, p * v);
+            }
+        }
+    }
+
     /// Number of generalised coordinates and the offset of the first free node's x.
     pub(crate) fn dofs(&self) -> (usize, usize) {
         let off = usize::from(self.base.mode == BaseMode::Rotating);

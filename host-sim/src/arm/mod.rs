@@ -6,7 +6,8 @@
 //! this structure ([`Preset`]): `rl-competition` reproduces the RL-Competition Java simulator
 //! law for law and operation for operation (RK4, dt = 0.2, 25 substeps per 5-unit step);
 //! `paper-si` is the SI arm after Yekutieli et al. 2005 with the paper's linear muscle law,
-//! integrated with the L-stable linearly implicit ROS2 method on a banded system.
+//! integrated by linearly implicit Euler on a banded system with the constant-area constraint
+//! enforced exactly ([`Integrator::ImplicitEuler`]).
 //!
 //! ```
 //! use host_sim::arm::{Activations, ArmConfig, ArmModel, BaseMode, Preset};
@@ -19,7 +20,7 @@
 //!
 //! Module map: [`config`] (parameters, presets), `model` (validated model, state checks),
 //! `forces` (force laws), `jacobian` + `band` (implicit integrator's matrices), `integrator`
-//! (RK4, ROS2), `step` (decision interval, checks, contacts), [`contact`], `energy`,
+//! (RK4, ROS2), `constrained` (implicit Euler with the exact area constraint), `step` (decision interval, checks, contacts), [`contact`], `energy`,
 //! [`activation`], [`state`], [`error`].
 
 #![deny(missing_docs)]

@@ -126,6 +126,10 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     (x * x + y * y).sqrt()
 }
 
+/// Most substeps per decision interval: 10⁷ (paper-si at 4e-8 s); a smaller dt is a
+/// configuration error rather than a step that never returns.
+const MAX_SUBSTEPS: usize = 10_000_000;
+
 /// RK4's stability boundary on the negative real axis (≈ 2.785) and the imaginary axis
 /// (2√2 ≈ 2.83); the smaller is used with a conservative |λ| bound.
 const RK4_STABILITY_RADIUS: f64 = 2.78;
@@ -179,6 +183,13 @@ impl ArmModel {
         let substeps = ratio.round();
         if substeps < 1.0 || ((ratio - substeps) / substeps).abs() > 1e-9 {
             return Err(ConfigError::NonIntegerSubsteps { interval: config.decision_interval, dt: config.dt, ratio });
+        }
+        if substeps > MAX_SUBSTEPS as f64 {
+            return Err(ConfigError::BadParameter {
+                name: "dt",
+                value: config.dt,
+                reason: "gives more than 10⁷ substeps per decision interval",
+            });
         }
         let substeps = substeps as usize;
         let lambda_min = config.muscles.lambda_min;
@@ -510,8 +521,8 @@ impl ArmModel {
     }
 
     /// Rest area A0 of compartment `i` (1..=N).
-    pub fn rest_area(&self, i: usize) -> f64 {
-        self.comps[i - 1].rest_area
+    pub fn rest_area(&self, i: usize) -> Option<f64> {
+        self.comps.get(i.checked_sub(1)?).map(|c| c.rest_area)
     }
 
     /// Node masses, pair-major.
@@ -581,6 +592,9 @@ impl ArmModel {
             let area = signed_area(p(0), p(1), p(2), p(3));
             if !is_positive(area) {
                 return Err(StateError::InvertedCompartment { compartment: i + 1, area, rest_area: c.rest_area });
+            }
+            if super::geometry::is_twisted(p(0), p(1), p(2), p(3)) {
+                return Err(StateError::TwistedCompartment { compartment: i + 1 });
             }
         }
         match self.base.mode {

@@ -86,25 +86,32 @@ impl ArmState {
     }
 
     /// Dorsal node u_i.
-    pub fn dorsal(&self, i: usize) -> [f64; 4] {
-        self.nodes[2 * i]
+    pub fn dorsal(&self, i: usize) -> Option<[f64; 4]> {
+        self.nodes.get(2 * i).copied()
     }
 
     /// Ventral node l_i.
-    pub fn ventral(&self, i: usize) -> [f64; 4] {
-        self.nodes[2 * i + 1]
+    pub fn ventral(&self, i: usize) -> Option<[f64; 4]> {
+        self.nodes.get(2 * i + 1).copied()
     }
 
-    /// Position of the dorsal tip node u_N.
+    /// The two tip nodes (u_N, l_N); NaN for a state with fewer than two nodes.
+    fn tip_pair(&self) -> ([f64; 4], [f64; 4]) {
+        match self.nodes.len().checked_sub(2).map(|k| (self.nodes.get(k), self.nodes.get(k + 1))) {
+            Some((Some(u), Some(l))) => (*u, *l),
+            _ => ([f64::NAN; 4], [f64::NAN; 4]),
+        }
+    }
+
+    /// Position of the dorsal tip node u_N (NaN for a state without nodes).
     pub fn tip(&self) -> [f64; 2] {
-        let u = self.nodes[self.nodes.len() - 2];
+        let (u, _) = self.tip_pair();
         [u[0], u[1]]
     }
 
-    /// Midpoint of the two tip nodes.
+    /// Midpoint of the two tip nodes (NaN for a state without nodes).
     pub fn tip_centre(&self) -> [f64; 2] {
-        let k = self.nodes.len();
-        let (u, l) = (self.nodes[k - 2], self.nodes[k - 1]);
+        let (u, l) = self.tip_pair();
         [0.5 * (u[0] + l[0]), 0.5 * (u[1] + l[1])]
     }
 

@@ -92,6 +92,14 @@ impl ArmModel {
     ) -> Result<StepReport, SimError> {
         self.check_state(state)?;
         self.check_activations(act)?;
+        if !self.fits(ws) {
+            return Err(SimError::WrongWorkspace);
+        }
+        if let Some(index) =
+            circles.iter().position(|c| !(c.x.is_finite() && c.y.is_finite() && c.r.is_finite() && c.r >= 0.0))
+        {
+            return Err(SimError::BadCircle { index });
+        }
         for c in &opts.stop_at {
             if c.circle >= circles.len() {
                 return Err(SimError::NoSuchCircle { index: c.circle, count: circles.len() });
@@ -130,6 +138,9 @@ impl ArmModel {
                     }
                     Substep::Singular { unknown, pivot } => {
                         return Err(SimError::SingularMatrix { substep: s, unknown, pivot });
+                    }
+                    Substep::Constraint { reason, residual } => {
+                        return Err(SimError::Constraint { substep: s, time, reason, residual });
                     }
                     // `substep` resolves TooLarge by splitting; it never reaches here.
                     Substep::TooLarge => {}
@@ -174,6 +185,9 @@ impl ArmModel {
             let area = signed_area(p(0), p(1), p(2), p(3));
             if !super::model::is_positive(area) {
                 return Err(SimError::InvertedCompartment { compartment: i + 1, substep, time, area });
+            }
+            if super::geometry::is_twisted(p(0), p(1), p(2), p(3)) {
+                return Err(SimError::TwistedCompartment { compartment: i + 1, substep, time });
             }
             let err = (area / c.rest_area - 1.0).abs();
             if err > self.config.area_tolerance {
@@ -264,11 +278,17 @@ impl ArmModel {
     ) -> Result<(ArmState, f64), SimError> {
         self.check_state(state)?;
         self.check_activations(act)?;
+        if !self.fits(ws) {
+            return Err(SimError::WrongWorkspace);
+        }
         let omega = if self.base.mode == BaseMode::Rotating { state.base_omega() } else { 0.0 };
         self.load(ws, state.nodes(), state.base_angle(), omega);
         let e = match self.substep(ws, act.as_slice(), self.config.dt) {
             Substep::Ok { energy, .. } => energy,
             Substep::TooLarge => 0.0,
+            Substep::Constraint { reason, residual } => {
+                return Err(SimError::Constraint { substep: 1, time: self.config.dt, reason, residual });
+            }
             Substep::Singular { unknown, pivot } => {
                 return Err(SimError::SingularMatrix { substep: 1, unknown, pivot });
             }
