@@ -158,10 +158,10 @@ for m in 64 128 200 350 600; do
       echo "budget config=$cfg m=$m link=none $res"
       # Sizes of a build that does not link: the section sizes the linker reported.
       msg="${res#none }"
-      # The learner's size by the storage formula plus the Learner's own 1152 bytes (exact
+      # The learner's size by the storage formula plus the Learner's own 1160 bytes (exact
       # for every M that links); a model's size is its file's.
       if [ "$cfg" = learn ]; then
-        bytes="learner $(( 4 * (m * 88 + m * (m + 1) + 8 * m) + 2 * m + 1152 )) (formula)"
+        bytes="learner $(( 4 * (m * 88 + m * (m + 1) + 8 * m) + 2 * m + 1160 )) (formula)"
       else
         bytes="model $(stat -c %s "$models/m$m/bench-opi$([ "$cfg" = variance ] && echo -var).gptd")"
       fi

@@ -1,41 +1,86 @@
-//! Online learning on the chip: an f32 GPTD learner with a fixed dictionary capacity in a
-//! `static`, replaying a transition stream recorded on the host.
+//! Online learning on the chip: an f32 GPTD learner with a fixed dictionary capacity in
+//! statics, replaying a transition stream recorded on the host.
 //!
-//! The learner (about 40 KiB at M = 64, d = 88) is never on the stack: it is
-//! const-initialised in place by `Learner::new` (a `const fn`) with the kernel and
-//! hyper-parameters `build.rs` read from `transitions.bin`, and every update works in place
-//! on its buffers. Because the initialiser is not all zeros, the static lives in `.data`:
-//! its image (mostly zeros) also occupies flash, see `memory-budget.md`. It sits behind a
-//! `cortex_m::interrupt::Mutex<RefCell<…>>` so that it is a safe `static` that an interrupt
-//! handler could share; each call holds the critical section for one learning step.
+//! Nothing of the learner is on the stack or in flash. Its two parts are statics in `.bss`
+//! (RAM, zeroed at reset, no flash image):
+//!
+//! * the buffers ([`OnChipStorage`], an `ArrayStorage`, about 40 KiB at M = 64, d = 88), in a
+//!   `static_cell::ConstStaticCell` const-initialised by `ArrayStorage::new()`): all-zero
+//!   bits plus a `false` "taken" flag, so the static is in `.bss`, and nothing is built or
+//!   copied at run time. The learner never reads a buffer entry it has not written, so the
+//!   zeros only make the value valid;
+//! * the learner itself (kernel, hyper-parameters, input scaling, counters: about 1.1 KiB) in
+//!   a `static_cell::StaticCell` (uninitialised until [`with_learner`] first runs). It borrows
+//!   the buffers for `'static` ([`OnChipLearner`] is `Learner<…, &'static mut ArrayStorage<…>,
+//!   …>`; gptd-core implements `Storage` for `&mut S`) and is built on first use with the
+//!   kernel and hyper-parameters `build.rs` read from `transitions.bin`.
+//!
+//! A learner that owns its storage can be const-initialised by `Learner::new` instead, but
+//! that initialiser is not all zeros (identity scaling, config), so the whole object, buffers
+//! included, lands in `.data` and its image costs as much flash as RAM (41.5 KiB at M = 64).
+//! `cortex_m::singleton!` would not do for the buffers either: it evaluates its initialiser at
+//! run time, and rustc/LLVM build the 40 KiB value in a stack temporary before moving it in.
+//!
+//! The `&'static mut` learner sits behind a `cortex_m::interrupt::Mutex<RefCell<…>>` (all
+//! zeros while empty, so also `.bss`): a safe `static` that an interrupt handler could share;
+//! each call holds the critical section for one learning step.
 
 use core::cell::RefCell;
+use core::sync::atomic::{AtomicUsize, Ordering};
 
 use cortex_m::interrupt::{self, Mutex};
 use gptd_core::{
     ArrayStorage, ConfigError, InputScaling, LearnError, Learner, LearnerConfig, Next, Polynomial, Posterior,
 };
+use static_cell::{ConstStaticCell, StaticCell};
 
 use crate::D;
 use crate::cost::Clock;
 use crate::data::{Probe, RecordKind, Transitions};
 use crate::embedded::{LEARN_CONFIG, LEARN_KERNEL, LEARN_M, LEARN_P};
 
-/// The on-chip learner type: f32, the paper's polynomial kernel, array storage.
-pub type OnChipLearner = Learner<f32, Polynomial<f32>, ArrayStorage<f32, D, LEARN_M, LEARN_P>, D>;
+/// The on-chip learner's buffers: dictionary, tags, packed triangles, work vectors.
+pub type OnChipStorage = ArrayStorage<f32, D, LEARN_M, LEARN_P>;
 
-/// The learner, in a static (const-initialised, never copied).
-pub static LEARNER: Mutex<RefCell<OnChipLearner>> =
-    Mutex::new(RefCell::new(Learner::new(LEARN_KERNEL, LEARN_CONFIG, ArrayStorage::new())));
+/// The on-chip learner type: f32, the paper's polynomial kernel, borrowed array storage.
+pub type OnChipLearner = Learner<f32, Polynomial<f32>, &'static mut OnChipStorage, D>;
 
-/// Bytes of RAM the learner occupies.
-pub const LEARNER_BYTES: usize = core::mem::size_of::<OnChipLearner>();
+/// The learner's buffers: zero-initialised, so in `.bss`; taken once, by the learner.
+static STORAGE: ConstStaticCell<OnChipStorage> = ConstStaticCell::new(OnChipStorage::new());
+
+/// The learner, built in place on first use (and then never moved).
+static CELL: StaticCell<OnChipLearner> = StaticCell::new();
+
+/// The learner once built, for [`with_learner`].
+static LEARNER: Mutex<RefCell<Option<&'static mut OnChipLearner>>> = Mutex::new(RefCell::new(None));
+
+/// Addresses of the learner and of its storage once built (0 before).
+static LEARNER_AT: AtomicUsize = AtomicUsize::new(0);
+static STORAGE_AT: AtomicUsize = AtomicUsize::new(0);
+
+/// Bytes of RAM the storage occupies (the static the learner borrows).
+pub const STORAGE_BYTES: usize = core::mem::size_of::<OnChipStorage>();
+
+/// Bytes of RAM the learner occupies in all: its own static plus the storage it borrows.
+pub const LEARNER_BYTES: usize = core::mem::size_of::<OnChipLearner>() + STORAGE_BYTES;
+
+/// Where the learner and its storage are: (learner, storage) addresses, `None` until the
+/// first [`with_learner`] built the learner.
+pub fn addresses() -> Option<(usize, usize)> {
+    match (LEARNER_AT.load(Ordering::Relaxed), STORAGE_AT.load(Ordering::Relaxed)) {
+        (0, _) | (_, 0) => None,
+        at => Some(at),
+    }
+}
 
 /// Why a replay step failed.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum ReplayError {
     /// The learner is already borrowed (a re-entrant call).
     Busy,
+    /// The learner's storage or cell was already taken, so the learner could not be built
+    /// (cannot happen: only the first [`with_learner`] takes them).
+    StorageTaken,
     /// The file's learner parameters differ from the compiled-in constants (stale build).
     ConfigMismatch,
     /// The file's capacity differs from the compiled-in `LEARN_M`.
@@ -60,6 +105,7 @@ impl core::fmt::Display for ReplayError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
             ReplayError::Busy => f.write_str("learner already borrowed"),
+            ReplayError::StorageTaken => f.write_str("learner storage already taken"),
             ReplayError::ConfigMismatch => {
                 f.write_str("transitions.bin parameters differ from the compiled-in learner")
             }
@@ -72,12 +118,31 @@ impl core::fmt::Display for ReplayError {
     }
 }
 
-/// Runs `f` on the learner inside a critical section.
+/// Runs `f` on the learner inside a critical section, building the learner on first use.
 pub fn with_learner<R>(f: impl FnOnce(&mut OnChipLearner) -> R) -> Result<R, ReplayError> {
     interrupt::free(|cs| {
-        let mut l = LEARNER.borrow(cs).try_borrow_mut().map_err(|_| ReplayError::Busy)?;
-        Ok(f(&mut l))
+        let mut slot = LEARNER.borrow(cs).try_borrow_mut().map_err(|_| ReplayError::Busy)?;
+        let l: &mut OnChipLearner = match &mut *slot {
+            Some(l) => l,
+            empty => empty.insert(install()?),
+        };
+        Ok(f(l))
     })
+}
+
+/// Takes the storage and builds the learner around it (once).
+///
+/// Cold and not inlined, so that the learner under construction (about 1.1 KiB) does not
+/// widen the frame of every caller of [`with_learner`].
+#[cold]
+#[inline(never)]
+fn install() -> Result<&'static mut OnChipLearner, ReplayError> {
+    let storage = STORAGE.try_take().ok_or(ReplayError::StorageTaken)?;
+    STORAGE_AT.store(core::ptr::from_mut(storage) as usize, Ordering::Relaxed);
+    let learner =
+        CELL.try_init_with(|| Learner::new(LEARN_KERNEL, LEARN_CONFIG, storage)).ok_or(ReplayError::StorageTaken)?;
+    LEARNER_AT.store(core::ptr::from_mut(learner) as usize, Ordering::Relaxed);
+    Ok(learner)
 }
 
 /// Checks the file against the compiled-in learner and installs its input scaling.

@@ -1,6 +1,7 @@
-//! On-target tests of online learning: the static f32 learner (capacity 32 ≤ M ≤ 64)
-//! replays the host-recorded stream and ends within tolerance of the host's f64 learner,
-//! within the instruction budget per step, with no heap and the stack within 8 KiB.
+//! On-target tests of online learning: the static f32 learner (capacity 32 ≤ M ≤ 64; it and
+//! the storage it borrows both in `.bss`) replays the host-recorded stream and ends within
+//! tolerance of the host's f64 learner, within the instruction budget per step, with no heap
+//! and the stack within 8 KiB.
 #![no_std]
 #![no_main]
 
@@ -9,7 +10,7 @@ use gptd_core::packed_len;
 use gptd_firmware::data::Transitions;
 use gptd_firmware::embedded::{LEARN_M, TRANSITIONS};
 use gptd_firmware::harness::{self, Context, Outcome, Test};
-use gptd_firmware::learn::{self, LEARNER, LEARNER_BYTES, with_learner};
+use gptd_firmware::learn::{self, LEARNER_BYTES, STORAGE_BYTES, with_learner};
 use gptd_firmware::{D, ensure, outln, stack};
 use panic_semihosting as _;
 
@@ -28,17 +29,57 @@ fn stream_matches_the_firmware_learner(_: &mut Context) -> Outcome {
 fn learner_is_a_static_of_the_documented_size(_: &mut Context) -> Outcome {
     // ArrayStorage: dictionary M·D + tags M (u16) + two packed triangles + 8 vectors of M.
     let storage = 4 * (LEARN_M * D + 2 * packed_len(LEARN_M) + 8 * LEARN_M) + 2 * LEARN_M;
+    ensure!(STORAGE_BYTES == storage, "storage is {} bytes, formula {}", STORAGE_BYTES, storage);
     ensure!(
         LEARNER_BYTES >= storage && LEARNER_BYTES < storage + 2048,
         "learner is {} bytes, storage {}",
         LEARNER_BYTES,
         storage
     );
-    let at = &raw const LEARNER as usize;
+    with_learner(|_| ())?; // builds the learner around its storage on first use
+    let Some((learner_at, storage_at)) = learn::addresses() else {
+        return Err(harness::Failure::from("learner not built"));
+    };
     let (lo, hi) = stack::bounds();
-    ensure!(at >= 0x2000_0000 && !(lo..hi).contains(&at), "learner at {:#x} is not a RAM static", at);
-    outln!("  learner: {} bytes at {:#x} (storage formula {} bytes)", LEARNER_BYTES, at, storage);
+    let (bss_lo, bss_hi) = bss_bounds();
+    for (what, at, bytes) in
+        [("learner", learner_at, LEARNER_BYTES - STORAGE_BYTES), ("storage", storage_at, STORAGE_BYTES)]
+    {
+        ensure!(at >= 0x2000_0000 && !(lo..hi).contains(&at), "{} at {:#x} is not a RAM static", what, at);
+        // In `.bss`, not `.data`: zeroed at reset, so it has no image in flash.
+        ensure!(
+            at >= bss_lo && at + bytes <= bss_hi,
+            "{} at {:#x}..{:#x} is outside .bss {:#x}..{:#x}",
+            what,
+            at,
+            at + bytes,
+            bss_lo,
+            bss_hi
+        );
+    }
+    outln!(
+        "  learner: {} bytes at {:#x}, storage {} bytes at {:#x} (formula {} bytes), .bss {:#x}..{:#x}",
+        LEARNER_BYTES - STORAGE_BYTES,
+        learner_at,
+        STORAGE_BYTES,
+        storage_at,
+        storage,
+        bss_lo,
+        bss_hi
+    );
     Ok(())
+}
+
+unsafe extern "C" {
+    // cortex-m-rt's `link.x`: the `.bss` region, zeroed by the reset handler.
+    static __sbss: u32;
+    static __ebss: u32;
+}
+
+/// (start, end) of `.bss`.
+fn bss_bounds() -> (usize, usize) {
+    // Taking the address of an extern static is safe; its contents are never read.
+    (&raw const __sbss as usize, &raw const __ebss as usize)
 }
 
 fn replay_ends_within_tolerance_of_host_f64(cx: &mut Context) -> Outcome {

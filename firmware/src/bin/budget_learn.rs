@@ -1,5 +1,7 @@
 //! Memory-budget configuration (c): online learning with the static f32 learner of
-//! capacity `LEARN_M` (`FIRMWARE_LEARN_M` overrides it for the sweep).
+//! capacity `LEARN_M` (`FIRMWARE_LEARN_M` overrides it for the sweep): `gptd_firmware::learn`'s
+//! `Learner<…, &'static mut ArrayStorage<…>, …>`, the learner and the storage it borrows each
+//! in a `.bss` static, so the configuration costs RAM but no flash beyond its code.
 //!
 //! Embeds no data: an on-chip i.i.d. state stream (`synthetic::StateStream`) fills the
 //! dictionary to M in about M steps, then `EXTRA` more transitions run at full capacity,
@@ -12,7 +14,7 @@ use gptd_core::Next;
 use gptd_firmware::cost::Clock;
 use gptd_firmware::embedded::LEARN_M;
 use gptd_firmware::harness::{Failure, exit};
-use gptd_firmware::learn::{LEARNER_BYTES, with_learner};
+use gptd_firmware::learn::{LEARNER_BYTES, STORAGE_BYTES, with_learner};
 use gptd_firmware::synthetic::StateStream;
 use gptd_firmware::{D, banner, bench, ensure, outln, stack};
 use panic_semihosting as _;
@@ -52,7 +54,7 @@ fn run(clock: &Clock) -> Result<(), Failure> {
     let (len, stats) = with_learner(|l| (l.len(), l.stats()))?;
     ensure!(len == LEARN_M, "dictionary {} of {}", len, LEARN_M);
     outln!(
-        "measure budget config=learn M={} d={} growing_steps={} growing_instructions_mean={} growing_instructions_max={} full_steps={} instructions_full_mean={} instructions_full_max={} guards={} stack_bytes={} high_water_bytes={} learner_bytes={}",
+        "measure budget config=learn M={} d={} growing_steps={} growing_instructions_mean={} growing_instructions_max={} full_steps={} instructions_full_mean={} instructions_full_max={} guards={} stack_bytes={} high_water_bytes={} learner_bytes={} storage_bytes={}",
         LEARN_M,
         D,
         growing.count,
@@ -64,7 +66,8 @@ fn run(clock: &Clock) -> Result<(), Failure> {
         stats.guard_activations,
         stack_bytes,
         stack::high_water(),
-        LEARNER_BYTES
+        LEARNER_BYTES,
+        STORAGE_BYTES
     );
     Ok(())
 }
