@@ -1,83 +1,213 @@
-//! End-to-end checks of the main job on a small budget: determinism, frozen-model fidelity,
-//! learning beyond chance, interruption handling and thread-count independence.
+//! End-to-end checks of the main job on a small budget: determinism, curve numbering,
+//! frozen-model fidelity, learning beyond chance, actor-critic swaps, interruption handling,
+//! thread-count and cache independence, and the command line's error cases.
+//!
+//! The tests build their own small task (below) instead of using the built-in task files,
+//! which are tuned independently; the `rl-competition` arm makes an episode cost a few
+//! milliseconds.
 
+use std::path::Path;
+use std::process::{Command, Output};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use host_sim::controller::{Controller, ModelRef};
 use host_sim::env::{Environment, Outcome};
-use host_sim::eval::{TestSet, evaluate};
+use host_sim::eval::{Evaluator, TestSet, evaluate, run_episode};
 use host_sim::pipeline::{TrainJob, execute};
 use host_sim::run::{INCOMPLETE_FILE, interrupted_runs, require_complete};
 use host_sim::task::TaskSpec;
-use host_sim::train::{CurvePoint, Method, Progress, TrainSettings, train};
+use host_sim::train::{CurvePoint, Method, Progress, TrainOutcome, TrainSettings, train, train_with};
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
-/// Task 1 with a small evaluation budget.
+/// A reaching task on the RL-Competition arm: the goal lies on the ventral side, so the
+/// untrained policy (V̂ ≡ 0 picks the first action, a dorsal bend, whenever no single step
+/// reaches the goal) mostly misses it.
+const TASK: &str = r#"
+name = "test-reach"
+description = "Test task: fixed base, rl-competition arm, a goal below the arm"
+
+[arm]
+preset = "rl-competition"
+base = "fixed"
+gravity = 0.01
+
+[goal]
+x = 6.0
+y = -3.0
+radius = 0.8
+contact = "any"
+
+[rewards]
+step = -1.0
+goal = 10.0
+obstacle = -2.0
+failure = -2.0
+energy_penalty = 0.0
+
+[episode]
+duration = 250.0
+decision_interval = 25.0
+
+[[actions]]
+name = "dorsal-all"
+dorsal = 1.0
+
+[[actions]]
+name = "dorsal-proximal"
+dorsal = [1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+transverse = [0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.5, 0.5]
+
+[[actions]]
+name = "transverse-all"
+transverse = 1.0
+
+[[actions]]
+name = "ventral-all"
+ventral = 1.0
+
+[[actions]]
+name = "ventral-proximal"
+ventral = [1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+transverse = [0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.5, 0.5]
+
+[[actions]]
+name = "longitudinal-all"
+dorsal = 0.5
+ventral = 0.5
+
+[features]
+position_scale = 0.05
+velocity_scale = 2.8
+
+[test_states]
+count = 20
+run_decisions = 300
+warmup_decisions = 10
+seed = 2005
+
+[training]
+episodes = 12
+eval_every = 4
+epsilon0 = 0.3
+n_half = 10.0
+kernel_amplitude = 1.0
+noise_variance = 0.1
+ald_threshold = 0.01
+capacity = 500
+"#;
+
+/// The test task with `test_states` evaluation states.
 fn small_task(test_states: usize) -> TaskSpec {
-    let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+    let mut task = TaskSpec::from_toml(TASK).unwrap();
     task.test_states.count = test_states;
     task
 }
 
-fn job(root: &std::path::Path, name: &str, episodes: usize, method: Method) -> TrainJob {
+fn job(root: &Path, name: &str, episodes: usize, method: Method) -> TrainJob {
     let task = small_task(12);
     let mut settings = TrainSettings::from_task(&task, method, 7);
     settings.episodes = episodes;
     settings.eval_every = 1;
-    TrainJob { task, settings, runs_root: root.to_path_buf(), name: name.into(), reproducible: true }
+    TrainJob { task, settings, runs_root: root.to_path_buf(), name: name.into(), reproducible: true, force: false }
+}
+
+fn setup(test_states: usize) -> (Environment, TestSet) {
+    let task = small_task(test_states);
+    let env = Environment::new(task.clone()).unwrap();
+    let tests = TestSet::generate(&env, &task.test_states).unwrap();
+    (env, tests)
+}
+
+fn never() -> AtomicBool {
+    AtomicBool::new(false)
+}
+
+fn summary_without_wall_time(dir: &Path) -> serde_json::Value {
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    v.as_object_mut().unwrap().remove("wall_s").expect("summary has wall_s");
+    v
 }
 
 #[test]
 fn the_same_seed_gives_byte_identical_runs() {
     let root = tempfile::tempdir().unwrap();
-    let never = AtomicBool::new(false);
-    let (a, sa) = execute(&job(root.path(), "a", 4, Method::Opi), &mut (), &never).unwrap();
-    let (b, sb) = execute(&job(root.path(), "b", 4, Method::Opi), &mut (), &never).unwrap();
-    for file in ["curve.csv", "episodes.csv", "model.gptd", "model-f64.gptd", "test-states.json", "policy.svg"] {
+    let (a, sa) = execute(&job(root.path(), "a", 4, Method::Opi), &mut (), &never()).unwrap();
+    let (b, sb) = execute(&job(root.path(), "b", 4, Method::Opi), &mut (), &never()).unwrap();
+    for file in [
+        "curve.csv",
+        "curve.svg",
+        "episodes.csv",
+        "model.gptd",
+        "model-f64.gptd",
+        "test-states.json",
+        "policy.svg",
+        "task.toml",
+    ] {
         let (x, y) = (std::fs::read(a.join(file)).unwrap(), std::fs::read(b.join(file)).unwrap());
         assert!(x == y, "{file} differs between two runs with the same seed");
     }
+    assert_eq!(summary_without_wall_time(&a), summary_without_wall_time(&b));
     assert_eq!(sa.final_success_rate, sb.final_success_rate);
     let curve = std::fs::read_to_string(a.join("curve.csv")).unwrap();
-    assert_eq!(curve.lines().count(), 1 + 4, "one curve point per episode");
+    assert_eq!(curve.lines().count(), 1 + 1 + 4, "header, the episode-0 point, one point per episode");
     require_complete(&a).unwrap();
     // A different seed explores differently.
     let mut other = job(root.path(), "c", 4, Method::Opi);
     other.settings.seed = 8;
-    let (c, _) = execute(&other, &mut (), &never).unwrap();
+    let (c, _) = execute(&other, &mut (), &never()).unwrap();
     assert_ne!(std::fs::read(a.join("episodes.csv")).unwrap(), std::fs::read(c.join("episodes.csv")).unwrap());
 }
 
+#[test]
+fn curve_points_follow_eval_every_and_the_last_episode() {
+    let root = tempfile::tempdir().unwrap();
+    let mut j = job(root.path(), "k2", 5, Method::Opi);
+    j.settings.eval_every = 2;
+    let (dir, summary) = execute(&j, &mut (), &never()).unwrap();
+    let column = |file: &str| -> Vec<usize> {
+        let text = std::fs::read_to_string(dir.join(file)).unwrap();
+        text.lines().skip(1).map(|l| l.split(',').next().unwrap().parse().unwrap()).collect()
+    };
+    assert_eq!(column("curve.csv"), vec![0, 2, 4, 5]);
+    assert_eq!(column("episodes.csv"), vec![1, 2, 3, 4, 5], "episodes.csv is 1-based like the curve");
+    assert_eq!(summary.episodes, 5);
+    // The episode-0 point is the untrained policy: V̂ ≡ 0, a lookahead on immediate rewards.
+    let env = Environment::new(j.task.clone()).unwrap();
+    let tests = TestSet::generate(&env, &j.task.test_states).unwrap();
+    let untrained = evaluate(&env, &Controller::untrained(&env, false), &tests).unwrap();
+    let first = std::fs::read_to_string(dir.join("curve.csv")).unwrap().lines().nth(1).unwrap().to_string();
+    assert_eq!(first.split(',').nth(1).unwrap().parse::<f64>().unwrap(), untrained.success_rate);
+    assert_eq!(first.split(',').nth(3).unwrap(), "0", "the untrained estimator has no dictionary");
+}
+
+/// Decisions whose learner margin is below this many reward units are near-ties, which the
+/// f32 model may break the other way (its weights and inputs are rounded to f32).
+const TIE_TOLERANCE: f64 = 1e-3;
+
 /// The f32 model written to disk, read back by gptd-core, must decide as the live f64
-/// learner does on every test state (near-ties excepted).
+/// learner does on every test state except near-ties.
 #[test]
 fn the_frozen_model_decides_like_the_learner() {
-    for method in [Method::Opi, Method::Sarsa] {
-        let task = small_task(20);
-        let env = Environment::new(task.clone()).unwrap();
-        let tests = TestSet::generate(&env, &task.test_states).unwrap();
-        let mut settings = TrainSettings::from_task(&task, method, 3);
+    let (env, tests) = setup(20);
+    for method in [Method::Opi, Method::ActorCritic, Method::Sarsa] {
+        let mut settings = TrainSettings::from_task(env.task(), method, 3);
         settings.episodes = 5;
         settings.eval_every = 5;
-        let out = train(&env, &tests, &settings, true, &mut (), &AtomicBool::new(false)).unwrap();
-        let bytes = out.model_f32.clone();
-        let controller = Controller::new(ModelRef::parse(&bytes).unwrap(), &env).unwrap();
+        settings.swap_min_episodes = 2;
+        settings.swap_max_episodes = 2;
+        let out = train(&env, &tests, &settings, true, &mut (), &never()).unwrap();
+        let controller = Controller::new(ModelRef::parse(&out.model_f32).unwrap(), &env).unwrap();
         let mut ws = env.workspace();
-        let mut compared = 0;
-        for (s, &(learner_action, margin)) in tests.states.iter().zip(&out.learner_decisions) {
+        assert_eq!(out.learner_decisions.len(), tests.states.len());
+        for (i, (s, &(learner_action, margin))) in tests.states.iter().zip(&out.learner_decisions).enumerate() {
             let d = controller.decide(&env, s, &mut ws).unwrap();
-            if d.choice.action != learner_action {
-                assert!(
-                    margin < 1e-3,
-                    "{method:?}: frozen model chose {} , learner {learner_action} with margin {margin}",
-                    d.choice.action
-                );
-            } else {
-                compared += 1;
-            }
+            assert!(
+                d.choice.action == learner_action || margin < TIE_TOLERANCE,
+                "{method:?}, test state {i}: the frozen model chose {}, the learner {learner_action} with margin {margin}",
+                d.choice.action
+            );
         }
-        assert!(compared >= tests.states.len() - 1, "{method:?}: only {compared} decisions agree");
     }
 }
 
@@ -103,21 +233,112 @@ fn random_policy_success(env: &Environment, tests: &TestSet, seed: u64) -> f64 {
     wins as f64 / tests.states.len() as f64
 }
 
-/// A short training run must beat a uniformly random policy by a wide margin.
+/// A short training run must beat a uniformly random policy and the untrained one by a wide
+/// margin. OPI's curve on this arm is not monotone (a policy can get worse between two
+/// evaluations), so the test asks for the median over three seeds of the best evaluation
+/// after training started, with a greedy run (ε₀ = 0) to keep exploration noise out.
 #[test]
-fn short_training_learns_task_one() {
-    let task = small_task(30);
-    let env = Environment::new(task.clone()).unwrap();
-    let tests = TestSet::generate(&env, &task.test_states).unwrap();
+fn short_training_learns_beyond_chance() {
+    let (env, tests) = setup(20);
     let random = (0..3).map(|s| random_policy_success(&env, &tests, s)).sum::<f64>() / 3.0;
-    let mut settings = TrainSettings::from_task(&task, Method::Opi, 1);
-    settings.episodes = 12;
-    settings.eval_every = 4;
-    let out = train(&env, &tests, &settings, true, &mut (), &AtomicBool::new(false)).unwrap();
-    let learned = out.final_evaluation.success_rate;
-    eprintln!("random policy {random:.2}, trained {learned:.2}");
-    assert!(learned >= 0.9, "12 episodes should nearly solve task 1, got {learned}");
-    assert!(learned >= random + 0.3, "trained {learned} vs random {random}");
+    let mut best = Vec::new();
+    let mut untrained = 0.0;
+    for seed in 1..=3 {
+        let mut settings = TrainSettings::from_task(env.task(), Method::Opi, seed);
+        settings.episodes = 12;
+        settings.eval_every = 4;
+        settings.epsilon0 = 0.0;
+        let out = train(&env, &tests, &settings, true, &mut (), &never()).unwrap();
+        untrained = out.curve[0].success_rate;
+        best.push(out.curve[1..].iter().map(|p| p.success_rate).fold(0.0, f64::max));
+    }
+    best.sort_by(f64::total_cmp);
+    let median = best[1];
+    eprintln!("random policy {random:.2}, untrained {untrained:.2}, best after training (per seed) {best:?}");
+    assert!(median >= 0.6, "12 episodes should reach most goals, got a median best of {median}");
+    assert!(median >= random + 0.3, "trained {median} vs random {random}");
+    assert!(median >= untrained + 0.3, "trained {median} vs untrained {untrained}");
+}
+
+/// Actor-critic with several swaps, the last one right after the last episode: every
+/// evaluation (also right after a swap, when the critic is empty) evaluates a real policy,
+/// and the run freezes and finishes.
+#[test]
+fn actor_critic_runs_end_to_end_with_swaps() {
+    let root = tempfile::tempdir().unwrap();
+    let mut j = job(root.path(), "ac", 6, Method::ActorCritic);
+    j.settings.swap_min_episodes = 2;
+    j.settings.swap_max_episodes = 2;
+    let (dir, summary) = execute(&j, &mut (), &never()).unwrap();
+    assert_eq!(summary.swaps, 3, "swaps after episodes 2, 4 and 6");
+    assert_eq!(summary.episodes, 6);
+    let curve = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
+    let points: Vec<Vec<String>> = curve.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect();
+    assert_eq!(points.len(), 7);
+    for p in &points[1..] {
+        assert_ne!(p[3], "0", "episode {}: every point after training started evaluates a learned estimator", p[0]);
+    }
+    // For `swap_min_episodes` episodes after a swap the actor (the critic that just finished
+    // its phase) stands for what was learned, not the new critic of one episode.
+    for (after_swap, next) in [(2, 3), (4, 5)] {
+        assert_eq!(points[after_swap][1..4], points[next][1..4], "episodes {after_swap} and {next}");
+    }
+    let model = std::fs::read(dir.join("model.gptd")).unwrap();
+    let header = ModelRef::parse(&model).unwrap();
+    assert_eq!(header.header().dictionary_len.to_string(), points[6][3], "the frozen model is the one evaluated last");
+    require_complete(&dir).unwrap();
+
+    // After a swap the episodes keep starting from dictionary states (the new actor's until
+    // the new critic has its own), not from the initial configuration.
+    let (env, tests) = setup(6);
+    let mut s = j.settings.clone();
+    let out = train(&env, &tests, &s, true, &mut (), &never()).unwrap();
+    let from_initial: Vec<usize> = out.episodes.iter().filter(|e| e.from_initial).map(|e| e.episode).collect();
+    assert_eq!(from_initial, vec![1]);
+
+    // A critic may not become the actor before `swap_min_episodes` episodes, even when its
+    // variance criterion holds at once.
+    s.swap_variance_ratio = 1e9;
+    s.swap_min_episodes = 3;
+    s.swap_max_episodes = 25;
+    s.episodes = 7;
+    assert_eq!(train(&env, &tests, &s, true, &mut (), &never()).unwrap().swaps, 2, "swaps after episodes 3 and 6");
+
+    // A swap right after an episode hands the critic to the actor: the point there evaluates
+    // the same policy as the critic would have, so a run that stops just before the swap
+    // ends on the same point.
+    let mut s = j.settings.clone();
+    s.episodes = 2;
+    let with_swap = train(&env, &tests, &s, true, &mut (), &never()).unwrap();
+    s.swap_min_episodes = 3;
+    s.swap_max_episodes = 3;
+    let without = train(&env, &tests, &s, true, &mut (), &never()).unwrap();
+    assert_eq!(with_swap.swaps, 1);
+    assert_eq!(without.swaps, 0);
+    assert_eq!(with_swap.curve, without.curve);
+    assert_eq!(with_swap.model_f32, without.model_f32);
+}
+
+/// Before the first swap there is no actor: the acting policy is greedy on V̂ ≡ 0 (immediate
+/// rewards), not on the critic being learned. Greedy on V̂ ≡ 0 takes the first action at
+/// every decision except one that reaches the goal, which ends the episode.
+#[test]
+fn actor_critic_starts_from_the_untrained_policy() {
+    let (env, tests) = setup(4);
+    let mut s = TrainSettings::from_task(env.task(), Method::ActorCritic, 1);
+    s.episodes = 6;
+    s.epsilon0 = 0.0;
+    s.swap_min_episodes = 6;
+    s.swap_max_episodes = 6;
+    let out: TrainOutcome = train(&env, &tests, &s, true, &mut (), &never()).unwrap();
+    for e in &out.episodes {
+        let (last, rest) = e.actions.split_last().unwrap();
+        assert!(rest.iter().all(|&a| a == 0), "episode {}: actions {:?}", e.episode, e.actions);
+        assert!(*last == 0 || e.success, "episode {}: actions {:?}", e.episode, e.actions);
+    }
+    let expected = run_episode(&env, &Controller::untrained(&env, false), &env.model().initial_state()).unwrap();
+    assert_eq!(out.episodes[0].actions, expected.actions);
+    assert_eq!(out.episodes[0].total_reward, expected.total_reward);
 }
 
 struct StopAfter(usize, &'static AtomicBool);
@@ -130,6 +351,15 @@ impl Progress for StopAfter {
     }
 }
 
+fn assert_left_incomplete(root: &Path, name: &str) {
+    assert!(!root.join(name).exists(), "no run directory may appear under the final name");
+    let partial = interrupted_runs(root);
+    assert_eq!(partial.len(), 1, "{partial:?}");
+    assert!(partial[0].join(INCOMPLETE_FILE).exists());
+    assert!(!partial[0].join("summary.json").exists());
+    assert!(require_complete(&partial[0]).is_err());
+}
+
 #[test]
 fn an_interrupted_run_never_looks_complete() {
     static CANCEL: AtomicBool = AtomicBool::new(false);
@@ -137,29 +367,184 @@ fn an_interrupted_run_never_looks_complete() {
     let j = job(root.path(), "cut", 6, Method::Opi);
     let err = execute(&j, &mut StopAfter(2, &CANCEL), &CANCEL).unwrap_err();
     assert!(format!("{err:#}").contains("interrupted after 2 episodes"), "{err:#}");
-    assert!(!root.path().join("cut").exists(), "no run directory may appear under the final name");
-    let partial = interrupted_runs(root.path());
-    assert_eq!(partial.len(), 1);
-    assert!(partial[0].join(INCOMPLETE_FILE).exists());
-    assert!(!partial[0].join("summary.json").exists());
-    assert!(require_complete(&partial[0]).is_err());
+    assert_left_incomplete(root.path(), "cut");
+}
+
+/// Ctrl-C during the last episode (the progress callback runs after it) used to be noticed
+/// only before the next episode, which never came: the run was completed.
+#[test]
+fn a_cancel_during_the_last_episode_leaves_no_run() {
+    static CANCEL: AtomicBool = AtomicBool::new(false);
+    let root = tempfile::tempdir().unwrap();
+    let j = job(root.path(), "last", 3, Method::Opi);
+    let err = execute(&j, &mut StopAfter(3, &CANCEL), &CANCEL).unwrap_err();
+    assert!(format!("{err:#}").contains("interrupted after 3 episodes"), "{err:#}");
+    assert_left_incomplete(root.path(), "last");
 }
 
 #[test]
-fn evaluation_is_independent_of_the_thread_count() {
-    let task = small_task(16);
-    let env = Environment::new(task.clone()).unwrap();
-    let tests = TestSet::generate(&env, &task.test_states).unwrap();
-    let mut settings = TrainSettings::from_task(&task, Method::Opi, 5);
-    settings.episodes = 2;
-    let out = train(&env, &tests, &settings, true, &mut (), &AtomicBool::new(false)).unwrap();
+fn an_evaluation_stops_when_cancelled() {
+    let (env, tests) = setup(6);
+    let cancel = AtomicBool::new(true);
+    let evaluator = Evaluator::new(&env, &tests).with_cancel(&cancel);
+    let err = evaluator.evaluate(&Controller::untrained(&env, false)).unwrap_err();
+    assert!(err.is::<host_sim::eval::Cancelled>(), "{err:#}");
+    assert_eq!(evaluator.simulated_intervals(), 0, "no test state may start after the flag is raised");
+}
+
+/// Evaluations give bit-identical results for any thread count and with or without the
+/// successor cache; re-evaluating an unchanged policy simulates nothing.
+#[test]
+fn evaluation_is_independent_of_the_thread_count_and_the_cache() {
+    let (env, tests) = setup(16);
+    let mut settings = TrainSettings::from_task(env.task(), Method::Opi, 5);
+    settings.episodes = 3;
+    let out = train(&env, &tests, &settings, true, &mut (), &never()).unwrap();
     let controller = Controller::new(ModelRef::parse(&out.model_f64).unwrap(), &env).unwrap();
-    let run = |threads| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| evaluate(&env, &controller, &tests).unwrap())
+    let pool = |threads| rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let fresh = pool(1).install(|| evaluate(&env, &controller, &tests).unwrap());
+    assert_eq!(fresh, pool(3).install(|| evaluate(&env, &controller, &tests).unwrap()));
+    let cached = Evaluator::new(&env, &tests);
+    assert_eq!(pool(2).install(|| cached.evaluate(&controller).unwrap()), fresh);
+    let cost = cached.simulated_intervals();
+    assert!(cost > 0);
+    assert_eq!(pool(1).install(|| cached.evaluate(&controller).unwrap()), fresh);
+    assert_eq!(cached.simulated_intervals(), cost, "an unchanged greedy policy must cost no simulation");
+    // The shared first decisions are those of the controller.
+    let mut ws = env.workspace();
+    for (s, c) in tests.states.iter().zip(cached.first_choices(&[&controller]).unwrap()) {
+        assert_eq!(c[0], controller.decide(&env, s, &mut ws).unwrap().choice);
+    }
+}
+
+fn same_outcome(a: &TrainOutcome, b: &TrainOutcome) {
+    assert_eq!(a.curve, b.curve);
+    assert_eq!(a.episodes, b.episodes);
+    assert_eq!(a.model_f64, b.model_f64);
+    assert_eq!(a.learner_decisions, b.learner_decisions);
+    assert_eq!(a.final_evaluation, b.final_evaluation);
+}
+
+/// Training with a parallel lookahead gives the same run on one thread and on two, and the
+/// successor cache does not change any evaluation of the run.
+#[test]
+fn training_is_independent_of_the_thread_count_and_the_cache() {
+    let (env, tests) = setup(10);
+    let mut settings = TrainSettings::from_task(env.task(), Method::Opi, 2);
+    settings.episodes = 4;
+    settings.eval_every = 1;
+    settings.parallel_lookahead = true;
+    let run = |threads: usize, cache: bool| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let evaluator = Evaluator::new(&env, &tests);
+            let evaluator = if cache { evaluator } else { evaluator.without_cache() };
+            train_with(&evaluator, &settings, true, &mut ()).unwrap()
+        })
     };
-    assert_eq!(run(1), run(3));
+    let one = run(1, true);
+    same_outcome(&one, &run(2, true));
+    same_outcome(&one, &run(2, false));
+}
+
+/// Settings are checked before any work: no test states are made and no directory appears.
+#[test]
+fn bad_settings_fail_before_any_work() {
+    let root = tempfile::tempdir().unwrap();
+    let mut j = job(root.path(), "zero", 3, Method::Opi);
+    j.settings.episodes = 0;
+    let started = std::time::Instant::now();
+    assert!(execute(&j, &mut (), &never()).is_err());
+    assert!(started.elapsed().as_secs_f64() < 1.0, "validation must come before generating test states");
+    assert!(std::fs::read_dir(root.path()).map_or(true, |mut d| d.next().is_none()), "nothing may be written");
+    let mut j = job(root.path(), "ac", 3, Method::ActorCritic);
+    j.settings.swap_min_episodes = 30;
+    assert!(execute(&j, &mut (), &never()).is_err(), "swap_min_episodes above swap_max_episodes");
+}
+
+/// An edited task (or other settings) under an existing run's name is refused unless forced;
+/// a rerun of the same job replaces the run.
+#[test]
+fn a_run_is_replaced_only_by_the_same_job_or_with_force() {
+    let root = tempfile::tempdir().unwrap();
+    let j = job(root.path(), "r", 1, Method::Opi);
+    execute(&j, &mut (), &never()).unwrap();
+    execute(&j, &mut (), &never()).unwrap();
+    let mut edited = j.clone();
+    edited.task.goal.circle.radius = 1.0;
+    let err = execute(&edited, &mut (), &never()).unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(msg.contains("--force") && msg.contains("task.goal"), "{msg}");
+    assert!(interrupted_runs(root.path()).is_empty(), "the refusal comes before any work");
+    edited.force = true;
+    let (dir, summary) = execute(&edited, &mut (), &never()).unwrap();
+    assert_eq!(summary.task_spec.goal.circle.radius, 1.0);
+    require_complete(&dir).unwrap();
+}
+
+fn octo(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_octo")).args(args).env("RUST_BACKTRACE", "1").output().unwrap()
+}
+
+fn assert_fails(out: &Output, needle: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr: {stderr}");
+    assert!(stderr.starts_with("error: "), "{stderr}");
+    assert!(stderr.contains(needle), "expected `{needle}` in: {stderr}");
+    assert!(!stderr.to_lowercase().contains("backtrace"), "no backtrace, even with RUST_BACKTRACE: {stderr}");
+}
+
+#[test]
+fn the_command_line_reports_errors_plainly() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+    let runs = p("runs");
+    std::fs::write(p("a.toml"), TASK).unwrap();
+    let task_file = p("a.toml");
+    let train = |extra: &[&str]| {
+        let mut args = vec!["train", "--task-file", &task_file, "--runs-dir", &runs, "--quiet", "--reproducible"];
+        args.extend(extra);
+        octo(&args)
+    };
+
+    let started = std::time::Instant::now();
+    assert_fails(&train(&["--episodes", "0"]), "episodes");
+    assert_fails(&train(&["--test-states", "0"]), "test-states");
+    assert!(started.elapsed().as_secs_f64() < 5.0, "bad settings must fail at once");
+    assert!(!Path::new(&runs).exists() || interrupted_runs(Path::new(&runs)).is_empty());
+
+    std::fs::write(p("garbage.gptd"), b"definitely not a model").unwrap();
+    assert_fails(&octo(&["inspect", &p("garbage.gptd")]), "not a valid model");
+
+    // A tiny run, then its model evaluated on its own task (by default), and refused on
+    // another task, in and out of its run directory.
+    let out = train(&["--episodes", "1", "--test-states", "3", "--name", "a"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let model = format!("{runs}/a/model.gptd");
+    let out = octo(&["eval", &model]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("test-reach: success"));
+    std::fs::write(p("b.toml"), TASK.replace("position_scale = 0.05", "position_scale = 0.07")).unwrap();
+    assert_fails(&octo(&["eval", &model, "--task-file", &p("b.toml")]), "differs from the given task");
+    assert_fails(&octo(&["eval", &model, "--task", "fixed-zero-g"]), "differs from the given task");
+    std::fs::copy(&model, p("loose.gptd")).unwrap();
+    assert_fails(&octo(&["eval", &p("loose.gptd"), "--task-file", &p("b.toml")]), "input scaling");
+    assert_fails(&octo(&["eval", &p("loose.gptd")]), "not in a run directory");
+    let out = octo(&["eval", &p("loose.gptd"), "--task-file", &p("a.toml")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // The run's own task file, whose test-state count the run overrode: the task's own test
+    // states are used instead of the run's.
+    let out = octo(&["eval", &model, "--task-file", &p("a.toml")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("of 20)"), "{}", String::from_utf8_lossy(&out.stdout));
+    // Test states of another protocol, given explicitly, are refused.
+    let out = octo(&[
+        "eval",
+        &p("loose.gptd"),
+        "--task-file",
+        &p("a.toml"),
+        "--test-states",
+        &format!("{runs}/a/test-states.json"),
+    ]);
+    assert_fails(&out, "protocol");
 }

@@ -1,9 +1,12 @@
-//! Greedy controllers from frozen models, as they are evaluated and deployed.
+//! Greedy controllers from frozen models, as they are evaluated and deployed, and the
+//! untrained controller of V̂ ≡ 0 that the learning curve starts from.
 
-use anyhow::{Context, Result, bail};
+use std::convert::Infallible;
+
+use anyhow::{Context, Result, bail, ensure};
 use gptd_core::{
-    Choice, EpsilonGreedy, FrozenModel, ModelHeader, PredictError, QFunction, ScalarKind, ValueFunction,
-    choose_by_lookahead, choose_by_q,
+    AnyKernel, Choice, EpsilonGreedy, FrozenModel, ModelHeader, Polynomial, PredictError, QFunction, ScalarKind,
+    ValueFunction, choose_by_q,
 };
 use rand_core::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -41,6 +44,55 @@ impl<'a> ModelRef<'a> {
             ModelRef::F32(m) => m.header(),
         }
     }
+
+    /// Checks that the model was trained for `env`'s kernel inputs with the given kernel and
+    /// discount. The input scaling is a property of the task (base centre, position and
+    /// velocity scales of its preset), so a model trained on another task is caught here even
+    /// when its dimension matches; the comparison is exact in the model's scalar type, since
+    /// freezing stores the task's scaling rounded to that type.
+    pub fn check_matches(&self, env: &Environment, kernel: &Polynomial<f64>, discount: f64) -> Result<()> {
+        let h = self.header();
+        let task = &env.task().name;
+        ensure!(
+            h.dimension as usize == STATE_DIM,
+            "the model's input dimension {} does not match the arm's {STATE_DIM}",
+            h.dimension
+        );
+        let want = env.scaling();
+        let same_scaling = match self {
+            ModelRef::F64(m) => *m.scaling() == want,
+            ModelRef::F32(m) => {
+                let s = m.scaling();
+                s.offset == want.offset.map(|v| v as f32) && s.scale == want.scale.map(|v| v as f32)
+            }
+        };
+        ensure!(
+            same_scaling,
+            "the model's input scaling (base centre, position and velocity scales) differs from task `{task}`'s: \
+             it was trained on another task"
+        );
+        ensure!(
+            h.discount == discount,
+            "the model was trained with discount {}, task `{task}` uses {discount}",
+            h.discount
+        );
+        ensure!(
+            h.kernel == AnyKernel::Polynomial(*kernel),
+            "the model's kernel {:?} differs from the training kernel {:?} of task `{task}` \
+             (trained with another --kernel-amplitude? evaluate it from its run directory)",
+            h.kernel,
+            kernel
+        );
+        if h.state_action {
+            ensure!(
+                h.action_count as usize == env.action_count(),
+                "the model has {} actions, task `{task}` has {}",
+                h.action_count,
+                env.action_count()
+            );
+        }
+        Ok(())
+    }
 }
 
 fn to_f32(x: &Features) -> [f32; STATE_DIM] {
@@ -70,6 +122,30 @@ impl QFunction<f64, STATE_DIM> for ModelRef<'_> {
     }
 }
 
+/// V̂ ≡ 0 (and Q̂ ≡ 0 over `actions` actions): what every estimator predicts before it has
+/// learned anything.
+pub struct Zero {
+    /// Number of actions (for Q̂).
+    pub actions: usize,
+}
+
+impl ValueFunction<f64, STATE_DIM> for Zero {
+    type Error = Infallible;
+    fn value(&mut self, _: &Features) -> Result<f64, Infallible> {
+        Ok(0.0)
+    }
+}
+
+impl QFunction<f64, STATE_DIM> for Zero {
+    type Error = Infallible;
+    fn action_count(&self) -> usize {
+        self.actions
+    }
+    fn q_value(&mut self, _: &Features, _: usize) -> Result<f64, Infallible> {
+        Ok(0.0)
+    }
+}
+
 /// One decision of a controller and the interval it led to.
 pub struct Decision {
     /// The chosen action and its score margin.
@@ -78,10 +154,18 @@ pub struct Decision {
     pub transition: Transition,
 }
 
+// The model variant is a ModelRef (see there); the controller is copied rarely.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy, Debug)]
+enum Policy<'a> {
+    Model(ModelRef<'a>),
+    Untrained { state_action: bool, actions: usize },
+}
+
 /// A greedy controller.
 #[derive(Clone, Copy, Debug)]
 pub struct Controller<'a> {
-    model: ModelRef<'a>,
+    policy: Policy<'a>,
     parallel_lookahead: bool,
 }
 
@@ -96,7 +180,18 @@ impl<'a> Controller<'a> {
         if h.state_action && h.action_count as usize != env.action_count() {
             bail!("model has {} actions, task `{}` has {}", h.action_count, env.task().name, env.action_count());
         }
-        Ok(Controller { model, parallel_lookahead: false })
+        Ok(Controller { policy: Policy::Model(model), parallel_lookahead: false })
+    }
+
+    /// The greedy controller of an estimator that has learned nothing, which needs no model.
+    /// For a state-value method that is V̂ ≡ 0, a lookahead on immediate rewards (it takes
+    /// the goal when one step reaches it, and otherwise the first action with the best
+    /// reward); for a state-action method Q̂ ≡ 0 ties everywhere and the first action wins.
+    pub fn untrained(env: &Environment, state_action: bool) -> Controller<'static> {
+        Controller {
+            policy: Policy::Untrained { state_action, actions: env.action_count() },
+            parallel_lookahead: false,
+        }
     }
 
     /// Simulate the lookahead's successors on the rayon pool (for single-episode use).
@@ -105,27 +200,52 @@ impl<'a> Controller<'a> {
         self
     }
 
-    /// True for a state-action model.
+    /// True for a state-action model: it decides from Q̂(x, ·) without a lookahead.
     pub fn uses_q_values(&self) -> bool {
-        self.model.header().state_action
+        match self.policy {
+            Policy::Model(m) => m.header().state_action,
+            Policy::Untrained { state_action, .. } => state_action,
+        }
+    }
+
+    /// The greedy choice by lookahead (state-value controllers).
+    pub fn choose_by_lookahead(&self, look: &Lookahead) -> Result<Choice<f64>> {
+        // Greedy choices consume no randomness; the generator only satisfies the signature.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+        let greedy = EpsilonGreedy::GREEDY;
+        match self.policy {
+            Policy::Model(mut m) => {
+                let discount = m.header().discount;
+                look.choose(&mut m, discount, greedy, &mut rng).map_err(|e| anyhow::anyhow!("controller failed: {e}"))
+            }
+            Policy::Untrained { actions, .. } => look
+                .choose(&mut Zero { actions }, 1.0, greedy, &mut rng)
+                .map_err(|e| anyhow::anyhow!("controller failed: {e}")),
+        }
+    }
+
+    /// The greedy choice by action values at kernel input `x` (state-action controllers).
+    pub fn choose_by_q(&self, x: &Features) -> Result<Choice<f64>> {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+        let greedy = EpsilonGreedy::GREEDY;
+        match self.policy {
+            Policy::Model(mut m) => {
+                choose_by_q(&mut m, x, greedy, &mut rng).map_err(|e| anyhow::anyhow!("controller failed: {e}"))
+            }
+            Policy::Untrained { actions, .. } => choose_by_q(&mut Zero { actions }, x, greedy, &mut rng)
+                .map_err(|e| anyhow::anyhow!("controller failed: {e}")),
+        }
     }
 
     /// The greedy decision at `state`.
     pub fn decide(&self, env: &Environment, state: &ArmState, ws: &mut Workspace) -> Result<Decision> {
-        // Greedy choices consume no randomness; the generator only satisfies the signature.
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
-        let mut model = self.model;
         if self.uses_q_values() {
-            let x = env.features(state);
-            let choice = choose_by_q(&mut model, &x, EpsilonGreedy::GREEDY, &mut rng)
-                .map_err(|e| anyhow::anyhow!("controller failed: {e}"))?;
+            let choice = self.choose_by_q(&env.features(state))?;
             let transition = env.step(state, choice.action, ws)?;
             Ok(Decision { choice, transition })
         } else {
-            let mut look = Lookahead::simulate(env, state, self.parallel_lookahead, ws)?;
-            let discount = model.header().discount;
-            let choice = choose_by_lookahead(&mut model, &mut look, discount, EpsilonGreedy::GREEDY, &mut rng)
-                .map_err(|e| anyhow::anyhow!("controller failed: {e}"))?;
+            let look = Lookahead::simulate(env, state, self.parallel_lookahead, ws)?;
+            let choice = self.choose_by_lookahead(&look)?;
             Ok(Decision { choice, transition: look.into_transition(choice.action) })
         }
     }

@@ -30,7 +30,11 @@ pub enum Outcome {
         /// Seconds since the start of the interval.
         time: f64,
     },
-    /// The simulation failed (terminal); the state is the one the step started from.
+    /// The simulation failed; the state is the one the step started from. The episode ends,
+    /// but a failure is not a task outcome: the lookahead never prefers a failing action
+    /// while another one simulates ([`crate::lookahead`]), training ends the episode like a
+    /// time-out without learning from the failed transition, and evaluation counts it as
+    /// a failed episode of full length.
     Failure(SimError),
 }
 
@@ -54,6 +58,16 @@ pub struct Transition {
     pub outcome: Outcome,
 }
 
+/// One interval of the random exploration run that makes the test states
+/// ([`Environment::explore_step`]).
+#[derive(Debug, Clone)]
+pub enum Explored {
+    /// The arm moved without touching the obstacle (the goal does not stop it).
+    Moved(ArmState),
+    /// The arm touched the obstacle during the interval.
+    HitObstacle,
+}
+
 /// A task bound to its simulator and action table.
 pub struct Environment {
     task: TaskSpec,
@@ -65,8 +79,10 @@ pub struct Environment {
 }
 
 impl Environment {
-    /// Builds the simulator for `task` and checks that it has the paper's 88-dimensional state.
+    /// Validates `task` (it may have been edited in code since it was parsed), builds its
+    /// simulator and checks that it has the paper's 88-dimensional state.
     pub fn new(task: TaskSpec) -> Result<Environment> {
+        task.validate()?;
         let model = task.arm_model()?;
         ensure!(
             4 * model.node_count() == STATE_DIM,
@@ -142,11 +158,18 @@ impl Environment {
         goal || self.circles.get(1).is_some_and(|o| crate::arm::contact::arm_touches(nodes, o))
     }
 
-    /// Simulates `action` for one full decision interval without stopping at contacts (for
-    /// random exploration runs that may pass through the goal). Failures are errors.
-    pub fn step_free(&self, state: &ArmState, action: usize, ws: &mut Workspace) -> Result<ArmState, SimError> {
+    /// Simulates `action` for one decision interval of the random run that makes the test
+    /// states: the run may pass through the goal (it is not an episode), but not through the
+    /// obstacle, since a state beyond the obstacle is not one the arm could reach in an
+    /// episode; touching it is reported so that the run can restart. Failures are errors.
+    pub fn explore_step(&self, state: &ArmState, action: usize, ws: &mut Workspace) -> Result<Explored, SimError> {
         let act = &self.actions[action % self.actions.len()];
-        self.model.step_with(state, act, &self.circles, &StepOptions::default(), ws).map(|r| r.state)
+        let options = match self.task.obstacle {
+            Some(_) => StepOptions { stop_at: vec![StopCondition { circle: 1, part: ContactPart::Any }] },
+            None => StepOptions::default(),
+        };
+        let report = self.model.step_with(state, act, &self.circles, &options, ws)?;
+        Ok(if report.stopped.is_some() { Explored::HitObstacle } else { Explored::Moved(report.state) })
     }
 
     /// Simulates `action` (an index below [`Environment::action_count`]) from `state` for

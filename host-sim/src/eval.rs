@@ -1,16 +1,31 @@
 //! The paper's evaluation protocol: a fixed set of test start states, made by a long
 //! random-action run from the initial configuration, and the greedy policy run from each of
 //! them for one episode (success rate and mean time to goal).
+//!
+//! Evaluations during a training run go through an [`Evaluator`], which keeps a successor
+//! cache: the simulator is pure and the test states are fixed, so the state reached from
+//! test state i after the actions a₁…a_k, and the lookahead simulated there, depend on
+//! (i, a₁…a_k) only. The cache is a tree per test state keyed by that action prefix; an
+//! evaluation of a greedy policy that has not changed along a path simulates nothing, only
+//! the value queries run again. Results are bit-identical with and without the cache, and
+//! for any number of threads (each episode is a pure function of its start state and the
+//! controller; episodes are collected in test-state order).
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 
 use anyhow::{Context, Result, ensure};
+use gptd_core::Choice;
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::arm::ArmState;
+use crate::arm::{ArmState, Workspace};
 use crate::controller::Controller;
-use crate::env::{Environment, Outcome};
+use crate::env::{Environment, Explored, Outcome, Transition};
+use crate::lookahead::Lookahead;
 use crate::task::TestStateSpec;
 
 /// The evaluation start states of a task, with the protocol that made them.
@@ -26,20 +41,32 @@ pub struct TestSet {
 
 impl TestSet {
     /// Runs `spec.run_decisions` uniformly random actions from the initial configuration and
-    /// samples `spec.count` distinct decision times after the warm-up (seeded), skipping
-    /// states that already touch the goal or the obstacle. The run itself passes through
-    /// contacts (it is not an episode); a failed simulation step restarts it from the initial
-    /// configuration.
+    /// samples `spec.count` distinct decision times (seeded) at least `spec.warmup_decisions`
+    /// decisions after the last (re)start, skipping states that touch the goal or the
+    /// obstacle. The run is not an episode: it passes through the goal. It does not pass
+    /// through the obstacle, though: touching it (at any substep) restarts the run from the
+    /// initial configuration, as does a failed simulation step, so every test state is
+    /// reachable from the initial configuration without touching the obstacle.
     pub fn generate(env: &Environment, spec: &TestStateSpec) -> Result<TestSet> {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(spec.seed);
         let mut ws = env.workspace();
         let initial = env.model().initial_state();
         let mut state = initial.clone();
+        let mut since_restart = 0usize;
         let mut candidates = Vec::new();
-        for t in 0..spec.run_decisions {
+        for _ in 0..spec.run_decisions {
             let action = (rng.next_u32() as usize) % env.action_count();
-            state = env.step_free(&state, action, &mut ws).unwrap_or_else(|_| initial.clone());
-            if t >= spec.warmup_decisions && !env.in_contact(&state) {
+            match env.explore_step(&state, action, &mut ws) {
+                Ok(Explored::Moved(next)) => {
+                    state = next;
+                    since_restart += 1;
+                }
+                Ok(Explored::HitObstacle) | Err(_) => {
+                    state = initial.clone();
+                    since_restart = 0;
+                }
+            }
+            if since_restart > spec.warmup_decisions && !env.in_contact(&state) {
                 candidates.push(state.clone());
             }
         }
@@ -58,10 +85,42 @@ impl TestSet {
         Ok(TestSet { task: env.task().name.clone(), spec: *spec, states: candidates })
     }
 
-    /// Reads a test set written by [`TestSet::save`].
-    pub fn load(path: &std::path::Path) -> Result<TestSet> {
+    /// Reads a test set written as [`TestSet::to_json`] and checks it against `env`
+    /// ([`TestSet::check`]).
+    pub fn load(path: &Path, env: &Environment) -> Result<TestSet> {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        serde_json::from_str(&text).with_context(|| format!("parsing test states {}", path.display()))
+        let set: TestSet =
+            serde_json::from_str(&text).with_context(|| format!("parsing test states {}", path.display()))?;
+        set.check(env).with_context(|| format!("test states {}", path.display()))?;
+        Ok(set)
+    }
+
+    /// Checks that the set belongs to `env`'s task: same task name and test-state protocol,
+    /// as many states as the protocol says (at least one), and every state valid for the
+    /// task's arm (node count, finite values, no inverted compartment, consistent base) and
+    /// clear of the goal and the obstacle.
+    pub fn check(&self, env: &Environment) -> Result<()> {
+        let task = env.task();
+        ensure!(self.task == task.name, "the test states belong to task `{}`, not `{}`", self.task, task.name);
+        ensure!(
+            self.spec == task.test_states,
+            "the test states were made with protocol {:?}, task `{}` specifies {:?}",
+            self.spec,
+            task.name,
+            task.test_states
+        );
+        ensure!(!self.states.is_empty(), "there are no test states");
+        ensure!(
+            self.states.len() == self.spec.count,
+            "{} test states, but the protocol makes {}",
+            self.states.len(),
+            self.spec.count
+        );
+        for (i, s) in self.states.iter().enumerate() {
+            env.model().check_state(s).with_context(|| format!("test state {i} does not fit task `{}`", task.name))?;
+            ensure!(!env.in_contact(s), "test state {i} already touches the goal or the obstacle");
+        }
+        Ok(())
     }
 
     /// The JSON form.
@@ -89,8 +148,170 @@ pub struct EpisodeResult {
     pub total_reward: f64,
 }
 
-/// Runs one greedy episode of at most the task's episode length from `start`.
+/// Averages over the test set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Evaluation {
+    /// Fraction of test states from which the goal was reached.
+    pub success_rate: f64,
+    /// Mean episode duration over all test states (paper seconds), a failure counting as the
+    /// full episode, as in the paper's learning curves.
+    pub mean_time_to_goal_s: f64,
+    /// Mean time to goal over the successful episodes only.
+    pub mean_time_successful_s: Option<f64>,
+    /// Episodes that hit the obstacle.
+    pub obstacle_hits: usize,
+    /// Episodes whose simulation failed.
+    pub failures: usize,
+    /// Per test state.
+    pub episodes: Vec<EpisodeResult>,
+}
+
+impl Evaluation {
+    fn of(env: &Environment, episodes: Vec<EpisodeResult>) -> Evaluation {
+        let episode = env.task().episode;
+        let full = episode.duration * episode.paper_seconds_per_unit();
+        let n = episodes.len().max(1) as f64;
+        let successes: Vec<&EpisodeResult> = episodes.iter().filter(|e| e.success).collect();
+        let mean_time_to_goal_s = episodes.iter().map(|e| if e.success { e.time } else { full }).sum::<f64>() / n;
+        let mean_time_successful_s =
+            (!successes.is_empty()).then(|| successes.iter().map(|e| e.time).sum::<f64>() / successes.len() as f64);
+        Evaluation {
+            success_rate: successes.len() as f64 / n,
+            mean_time_to_goal_s,
+            mean_time_successful_s,
+            obstacle_hits: episodes.iter().filter(|e| e.obstacle).count(),
+            failures: episodes.iter().filter(|e| e.failure).count(),
+            episodes,
+        }
+    }
+}
+
+/// An evaluation stopped early because its cancel flag was raised.
+#[derive(Debug, thiserror::Error)]
+#[error("evaluation cancelled")]
+pub struct Cancelled;
+
+/// Runs one greedy episode of at most the task's episode length from `start` (no cache).
 pub fn run_episode(env: &Environment, controller: &Controller<'_>, start: &ArmState) -> Result<EpisodeResult> {
+    episode(env, controller, start, None)
+}
+
+/// Runs the greedy controller from every test state, in parallel on the rayon pool, without
+/// a cache or a cancel flag (see [`Evaluator`] for those).
+pub fn evaluate(env: &Environment, controller: &Controller<'_>, tests: &TestSet) -> Result<Evaluation> {
+    Evaluator::new(env, tests).without_cache().evaluate(controller)
+}
+
+/// Cache nodes unused for this many evaluations are dropped, which bounds the cache to about
+/// `KEEP_GENERATIONS × test states × decisions per episode` lookaheads (≈ 5 KB each with six
+/// actions: some 20 MB for the paper's 100 test states) while keeping the paths of recent
+/// policies, which later greedy policies mostly follow again.
+const KEEP_GENERATIONS: u64 = 4;
+
+/// The successors met along one test state's evaluation episodes: a node is the state after
+/// an action prefix, its children the nodes one action deeper.
+struct Node {
+    last_used: u64,
+    /// Every action's successor (state-value controllers need them all).
+    lookahead: Option<Arc<Lookahead>>,
+    /// Successors simulated one at a time (state-action controllers simulate only the action
+    /// they take).
+    single: Vec<Option<Transition>>,
+    children: Vec<Option<Box<Node>>>,
+}
+
+impl Node {
+    fn new(actions: usize) -> Node {
+        Node {
+            last_used: 0,
+            lookahead: None,
+            single: vec![None; actions],
+            children: (0..actions).map(|_| None).collect(),
+        }
+    }
+
+    fn lookahead(
+        &mut self,
+        env: &Environment,
+        state: &ArmState,
+        ws: &mut Workspace,
+        simulated: &AtomicU64,
+    ) -> Result<Arc<Lookahead>> {
+        if let Some(look) = &self.lookahead {
+            return Ok(Arc::clone(look));
+        }
+        simulated.fetch_add(env.action_count() as u64, Ordering::Relaxed);
+        // Serial: the caller holds this tree's lock, and a rayon task that waits on other
+        // tasks while holding it could be handed a task that needs the same lock.
+        let look = Arc::new(Lookahead::simulate(env, state, false, ws)?);
+        self.single.iter_mut().for_each(|s| *s = None);
+        self.lookahead = Some(Arc::clone(&look));
+        Ok(look)
+    }
+
+    /// The same decision as [`Controller::decide`] at `state`, from cached successors where
+    /// possible.
+    fn decide(
+        &mut self,
+        env: &Environment,
+        controller: &Controller<'_>,
+        state: &ArmState,
+        ws: &mut Workspace,
+        simulated: &AtomicU64,
+    ) -> Result<(Choice<f64>, Transition)> {
+        if controller.uses_q_values() {
+            let choice = controller.choose_by_q(&env.features(state))?;
+            let a = choice.action;
+            if let Some(look) = &self.lookahead {
+                return Ok((choice, look.transition(a).clone()));
+            }
+            if self.single[a].is_none() {
+                simulated.fetch_add(1, Ordering::Relaxed);
+                self.single[a] = Some(env.step(state, a, ws)?);
+            }
+            let t = self.single[a].clone().context("cached successor")?;
+            Ok((choice, t))
+        } else {
+            let look = self.lookahead(env, state, ws, simulated)?;
+            let choice = controller.choose_by_lookahead(&look)?;
+            Ok((choice, look.transition(choice.action).clone()))
+        }
+    }
+
+    fn child(&mut self, action: usize) -> &mut Node {
+        let actions = self.children.len();
+        self.children[action].get_or_insert_with(|| Box::new(Node::new(actions)))
+    }
+
+    fn prune(&mut self, generation: u64) {
+        for slot in &mut self.children {
+            if let Some(child) = slot {
+                if child.last_used + KEEP_GENERATIONS <= generation {
+                    *slot = None;
+                } else {
+                    child.prune(generation);
+                }
+            }
+        }
+    }
+}
+
+/// Where an episode's successors come from: a cache tree (with the generation that marks
+/// the nodes in use and a counter of simulated intervals), or fresh simulation.
+struct CacheCursor<'n> {
+    node: &'n mut Node,
+    generation: u64,
+    simulated: &'n AtomicU64,
+}
+
+/// One greedy episode from `start`; with a cursor, successors come from (and go into) the
+/// cache tree it points into.
+fn episode(
+    env: &Environment,
+    controller: &Controller<'_>,
+    start: &ArmState,
+    cursor: Option<CacheCursor<'_>>,
+) -> Result<EpisodeResult> {
     let mut ws = env.workspace();
     let episode = env.task().episode;
     let (interval, to_seconds) = (episode.decision_interval, episode.paper_seconds_per_unit());
@@ -103,14 +324,26 @@ pub fn run_episode(env: &Environment, controller: &Controller<'_>, start: &ArmSt
         actions: vec![],
         total_reward: 0.0,
     };
-    for _ in 0..env.task().episode.max_decisions() {
-        let decision = controller.decide(env, &state, &mut ws)?;
-        result.actions.push(decision.choice.action);
-        result.total_reward += decision.transition.reward;
-        match decision.transition.outcome {
+    let (generation, simulated) = cursor.as_ref().map_or((0, None), |c| (c.generation, Some(c.simulated)));
+    let mut node = cursor.map(|c| c.node);
+    for _ in 0..episode.max_decisions() {
+        let (choice, transition) = match (node.as_deref_mut(), simulated) {
+            (Some(n), Some(simulated)) => {
+                n.last_used = generation;
+                n.decide(env, controller, &state, &mut ws, simulated)?
+            }
+            _ => {
+                let d = controller.decide(env, &state, &mut ws)?;
+                (d.choice, d.transition)
+            }
+        };
+        result.actions.push(choice.action);
+        result.total_reward += transition.reward;
+        match transition.outcome {
             Outcome::Running => {
                 result.time += interval * to_seconds;
-                state = decision.transition.state;
+                state = transition.state;
+                node = node.map(|n| n.child(choice.action));
             }
             Outcome::Goal { time } => {
                 result.time += time * to_seconds;
@@ -131,43 +364,230 @@ pub fn run_episode(env: &Environment, controller: &Controller<'_>, start: &ArmSt
     Ok(result)
 }
 
-/// Averages over the test set.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Evaluation {
-    /// Fraction of test states from which the goal was reached.
-    pub success_rate: f64,
-    /// Mean episode duration over all test states (paper seconds), a failure counting as the
-    /// full episode, as in the paper's learning curves.
-    pub mean_time_to_goal_s: f64,
-    /// Mean time to goal over the successful episodes only.
-    pub mean_time_successful_s: Option<f64>,
-    /// Episodes that hit the obstacle.
-    pub obstacle_hits: usize,
-    /// Episodes whose simulation failed.
-    pub failures: usize,
-    /// Per test state.
-    pub episodes: Vec<EpisodeResult>,
+/// Evaluations on one test set: parallel over test states, with a successor cache shared by
+/// all evaluations (on by default) and an optional cancel flag, checked before each test
+/// state's episode.
+pub struct Evaluator<'a> {
+    env: &'a Environment,
+    tests: &'a TestSet,
+    cache: Option<Vec<Mutex<Node>>>,
+    generation: AtomicU64,
+    cancel: Option<&'a AtomicBool>,
+    simulated: AtomicU64,
 }
 
-/// Runs the greedy controller from every test state, in parallel on the rayon pool. The
-/// result does not depend on the number of threads: each episode is a pure function of its
-/// start state, and results are collected in test-state order.
-pub fn evaluate(env: &Environment, controller: &Controller<'_>, tests: &TestSet) -> Result<Evaluation> {
-    let episodes: Vec<EpisodeResult> =
-        tests.states.par_iter().map(|s| run_episode(env, controller, s)).collect::<Result<_>>()?;
-    let episode = env.task().episode;
-    let full = episode.duration * episode.paper_seconds_per_unit();
-    let n = episodes.len().max(1) as f64;
-    let successes: Vec<&EpisodeResult> = episodes.iter().filter(|e| e.success).collect();
-    let mean_time_to_goal_s = episodes.iter().map(|e| if e.success { e.time } else { full }).sum::<f64>() / n;
-    let mean_time_successful_s =
-        (!successes.is_empty()).then(|| successes.iter().map(|e| e.time).sum::<f64>() / successes.len() as f64);
-    Ok(Evaluation {
-        success_rate: successes.len() as f64 / n,
-        mean_time_to_goal_s,
-        mean_time_successful_s,
-        obstacle_hits: episodes.iter().filter(|e| e.obstacle).count(),
-        failures: episodes.iter().filter(|e| e.failure).count(),
-        episodes,
-    })
+impl<'a> Evaluator<'a> {
+    /// An evaluator with a successor cache and no cancel flag.
+    pub fn new(env: &'a Environment, tests: &'a TestSet) -> Evaluator<'a> {
+        let cache = tests.states.iter().map(|_| Mutex::new(Node::new(env.action_count()))).collect();
+        Evaluator {
+            env,
+            tests,
+            cache: Some(cache),
+            generation: AtomicU64::new(0),
+            cancel: None,
+            simulated: AtomicU64::new(0),
+        }
+    }
+
+    /// Simulates every successor afresh (same results, only slower).
+    pub fn without_cache(mut self) -> Self {
+        self.cache = None;
+        self
+    }
+
+    /// Stops evaluations with [`Cancelled`] once `cancel` is raised.
+    pub fn with_cancel(mut self, cancel: &'a AtomicBool) -> Self {
+        self.cancel = Some(cancel);
+        self
+    }
+
+    /// The environment.
+    pub fn env(&self) -> &'a Environment {
+        self.env
+    }
+
+    /// The test states.
+    pub fn tests(&self) -> &'a TestSet {
+        self.tests
+    }
+
+    /// Decision intervals the cache has simulated so far (0 without a cache): what its
+    /// evaluations cost beyond the value queries.
+    pub fn simulated_intervals(&self) -> u64 {
+        self.simulated.load(Ordering::Relaxed)
+    }
+
+    /// True once the cancel flag is raised.
+    pub fn cancelled(&self) -> bool {
+        self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
+    }
+
+    fn check_cancel(&self) -> Result<()> {
+        if self.cancelled() { Err(Cancelled.into()) } else { Ok(()) }
+    }
+
+    fn tree(&self, i: usize) -> Option<std::sync::MutexGuard<'_, Node>> {
+        // A panic while a tree was locked leaves at worst a node without some successors,
+        // which are simulated again: the tree stays usable.
+        self.cache.as_ref().map(|c| c[i].lock().unwrap_or_else(PoisonError::into_inner))
+    }
+
+    /// Runs the greedy controller from every test state.
+    pub fn evaluate(&self, controller: &Controller<'_>) -> Result<Evaluation> {
+        let generation = self.generation.load(Ordering::Relaxed) + 1;
+        let episodes: Vec<EpisodeResult> = (0..self.tests.states.len())
+            .into_par_iter()
+            .map(|i| {
+                self.check_cancel()?;
+                let start = &self.tests.states[i];
+                match self.tree(i) {
+                    Some(mut root) => {
+                        let cursor = CacheCursor { node: &mut root, generation, simulated: &self.simulated };
+                        episode(self.env, controller, start, Some(cursor))
+                    }
+                    None => episode(self.env, controller, start, None),
+                }
+            })
+            .collect::<Result<_>>()?;
+        if let Some(cache) = &self.cache {
+            self.generation.store(generation, Ordering::Relaxed);
+            cache.par_iter().for_each(|t| t.lock().unwrap_or_else(PoisonError::into_inner).prune(generation));
+        }
+        Ok(Evaluation::of(self.env, episodes))
+    }
+
+    /// All actions' successors of test state `i` (cached).
+    pub fn root_lookahead(&self, i: usize) -> Result<Arc<Lookahead>> {
+        let start = &self.tests.states[i];
+        let mut ws = self.env.workspace();
+        match self.tree(i) {
+            Some(mut root) => root.lookahead(self.env, start, &mut ws, &self.simulated),
+            None => Ok(Arc::new(Lookahead::simulate(self.env, start, false, &mut ws)?)),
+        }
+    }
+
+    /// The first greedy choice of each controller on every test state (`[state][controller]`),
+    /// in parallel over test states, all from one lookahead per state.
+    pub fn first_choices(&self, controllers: &[&Controller<'_>]) -> Result<Vec<Vec<Choice<f64>>>> {
+        let needs_lookahead = controllers.iter().any(|c| !c.uses_q_values());
+        (0..self.tests.states.len())
+            .into_par_iter()
+            .map(|i| {
+                self.check_cancel()?;
+                let look = if needs_lookahead { Some(self.root_lookahead(i)?) } else { None };
+                let x = self.env.features(&self.tests.states[i]);
+                controllers
+                    .iter()
+                    .map(|c| match &look {
+                        Some(look) if !c.uses_q_values() => c.choose_by_lookahead(look),
+                        _ => c.choose_by_q(&x),
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::task::TaskSpec;
+
+    fn env_with_obstacle() -> Environment {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        task.arm.preset = crate::arm::Preset::RlCompetition;
+        task.arm.gravity = 0.01;
+        task.arm.surface_level = None;
+        task.episode.duration = 250.0;
+        task.episode.decision_interval = 25.0;
+        task.features.position_scale = 0.05;
+        task.features.velocity_scale = 2.8;
+        task.goal.circle = crate::task::CircleSpec { x: -6.0, y: -3.0, radius: 0.5 };
+        // Just above the resting arm, where dorsal bends sweep through it.
+        task.obstacle = Some(crate::task::CircleSpec { x: 5.0, y: 2.0, radius: 0.7 });
+        task.test_states = TestStateSpec { count: 20, run_decisions: 300, warmup_decisions: 2, seed: 3 };
+        Environment::new(task).unwrap()
+    }
+
+    /// The random run must not carry the arm through the obstacle: an interval that touches
+    /// it at some substep but ends clear of it (so that the end state looks fine) restarts
+    /// the run instead of continuing from beyond the obstacle. The test replays the run of
+    /// `generate` (same seed, same draws) with unrestricted steps and checks every interval.
+    #[test]
+    fn the_random_run_never_passes_through_the_obstacle() {
+        let env = env_with_obstacle();
+        let spec = env.task().test_states;
+        let model = env.model();
+        let mut ws = env.workspace();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(spec.seed);
+        let mut state = model.initial_state();
+        let (mut since_restart, mut passed_through, mut restarts) = (0, 0, 0);
+        let mut reachable = Vec::new();
+        for _ in 0..spec.run_decisions {
+            let a = (rng.next_u32() as usize) % env.action_count();
+            let free = model.step(&state, &env_activations(&env, a), env.circles()).unwrap();
+            match env.explore_step(&state, a, &mut ws).unwrap() {
+                Explored::Moved(next) => {
+                    assert!(free.contacts[1].any.is_none(), "the obstacle was touched but the run went on");
+                    assert_eq!(next, free.state);
+                    state = next;
+                    since_restart += 1;
+                }
+                Explored::HitObstacle => {
+                    assert!(free.contacts[1].any.is_some());
+                    passed_through += usize::from(!env.in_contact(&free.state));
+                    restarts += 1;
+                    state = model.initial_state();
+                    since_restart = 0;
+                }
+            }
+            if since_restart > spec.warmup_decisions {
+                reachable.push(state.clone());
+            }
+        }
+        assert!(restarts > 0, "the run should meet the obstacle");
+        assert!(passed_through > 0, "some intervals pass through the obstacle and end clear of it");
+        let tests = TestSet::generate(&env, &spec).unwrap();
+        tests.check(&env).unwrap();
+        for (i, s) in tests.states.iter().enumerate() {
+            assert!(reachable.contains(s), "test state {i} was reached through the obstacle");
+        }
+    }
+
+    fn env_activations(env: &Environment, a: usize) -> crate::arm::Activations {
+        env.task().actions[a].activations(env.model().compartments()).unwrap()
+    }
+
+    #[test]
+    fn loading_checks_the_test_states_against_the_task() {
+        let env = env_with_obstacle();
+        let tests = TestSet::generate(&env, &env.task().test_states).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.json");
+        let write = |t: &TestSet| std::fs::write(&path, t.to_json().unwrap()).unwrap();
+        write(&tests);
+        assert_eq!(TestSet::load(&path, &env).unwrap(), tests);
+        let mut wrong = tests.clone();
+        let s = &wrong.states[1];
+        wrong.states[1] = ArmState::new(s.nodes()[2..].to_vec(), s.base_angle(), s.base_omega());
+        write(&wrong);
+        assert!(format!("{:#}", TestSet::load(&path, &env).unwrap_err()).contains("test state 1"));
+        let mut wrong = tests.clone();
+        wrong.spec.seed += 1;
+        write(&wrong);
+        assert!(format!("{:#}", TestSet::load(&path, &env).unwrap_err()).contains("protocol"));
+        let mut wrong = tests.clone();
+        wrong.states.clear();
+        wrong.spec.count = 0;
+        assert!(wrong.check(&env).is_err());
+        let mut wrong = tests.clone();
+        wrong.states.pop();
+        assert!(wrong.check(&env).is_err());
+        let mut wrong = tests.clone();
+        wrong.states[0].nodes_mut()[5][0] = f64::NAN;
+        assert!(wrong.check(&env).is_err());
+        std::fs::write(&path, "not json").unwrap();
+        assert!(TestSet::load(&path, &env).is_err());
+    }
 }

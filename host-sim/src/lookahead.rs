@@ -1,18 +1,31 @@
 //! One-step lookahead: simulate every action from the current state, as the paper's
 //! optimistic policy iteration does ("since the dynamics are deterministic, we used the
 //! simulation to determine the identity of successor states").
+//!
+//! A successor whose simulation failed is never chosen while another action simulates: a
+//! failure is a breakdown of the simulator, not a task outcome, and scoring it with the
+//! task's `failure` reward (an absorbing −2, cheaper than several −1 steps) would teach the
+//! controller to break the simulator. Such actions are left out of the choice (as if scored
+//! −∞), exploration included; only when every action fails is the choice made among all of
+//! them, and the episode then ends with the failure.
+
+use std::convert::Infallible;
 
 use anyhow::Result;
-use gptd_core::{Successor, SuccessorModel};
+use gptd_core::{Choice, EpsilonGreedy, PolicyError, Successor, SuccessorModel, ValueFunction, choose_by_lookahead};
+use rand_core::Rng;
 use rayon::prelude::*;
 
 use crate::arm::{ArmState, Workspace};
-use crate::env::{Environment, Features, STATE_DIM, Transition};
+use crate::env::{Environment, Features, Outcome, STATE_DIM, Transition};
 
 /// The simulated successors of one state under every action.
+#[derive(Debug, Clone)]
 pub struct Lookahead {
     transitions: Vec<Transition>,
-    features: Vec<Features>,
+    /// The actions that can be chosen: those whose simulation did not fail, or all of them
+    /// if every one failed.
+    viable: Vec<usize>,
 }
 
 impl Lookahead {
@@ -28,8 +41,22 @@ impl Lookahead {
         } else {
             (0..env.action_count()).map(|a| env.step(state, a, ws)).collect::<Result<_>>()?
         };
-        let features = transitions.iter().map(|t| env.features(&t.state)).collect();
-        Ok(Lookahead { transitions, features })
+        Ok(Lookahead::from_transitions(transitions))
+    }
+
+    /// A lookahead from already simulated transitions, indexed by action.
+    pub fn from_transitions(transitions: Vec<Transition>) -> Lookahead {
+        let mut viable: Vec<usize> =
+            (0..transitions.len()).filter(|&a| !matches!(transitions[a].outcome, Outcome::Failure(_))).collect();
+        if viable.is_empty() {
+            viable = (0..transitions.len()).collect();
+        }
+        Lookahead { transitions, viable }
+    }
+
+    /// Number of actions simulated.
+    pub fn action_count(&self) -> usize {
+        self.transitions.len()
     }
 
     /// The transition of `action`.
@@ -42,22 +69,108 @@ impl Lookahead {
         self.transitions.swap_remove(action)
     }
 
-    /// The kernel input of the successor under `action`.
-    pub fn features(&self, action: usize) -> &Features {
-        &self.features[action]
+    /// ε-greedy choice on r + γ·V̂(x′) among the viable actions (see the module docs); the
+    /// returned `action` and `greedy` are indices into the full action set.
+    pub fn choose<V, R>(
+        &self,
+        values: &mut V,
+        discount: f64,
+        exploration: EpsilonGreedy,
+        rng: &mut R,
+    ) -> Result<Choice<f64>, PolicyError<V::Error, Infallible>>
+    where
+        V: ValueFunction<f64, STATE_DIM> + ?Sized,
+        R: Rng + ?Sized,
+    {
+        let mut view = Viable { look: self, features: [0.0; STATE_DIM] };
+        let choice = choose_by_lookahead(values, &mut view, discount, exploration, rng)?;
+        Ok(Choice { action: self.viable[choice.action], greedy: self.viable[choice.greedy], ..choice })
     }
 }
 
-impl SuccessorModel<f64, STATE_DIM> for Lookahead {
-    type Error = std::convert::Infallible;
+/// The viable actions of a lookahead as a successor model; kernel inputs are built on
+/// demand (they are the successor's node coordinates, so storing them would double the
+/// memory of a cached lookahead for nothing).
+struct Viable<'a> {
+    look: &'a Lookahead,
+    features: Features,
+}
+
+impl SuccessorModel<f64, STATE_DIM> for Viable<'_> {
+    type Error = Infallible;
 
     fn action_count(&self) -> usize {
-        self.transitions.len()
+        self.look.viable.len()
     }
 
-    fn successor(&mut self, action: usize) -> Result<Successor<'_, f64, STATE_DIM>, Self::Error> {
-        let t = &self.transitions[action];
-        let next = if t.outcome.is_terminal() { None } else { Some(&self.features[action]) };
-        Ok(Successor { reward: t.reward, next })
+    fn successor(&mut self, index: usize) -> Result<Successor<'_, f64, STATE_DIM>, Self::Error> {
+        let t = &self.look.transitions[self.look.viable[index]];
+        if t.outcome.is_terminal() {
+            return Ok(Successor { reward: t.reward, next: None });
+        }
+        for (chunk, node) in self.features.chunks_exact_mut(4).zip(t.state.nodes()) {
+            chunk.copy_from_slice(node);
+        }
+        Ok(Successor { reward: t.reward, next: Some(&self.features) })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::arm::SimError;
+    use rand_core::SeedableRng;
+    use rand_xoshiro::Xoshiro256PlusPlus;
+
+    struct Zero;
+    impl ValueFunction<f64, STATE_DIM> for Zero {
+        type Error = Infallible;
+        fn value(&mut self, _: &Features) -> Result<f64, Infallible> {
+            Ok(0.0)
+        }
+    }
+
+    fn transition(reward: f64, outcome: Outcome) -> Transition {
+        Transition { state: ArmState::new(vec![[0.0; 4]; 22], 0.0, 0.0), reward, energy: 0.0, outcome }
+    }
+
+    fn failure() -> Outcome {
+        Outcome::Failure(SimError::BadCircle { index: 0 })
+    }
+
+    /// A failed successor scored −2 would beat three −1 steps of a running successor whose
+    /// value is −3; it must not be chosen, greedily or by exploration.
+    #[test]
+    fn a_failing_action_is_never_chosen_while_another_simulates() {
+        struct MinusThree;
+        impl ValueFunction<f64, STATE_DIM> for MinusThree {
+            type Error = Infallible;
+            fn value(&mut self, _: &Features) -> Result<f64, Infallible> {
+                Ok(-3.0)
+            }
+        }
+        let look = Lookahead::from_transitions(vec![
+            transition(-1.0, Outcome::Running),
+            transition(-2.0, failure()),
+            transition(-1.0, Outcome::Running),
+        ]);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let greedy = look.choose(&mut MinusThree, 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        assert_eq!(greedy.action, 0);
+        assert_eq!(greedy.runner_up, Some(-4.0), "the failed action must not be the runner-up either");
+        let always_explore = EpsilonGreedy::new(1.0).unwrap();
+        for _ in 0..50 {
+            let c = look.choose(&mut MinusThree, 1.0, always_explore, &mut rng).unwrap();
+            assert_eq!(c.action, 2, "exploration may only pick the other viable action");
+        }
+    }
+
+    #[test]
+    fn when_every_action_fails_the_choice_is_among_all() {
+        let look = Lookahead::from_transitions(vec![transition(-2.0, failure()), transition(-2.0, failure())]);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let c = look.choose(&mut Zero, 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        assert_eq!(c.action, 0);
+        assert!(matches!(look.transition(c.action).outcome, Outcome::Failure(_)));
     }
 }

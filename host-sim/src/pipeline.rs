@@ -3,19 +3,20 @@
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
+use crate::arm::ArmState;
 use crate::controller::{Controller, ModelRef};
 use crate::env::Environment;
-use crate::eval::{TestSet, evaluate, run_episode};
+use crate::eval::{Cancelled, EpisodeResult, Evaluator, TestSet};
 use crate::plot::{Series, curve_svg};
 use crate::render::{RenderOptions, trajectory_svg};
-use crate::run::RunWriter;
+use crate::run::{RunWriter, SUMMARY_FILE, check_name};
 use crate::task::TaskSpec;
-use crate::train::{CurvePoint, EpisodeLog, Progress, TrainSettings, train};
+use crate::train::{CurvePoint, EpisodeLog, Interrupted, Progress, TrainSettings, train_with};
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -30,6 +31,64 @@ pub struct TrainJob {
     pub name: String,
     /// Record wall-clock times as 0 so that `curve.csv` is byte-identical across runs.
     pub reproducible: bool,
+    /// Replace an existing run of the same name even if it was made with another task
+    /// definition or other settings.
+    pub force: bool,
+}
+
+impl TrainJob {
+    /// Checks everything that can be checked before any work: the task (and that its
+    /// environment builds), the settings, the run name, and that an existing run under the
+    /// same name may be replaced ([`TrainJob::check_replace`]).
+    pub fn validate(&self) -> Result<()> {
+        Environment::new(self.task.clone()).with_context(|| format!("task `{}`", self.task.name))?;
+        self.settings.validate().context("training settings")?;
+        check_name(&self.name)?;
+        self.check_replace()
+    }
+
+    /// Refuses to replace an existing `runs_root/name/` unless it is a finished run of the
+    /// same task definition and settings (a rerun) or `force` is set. An edited task file
+    /// keeps its built-in name, so without this check it would silently overwrite the
+    /// built-in task's run.
+    pub fn check_replace(&self) -> Result<()> {
+        let dir = self.runs_root.join(&self.name);
+        if self.force || !dir.exists() {
+            return Ok(());
+        }
+        let hint = "pass --force to replace it, or --name to choose another name";
+        let old = std::fs::read_to_string(dir.join(SUMMARY_FILE))
+            .ok()
+            .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok());
+        let Some(old) = old else {
+            bail!("{} exists but is not a finished run (no readable {SUMMARY_FILE}); {hint}", dir.display());
+        };
+        let mut differing = differing_keys("task", &old["task_spec"], &serde_json::to_value(&self.task)?);
+        differing.extend(differing_keys("settings", &old["settings"], &serde_json::to_value(&self.settings)?));
+        if !differing.is_empty() {
+            bail!(
+                "{} holds a run made with a different task definition or settings ({} differ); {hint}",
+                dir.display(),
+                differing.join(", ")
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The top-level keys in which two JSON objects differ, as `prefix.key` (or `prefix` if
+/// either is not an object).
+fn differing_keys(prefix: &str, old: &serde_json::Value, new: &serde_json::Value) -> Vec<String> {
+    match (old.as_object(), new.as_object()) {
+        (Some(o), Some(n)) => {
+            let mut keys: Vec<&String> = o.keys().chain(n.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            keys.into_iter().filter(|k| o.get(*k) != n.get(*k)).map(|k| format!("{prefix}.{k}")).collect()
+        }
+        _ if old == new => vec![],
+        _ => vec![prefix.to_string()],
+    }
 }
 
 /// Evaluation of the shipped f32 model against the f64 estimator it was frozen from.
@@ -111,7 +170,9 @@ fn first_reaching(curve: &[CurvePoint], rate: f64) -> Option<usize> {
     curve.iter().find(|p| p.success_rate >= rate - 1e-12).map(|p| p.episode)
 }
 
-/// The learning curve as CSV.
+/// The learning curve as CSV: one row per evaluation, from `episode` 0 (the untrained
+/// estimator) on; `epsilon` is the ε of the next training episode, `wall_s` the seconds since
+/// training started (0 with `reproducible`).
 pub fn curve_csv(curve: &[CurvePoint]) -> String {
     let mut s = String::from("episode,success_rate,mean_time_to_goal_s,dictionary_size,epsilon,wall_s\n");
     for p in curve {
@@ -124,35 +185,38 @@ pub fn curve_csv(curve: &[CurvePoint]) -> String {
     s
 }
 
+/// The training log as CSV; `episode` is 1-based, like the curve's.
 fn episodes_csv(log: &[EpisodeLog]) -> String {
-    let mut s = String::from("episode,epsilon,success,steps,total_reward,dictionary_size\n");
+    let mut s = String::from("episode,epsilon,success,steps,total_reward,dictionary_size,simulation_failure,start\n");
     for e in log {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{}",
-            e.episode, e.epsilon, e.success, e.steps, e.total_reward, e.dictionary_size
+            "{},{},{},{},{},{},{},{}",
+            e.episode,
+            e.epsilon,
+            e.success,
+            e.steps,
+            e.total_reward,
+            e.dictionary_size,
+            e.failure,
+            if e.from_initial { "initial" } else { "dictionary" }
         );
     }
     s
 }
 
-/// Compares the first greedy decision of two controllers on every test state.
-fn first_decisions(
-    env: &Environment,
-    a: &Controller<'_>,
-    b: &Controller<'_>,
-    tests: &TestSet,
-) -> Result<(usize, usize)> {
-    let mut ws = env.workspace();
+/// Counts the test states on which two controllers' first greedy decisions agree, and the
+/// disagreements that are ties of `b` (margin below 1e-6 of the score scale), from one
+/// shared lookahead per test state.
+fn first_decisions(evaluator: &Evaluator<'_>, a: &Controller<'_>, b: &Controller<'_>) -> Result<(usize, usize)> {
     let (mut agree, mut tied) = (0, 0);
-    for s in &tests.states {
-        let da = a.decide(env, s, &mut ws)?;
-        let db = b.decide(env, s, &mut ws)?;
-        if da.choice.action == db.choice.action {
+    for choices in evaluator.first_choices(&[a, b])? {
+        let (ca, cb) = (&choices[0], &choices[1]);
+        if ca.action == cb.action {
             agree += 1;
         } else {
-            let scale = db.choice.best_score.abs().max(1.0);
-            let margin = db.choice.best_score - db.choice.runner_up.unwrap_or(f64::NEG_INFINITY);
+            let scale = cb.best_score.abs().max(1.0);
+            let margin = cb.best_score - cb.runner_up.unwrap_or(f64::NEG_INFINITY);
             if margin <= 1e-6 * scale {
                 tied += 1;
             }
@@ -162,41 +226,51 @@ fn first_decisions(
 }
 
 /// A picture of the greedy policy reaching for the goal from the first test state it
-/// succeeds from (or the first test state if none), goal and obstacle drawn.
-fn policy_picture(env: &Environment, controller: &Controller<'_>, tests: &TestSet, title: &str) -> Result<String> {
-    let mut start = &tests.states[0];
-    for s in &tests.states {
-        if run_episode(env, controller, s)?.success {
-            start = s;
-            break;
-        }
-    }
+/// succeeds from (or the first test state if none), goal and obstacle drawn: the evaluation
+/// episode's actions replayed, without deciding again.
+fn policy_picture(env: &Environment, tests: &TestSet, episodes: &[EpisodeResult], title: &str) -> Result<String> {
+    let index = episodes.iter().position(|e| e.success).unwrap_or(0);
+    let start = tests.states.get(index).context("no test states")?;
+    let actions = episodes.get(index).map_or(&[][..], |e| &e.actions[..]);
     let mut ws = env.workspace();
-    let mut states = vec![start.clone()];
+    let mut states: Vec<ArmState> = vec![start.clone()];
     let mut state = start.clone();
-    for _ in 0..env.task().episode.max_decisions() {
-        let d = controller.decide(env, &state, &mut ws)?;
-        states.push(d.transition.state.clone());
-        if d.transition.outcome.is_terminal() {
+    for &a in actions {
+        let t = env.step(&state, a, &mut ws)?;
+        states.push(t.state.clone());
+        if t.outcome.is_terminal() {
             break;
         }
-        state = d.transition.state;
+        state = t.state;
     }
     let opts = RenderOptions { title: Some(title.to_string()), ..RenderOptions::default() };
     Ok(trajectory_svg(env.model(), &states, env.circles(), &opts))
 }
 
-/// Runs the job and writes `runs_root/name/`. On error or interruption the partial directory
-/// is left hidden with an `INCOMPLETE` note, and the error is returned.
+fn check_cancel(cancel: &AtomicBool, episodes: usize) -> Result<()> {
+    if cancel.load(Ordering::SeqCst) { Err(Interrupted { episodes }.into()) } else { Ok(()) }
+}
+
+/// Runs the job and writes `runs_root/name/`. Everything is validated before any work
+/// ([`TrainJob::validate`]). On error or interruption (raising `cancel` at any point, also
+/// during the last episode or the work after training) the partial directory is left hidden
+/// with an `INCOMPLETE` note, and the error is returned.
 pub fn execute(job: &TrainJob, progress: &mut dyn Progress, cancel: &AtomicBool) -> Result<(PathBuf, Summary)> {
     let started = std::time::Instant::now();
+    job.validate()?;
     let env = Environment::new(job.task.clone())?;
     let tests = TestSet::generate(&env, &job.task.test_states).context("making the test states")?;
+    check_cancel(cancel, 0)?;
+    let episodes = job.settings.episodes;
     let writer = RunWriter::create(&job.runs_root, &job.name)?;
     let result = (|| -> Result<Summary> {
         writer.write("task.toml", toml::to_string(&job.task)?.as_bytes())?;
         writer.write("test-states.json", tests.to_json()?.as_bytes())?;
-        let outcome = train(&env, &tests, &job.settings, job.reproducible, progress, cancel)?;
+        // One evaluator for the whole job: the post-training evaluations reuse the successor
+        // cache of the training run's evaluations.
+        let evaluator = Evaluator::new(&env, &tests).with_cancel(cancel);
+        let outcome = train_with(&evaluator, &job.settings, job.reproducible, progress)?;
+        check_cancel(cancel, episodes)?;
         writer.write("curve.csv", curve_csv(&outcome.curve).as_bytes())?;
         writer.write("episodes.csv", episodes_csv(&outcome.episodes).as_bytes())?;
         let points: Vec<(f64, f64, f64)> =
@@ -210,9 +284,10 @@ pub fn execute(job: &TrainJob, progress: &mut dyn Progress, cancel: &AtomicBool)
 
         let shipped = Controller::new(ModelRef::parse(&outcome.model_f32)?, &env)?;
         let reference = Controller::new(ModelRef::parse(&outcome.model_f64)?, &env)?;
-        let shipped_eval = evaluate(&env, &shipped, &tests)?;
-        let (agree, tied) = first_decisions(&env, &shipped, &reference, &tests)?;
-        writer.write("policy.svg", policy_picture(&env, &shipped, &tests, &title)?.as_bytes())?;
+        let as_interrupted = |e: anyhow::Error| if e.is::<Cancelled>() { Interrupted { episodes }.into() } else { e };
+        let shipped_eval = evaluator.evaluate(&shipped).map_err(as_interrupted)?;
+        let (agree, tied) = first_decisions(&evaluator, &shipped, &reference).map_err(as_interrupted)?;
+        writer.write("policy.svg", policy_picture(&env, &tests, &shipped_eval.episodes, &title)?.as_bytes())?;
 
         let curve = &outcome.curve;
         let last = curve.last().context("empty learning curve")?;
@@ -252,6 +327,13 @@ pub fn execute(job: &TrainJob, progress: &mut dyn Progress, cancel: &AtomicBool)
             task_spec: job.task.clone(),
         })
     })();
+    // A Ctrl-C during the work above, or a run of the same name finished meanwhile by
+    // another process, must not end in a complete-looking directory.
+    let result = result.and_then(|summary| {
+        check_cancel(cancel, episodes)?;
+        job.check_replace()?;
+        Ok(summary)
+    });
     match result {
         Ok(summary) => {
             let json = serde_json::to_string_pretty(&summary)?;

@@ -2,10 +2,12 @@
 //! failed run never looks complete.
 //!
 //! Files are written into a hidden sibling `runs/.<name>.partial-<pid>/`; `summary.json` is
-//! written last, and only then is the directory renamed to `runs/<name>/` (replacing an older
-//! run of the same name). An interruption leaves the hidden directory with an `INCOMPLETE`
-//! file saying why; [`interrupted_runs`] lists such leftovers and [`require_complete`] refuses
-//! them.
+//! written last, and only then is the directory renamed to `runs/<name>/`. An older run of the
+//! same name is first moved aside to `runs/.<name>.partial-<pid>.old/` and deleted once the
+//! new one is in place. An interruption leaves the hidden directory with an `INCOMPLETE`
+//! file saying why (or, if the process was killed, without one, but named after a process
+//! that no longer runs); [`interrupted_runs`] lists such leftovers, never the directory of a
+//! run still in progress, and [`require_complete`] refuses them.
 
 use std::fs;
 use std::io::Write;
@@ -18,6 +20,32 @@ pub const SUMMARY_FILE: &str = "summary.json";
 /// The file left in an abandoned run directory.
 pub const INCOMPLETE_FILE: &str = "INCOMPLETE";
 const PARTIAL_TAG: &str = ".partial-";
+const OLD_SUFFIX: &str = ".old";
+
+/// Checks that `name` can name a run directory (not empty, not hidden, no path separators).
+pub fn check_name(name: &str) -> Result<()> {
+    ensure!(!name.is_empty() && !name.starts_with('.') && !name.contains(['/', '\\']), "invalid run name `{name}`");
+    Ok(())
+}
+
+/// The process id in a partial directory's name (`.<name>.partial-<pid>[.old]`).
+fn owner_pid(dir_name: &str) -> Option<u32> {
+    let rest = &dir_name[dir_name.rfind(PARTIAL_TAG)? + PARTIAL_TAG.len()..];
+    rest.strip_suffix(OLD_SUFFIX).unwrap_or(rest).parse().ok()
+}
+
+/// Whether process `pid` runs, where that can be told (Linux `/proc`); `None` elsewhere.
+fn process_alive(pid: u32) -> Option<bool> {
+    Path::new("/proc/self").exists().then(|| Path::new(&format!("/proc/{pid}")).exists())
+}
+
+/// True for a partial directory that no process is writing any more: it holds an
+/// `INCOMPLETE` note, or its owner process has exited. A directory whose owner's liveness
+/// cannot be told counts as in use.
+fn abandoned(dir: &Path) -> bool {
+    let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    dir.join(INCOMPLETE_FILE).exists() || owner_pid(name).is_some_and(|pid| process_alive(pid) == Some(false))
+}
 
 /// A run directory being written.
 pub struct RunWriter {
@@ -29,7 +57,7 @@ pub struct RunWriter {
 impl RunWriter {
     /// Starts writing run `name` under `root` (created if missing).
     pub fn create(root: &Path, name: &str) -> Result<RunWriter> {
-        ensure!(!name.is_empty() && !name.starts_with('.') && !name.contains(['/', '\\']), "invalid run name `{name}`");
+        check_name(name)?;
         fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
         let temp_dir = root.join(format!(".{name}{PARTIAL_TAG}{}", std::process::id()));
         if temp_dir.exists() {
@@ -58,15 +86,54 @@ impl RunWriter {
     /// Writes the summary and moves the run into place.
     pub fn finish(mut self, summary_json: &[u8]) -> Result<PathBuf> {
         write_file(&self.temp_dir.join(SUMMARY_FILE), summary_json)?;
-        if self.final_dir.exists() {
-            let old = self.temp_dir.with_extension("old");
-            fs::rename(&self.final_dir, &old).with_context(|| format!("moving aside {}", self.final_dir.display()))?;
-            fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+        // The PID in the name keeps two processes replacing the same run apart, and lets
+        // `interrupted_runs` and later runs recognise a leftover once this process is gone.
+        let mut old = self.temp_dir.clone().into_os_string();
+        old.push(OLD_SUFFIX);
+        let old = PathBuf::from(old);
+        if old.exists() {
+            // Left by an earlier process that had this PID: it is not in use.
+            fs::remove_dir_all(&old).with_context(|| format!("clearing {}", old.display()))?;
         }
-        fs::rename(&self.temp_dir, &self.final_dir)
-            .with_context(|| format!("moving {} into place", self.temp_dir.display()))?;
+        let moved_aside = match fs::rename(&self.final_dir, &old) {
+            Ok(()) => true,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+            Err(e) => return Err(e).with_context(|| format!("moving aside {}", self.final_dir.display())),
+        };
+        if let Err(e) = fs::rename(&self.temp_dir, &self.final_dir) {
+            // Put the previous complete run back rather than leave it stranded aside.
+            if moved_aside {
+                let _ = fs::rename(&old, &self.final_dir);
+            }
+            return Err(e).with_context(|| format!("moving {} into place", self.temp_dir.display()));
+        }
         self.finished = true;
+        // The new run is complete and in place: what follows is tidying up only.
+        if moved_aside {
+            let _ = fs::remove_dir_all(&old);
+        }
+        self.remove_stale_old_runs();
         Ok(self.final_dir.clone())
+    }
+
+    /// Removes `.<name>.partial-<pid>.old` directories of this run name whose process has
+    /// exited (a crash between moving an old run aside and deleting it). Directories of live
+    /// processes are left alone: they may be in the middle of their own replacement.
+    fn remove_stale_old_runs(&self) {
+        let (Some(root), Some(name)) = (self.final_dir.parent(), self.final_dir.file_name().and_then(|n| n.to_str()))
+        else {
+            return;
+        };
+        let prefix = format!(".{name}{PARTIAL_TAG}");
+        for dir in fs::read_dir(root).into_iter().flatten().filter_map(|e| e.ok()).map(|e| e.path()) {
+            let file = dir.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            let stale = file.starts_with(&prefix)
+                && file.ends_with(OLD_SUFFIX)
+                && owner_pid(file).is_some_and(|pid| process_alive(pid) == Some(false));
+            if stale {
+                let _ = fs::remove_dir_all(&dir);
+            }
+        }
     }
 
     /// Leaves the partial directory with a note saying why it is incomplete.
@@ -106,7 +173,9 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     result
 }
 
-/// Partial run directories left under `root` by interrupted or failed runs.
+/// Partial run directories left under `root` by interrupted or failed runs: those with an
+/// `INCOMPLETE` note or whose owner process has exited. The directory of a run still in
+/// progress (in this or another process) is not listed.
 pub fn interrupted_runs(root: &Path) -> Vec<PathBuf> {
     let Ok(entries) = fs::read_dir(root) else {
         return Vec::new();
@@ -116,7 +185,11 @@ pub fn interrupted_runs(root: &Path) -> Vec<PathBuf> {
         .map(|e| e.path())
         .filter(|p| {
             p.is_dir()
-                && p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with('.') && n.contains(PARTIAL_TAG))
+                && p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                    // A `.old` directory is a previous complete run moved aside, not a partial one.
+                    n.starts_with('.') && n.contains(PARTIAL_TAG) && !n.ends_with(OLD_SUFFIX)
+                })
+                && abandoned(p)
         })
         .collect();
     found.sort();
@@ -132,4 +205,56 @@ pub fn require_complete(dir: &Path) -> Result<()> {
     }
     ensure!(dir.join(SUMMARY_FILE).is_file(), "{} is not a finished run (no {SUMMARY_FILE})", dir.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A PID above Linux's maximum (2²²), so never a live process.
+    const DEAD_PID: u32 = 4_194_305;
+
+    #[test]
+    fn a_run_in_progress_is_not_reported_as_interrupted() {
+        let root = tempfile::tempdir().unwrap();
+        let writer = RunWriter::create(root.path(), "live").unwrap();
+        assert!(interrupted_runs(root.path()).is_empty(), "this process is still writing it");
+        let dead = root.path().join(format!(".gone{PARTIAL_TAG}{DEAD_PID}"));
+        fs::create_dir(&dead).unwrap();
+        if process_alive(std::process::id()) == Some(true) {
+            assert_eq!(interrupted_runs(root.path()), vec![dead.clone()], "its process has exited");
+        }
+        let partial = writer.abandon("failed");
+        let mut found = interrupted_runs(root.path());
+        found.retain(|p| *p != dead);
+        assert_eq!(found, vec![partial], "an abandoned run is reported while its process lives");
+    }
+
+    #[test]
+    fn replacing_a_run_uses_a_unique_aside_name_and_clears_stale_ones() {
+        let root = tempfile::tempdir().unwrap();
+        let first = RunWriter::create(root.path(), "r").unwrap();
+        first.write("a.txt", b"1").unwrap();
+        first.finish(b"{}").unwrap();
+        // Leftovers of a crashed replacement by a dead process, and one with this PID.
+        let stale = root.path().join(format!(".r{PARTIAL_TAG}{DEAD_PID}{OLD_SUFFIX}"));
+        let own = root.path().join(format!(".r{PARTIAL_TAG}{}{OLD_SUFFIX}", std::process::id()));
+        for d in [&stale, &own] {
+            fs::create_dir(d).unwrap();
+            fs::write(d.join(SUMMARY_FILE), b"{}").unwrap();
+        }
+        let second = RunWriter::create(root.path(), "r").unwrap();
+        second.write("a.txt", b"2").unwrap();
+        let dir = second.finish(b"{}").unwrap();
+        assert_eq!(fs::read(dir.join("a.txt")).unwrap(), b"2");
+        assert!(!own.exists(), "a stale aside directory with this PID must not block the replacement");
+        if process_alive(std::process::id()) == Some(true) {
+            assert!(!stale.exists(), "a dead process's aside directory is cleared");
+            let left: Vec<_> = fs::read_dir(root.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+            assert_eq!(left, vec![std::ffi::OsString::from("r")]);
+        }
+        assert_eq!(owner_pid(&format!(".x{PARTIAL_TAG}12{OLD_SUFFIX}")), Some(12));
+        assert_eq!(owner_pid(&format!(".x{PARTIAL_TAG}12")), Some(12));
+        assert!(check_name("..").is_err() && check_name("a/b").is_err() && check_name("ok").is_ok());
+    }
 }

@@ -10,6 +10,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail, ensure};
 use serde::{Deserialize, Serialize};
 
+use crate::arm::contact::{arm_touches, tip_touches};
 use crate::arm::{Activations, ArmConfig, ArmModel, BaseMode, Circle, ContactPart, GravityModel, Preset};
 
 /// The built-in tasks, in the paper's order.
@@ -117,7 +118,10 @@ pub struct RewardSpec {
     /// Reward of the step that touches the obstacle (the paper: −2); the episode ends.
     pub obstacle: f64,
     /// Reward of a step whose simulation fails (an inverted compartment, an area error
-    /// beyond tolerance); the episode ends. Such failures are counted and reported.
+    /// beyond tolerance); the episode ends. A failure is no task outcome, so this reward
+    /// never makes an action attractive: the lookahead skips failing actions unless all fail,
+    /// training ends such an episode like a time-out without learning from it, and
+    /// evaluation counts it as a failed episode. It only enters logged reward totals.
     pub failure: f64,
     /// Subtracted per unit of muscle energy expended in the interval.
     pub energy_penalty: f64,
@@ -233,7 +237,9 @@ pub struct FeatureSpec {
 }
 
 /// The evaluation start states: a long random-action run from the initial configuration,
-/// sampled at random decision times (seeded).
+/// sampled at random decision times (seeded). The run restarts from the initial
+/// configuration when it touches the obstacle or a simulation step fails, so that no test
+/// state lies beyond the obstacle (see [`crate::eval::TestSet::generate`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TestStateSpec {
@@ -241,7 +247,8 @@ pub struct TestStateSpec {
     pub count: usize,
     /// Decisions of the random run (actions uniform over the task's action set).
     pub run_decisions: usize,
-    /// Decisions skipped at the start of the run, so the states are not all near the initial one.
+    /// Decisions skipped after the start (and every restart) of the run, so the states are
+    /// not all near the initial one.
     pub warmup_decisions: usize,
     /// Seed of the run and of the sampling.
     pub seed: u64,
@@ -257,13 +264,15 @@ pub struct TrainingSpec {
     pub eval_every: usize,
     /// ε₀ of ε = ε₀·N½/(N½ + N_goals).
     pub epsilon0: f64,
-    /// N½: successes that halve ε.
+    /// N½: successes that halve ε; 0 keeps ε = ε₀ for the whole run.
     pub n_half: f64,
     /// Polynomial kernel amplitude a in a·(xᵀy + 1)³ (sets the prior value variance).
     pub kernel_amplitude: f64,
     /// Noise variance σ².
     pub noise_variance: f64,
-    /// ALD threshold ν, relative to the typical prior variance a·k(x, x).
+    /// ALD threshold ν, absolute: a state joins the dictionary when its residual variance
+    /// after projection on the dictionary exceeds ν, in the kernel's own units (so it scales
+    /// with `kernel_amplitude`: the typical prior variance is a·(‖x‖² + 1)³).
     pub ald_threshold: f64,
     /// Dictionary capacity M.
     pub capacity: usize,
@@ -338,6 +347,24 @@ impl TaskSpec {
         let model = self.arm_model()?;
         for a in &self.actions {
             a.activations(model.compartments())?;
+            // A fixed base ignores the base torque: such an action would silently do less than
+            // its table entry says.
+            ensure!(
+                self.arm.base == BaseMode::Rotating || (a.ccw == 0.0 && a.cw == 0.0),
+                "action `{}` activates the base torque (ccw/cw), but the base is fixed",
+                a.name
+            );
+        }
+        // An episode from the initial configuration must not end before its first decision.
+        let initial = model.initial_state();
+        let goal = self.goal.circle.circle();
+        let goal_touched = match self.goal.contact {
+            ContactPart::Any => arm_touches(initial.nodes(), &goal),
+            ContactPart::Tip => tip_touches(initial.nodes(), &goal),
+        };
+        ensure!(!goal_touched, "the initial arm already touches the goal ({:?} contact)", self.goal.contact);
+        if let Some(o) = &self.obstacle {
+            ensure!(!arm_touches(initial.nodes(), &o.circle()), "the initial arm already touches the obstacle");
         }
         Ok(())
     }
@@ -395,11 +422,52 @@ mod tests {
     #[test]
     fn bad_task_files_are_rejected_with_a_reason() {
         let good = BUILTIN_SOURCES[0].1;
-        let typo = good.replacen("energy_penalty", "energy_penalt", 1);
+        let typo = good.replacen("energy_penalty =", "energy_penalt =", 1);
+        assert_ne!(typo, good);
         assert!(TaskSpec::from_toml(&typo).is_err(), "unknown keys must be errors");
         let bad_activation = good.replacen("dorsal = 1.0", "dorsal = 1.5", 1);
         assert_ne!(bad_activation, good);
         let err = TaskSpec::from_toml(&bad_activation).unwrap_err();
         assert!(format!("{err:#}").contains("action"), "{err:#}");
+    }
+
+    /// The built-in task 1 with its goal and obstacle moved to the given circles.
+    fn with_circles(goal: CircleSpec, contact: ContactPart, obstacle: Option<CircleSpec>) -> TaskSpec {
+        let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+        t.goal = GoalSpec { circle: goal, contact };
+        t.obstacle = obstacle;
+        t
+    }
+
+    #[test]
+    fn a_goal_or_obstacle_touching_the_initial_arm_is_rejected() {
+        let t = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let initial = t.arm_model().unwrap().initial_state();
+        let n = initial.nodes();
+        let mid = n[n.len() / 2];
+        let tip = n[n.len() - 2];
+        let far = CircleSpec { x: -50.0, y: -50.0, radius: 0.1 };
+        let on = |p: [f64; 4]| CircleSpec { x: p[0], y: p[1], radius: 0.05 };
+        assert!(with_circles(far, ContactPart::Any, None).validate().is_ok());
+        let err = with_circles(on(mid), ContactPart::Any, None).validate().unwrap_err();
+        assert!(format!("{err:#}").contains("goal"), "{err:#}");
+        let err = with_circles(on(tip), ContactPart::Tip, None).validate().unwrap_err();
+        assert!(format!("{err:#}").contains("goal"), "{err:#}");
+        // A tip-contact goal over the middle of the arm ends no episode at the start.
+        assert!(with_circles(on(mid), ContactPart::Tip, None).validate().is_ok());
+        let err = with_circles(far, ContactPart::Any, Some(on(mid))).validate().unwrap_err();
+        assert!(format!("{err:#}").contains("obstacle"), "{err:#}");
+    }
+
+    #[test]
+    fn base_torque_actions_need_a_rotating_base() {
+        let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+        assert_eq!(t.arm.base, BaseMode::Fixed);
+        t.actions[0].ccw = 0.5;
+        let err = t.validate().unwrap_err();
+        assert!(format!("{err:#}").contains("base torque"), "{err:#}");
+        t.actions[0].ccw = 0.0;
+        t.actions[1].cw = 1.0;
+        assert!(t.validate().is_err());
     }
 }

@@ -1,24 +1,34 @@
 //! Training: optimistic policy iteration with GPTD (the paper's method), the paired
 //! actor-critic variant, and model-free GPSARSA, with the paper's ε schedule and
 //! active-learning start states, evaluated on the fixed test set as training goes.
+//!
+//! The learning curve starts with an episode-0 point, the greedy policy of the untrained
+//! estimator (V̂ ≡ 0: a lookahead on immediate rewards; for GPSARSA Q̂ ≡ 0, always the first
+//! action), then has a point after every `eval_every`-th episode and after the last one.
+//!
+//! A simulation failure ends a training episode like a time-out: the failed transition is
+//! not learned from. Learning it as an absorbing −2 would make breaking the simulator look
+//! cheaper than a 10-step miss (−10), which GPSARSA, which does not look ahead, would learn
+//! to seek; failures are counted instead. Since the lookahead never chooses a failing action
+//! while another one simulates, only GPSARSA or a state from which every action fails can
+//! meet one.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use anyhow::{Result, anyhow, bail};
 use gptd_core::{
     ActionKernel, Admission, EpsilonGreedy, FreezeOptions, GpSarsa, Learner, LearnerConfig, LearnerStats, Next,
-    NextPair, NoiseModel, Polynomial, QFunction, ScalarKind, ValueFunction, choose_by_lookahead, choose_by_q,
-    epsilon_schedule,
+    NextPair, NoiseModel, Polynomial, QFunction, ScalarKind, ValueFunction, choose_by_q, epsilon_schedule,
 };
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
 use crate::arm::ArmState;
-use crate::controller::{Controller, ModelRef};
+use crate::controller::{Controller, ModelRef, Zero};
 use crate::env::{Environment, Features, Outcome, STATE_DIM};
-use crate::eval::{Evaluation, TestSet, evaluate};
+use crate::eval::{Cancelled, Evaluation, Evaluator, TestSet};
 use crate::learner_storage::HeapStorage;
 use crate::lookahead::Lookahead;
 use crate::task::TaskSpec;
@@ -72,6 +82,14 @@ impl From<Noise> for NoiseModel {
     }
 }
 
+/// The discount of every training run: the paper's episodes are undiscounted.
+pub const DISCOUNT: f64 = 1.0;
+
+/// The paper's kernel a·(xᵀy + 1)³ with amplitude `amplitude`, on the scaled inputs.
+pub fn kernel(amplitude: f64) -> Polynomial<f64> {
+    Polynomial { offset: 1.0, degree: 3, amplitude }
+}
+
 /// Everything a training run depends on (with the task and the seed it is reproducible).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainSettings {
@@ -79,19 +97,19 @@ pub struct TrainSettings {
     pub method: Method,
     /// Training episodes.
     pub episodes: usize,
-    /// Evaluate after every k-th episode (and before the first).
+    /// Evaluate after every k-th episode (and before the first, and after the last).
     pub eval_every: usize,
     /// Seed of exploration and start-state draws.
     pub seed: u64,
     /// ε₀.
     pub epsilon0: f64,
-    /// N½.
+    /// N½: ε = ε₀·N½/(N½ + successes); 0 keeps ε = ε₀ throughout.
     pub n_half: f64,
     /// Polynomial kernel amplitude a in a·(xᵀy + 1)³.
     pub kernel_amplitude: f64,
     /// Noise variance σ².
     pub noise_variance: f64,
-    /// ALD threshold ν (absolute).
+    /// ALD threshold ν (absolute, in the kernel's units).
     pub ald_threshold: f64,
     /// Dictionary capacity.
     pub capacity: usize,
@@ -102,11 +120,15 @@ pub struct TrainSettings {
     pub start_candidates: usize,
     /// GPSARSA action-kernel cross-correlation.
     pub action_cross: f64,
-    /// Actor-critic: swap when the critic's mean dictionary variance falls below this
-    /// fraction of its mean prior variance…
+    /// Actor-critic: after at least `swap_min_episodes` episodes in a phase, swap when the
+    /// critic's mean posterior variance over its dictionary (the states it met in this phase)
+    /// falls below this fraction of their mean prior variance…
     pub swap_variance_ratio: f64,
-    /// …or after this many episodes in one phase.
+    /// …or after `swap_max_episodes` episodes in one phase.
     pub swap_max_episodes: usize,
+    /// Actor-critic: episodes a critic learns from before it may become the actor, so that a
+    /// swap never hands over an estimate of a handful of transitions.
+    pub swap_min_episodes: usize,
     /// Simulate lookahead successors in parallel.
     pub parallel_lookahead: bool,
 }
@@ -131,35 +153,49 @@ impl TrainSettings {
             action_cross: 0.0,
             swap_variance_ratio: 0.05,
             swap_max_episodes: 25,
+            swap_min_episodes: 5,
             parallel_lookahead: true,
         }
     }
 
     fn kernel(&self) -> Polynomial<f64> {
-        Polynomial { offset: 1.0, degree: 3, amplitude: self.kernel_amplitude }
+        kernel(self.kernel_amplitude)
     }
 
     fn config(&self) -> LearnerConfig<f64> {
         LearnerConfig {
-            discount: 1.0,
+            discount: DISCOUNT,
             noise_variance: self.noise_variance,
             ald_threshold: self.ald_threshold,
             noise: self.noise.into(),
         }
     }
 
-    fn validate(&self) -> Result<()> {
+    /// Checks every setting; [`train`] calls it first, and the pipeline before any work.
+    pub fn validate(&self) -> Result<()> {
         if self.episodes == 0 || self.eval_every == 0 || self.start_candidates == 0 {
             bail!("episodes, eval_every and start_candidates must be positive");
         }
         self.config().validate().map_err(|e| anyhow!("learner settings: {e}"))?;
         gptd_core::Kernel::validate(&self.kernel()).map_err(|e| anyhow!("kernel settings: {e}"))?;
         ActionKernel { cross: self.action_cross }.validate().map_err(|e| anyhow!("action kernel: {e}"))?;
-        if !(0.0..=1.0).contains(&self.epsilon0) || self.n_half < 0.0 {
-            bail!("ε₀ must be in [0, 1] and N½ ≥ 0");
+        if !((0.0..=1.0).contains(&self.epsilon0) && self.n_half >= 0.0 && self.n_half.is_finite()) {
+            bail!("ε₀ must be in [0, 1] and N½ finite and ≥ 0");
         }
         if !(1..=u16::MAX as usize).contains(&self.capacity) {
             bail!("capacity must be in 1..=65535");
+        }
+        if self.method == Method::ActorCritic {
+            if !(self.swap_variance_ratio >= 0.0 && self.swap_variance_ratio.is_finite()) {
+                bail!("the swap variance ratio must be finite and ≥ 0");
+            }
+            if !(1..=self.swap_max_episodes).contains(&self.swap_min_episodes) {
+                bail!(
+                    "actor-critic needs 1 ≤ swap_min_episodes ({}) ≤ swap_max_episodes ({})",
+                    self.swap_min_episodes,
+                    self.swap_max_episodes
+                );
+            }
         }
         Ok(())
     }
@@ -168,15 +204,16 @@ impl TrainSettings {
 /// One point of a learning curve.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CurvePoint {
-    /// Training episodes completed.
+    /// Training episodes completed (0: the untrained estimator, before any training).
     pub episode: usize,
     /// Greedy success rate on the test set.
     pub success_rate: f64,
     /// Mean episode duration on the test set (failures count as a full episode).
     pub mean_time_to_goal_s: f64,
-    /// Dictionary size of the evaluated estimator.
+    /// Dictionary size of the evaluated estimator (0 for the untrained one).
     pub dictionary_size: usize,
-    /// ε of the next training episode.
+    /// ε of the next training episode (the schedule after the successes so far; at the last
+    /// point, the ε an episode after the run would use).
     pub epsilon: f64,
     /// Wall-clock seconds since training started (0 in reproducible mode).
     pub wall_s: f64,
@@ -185,7 +222,8 @@ pub struct CurvePoint {
 /// Per training episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeLog {
-    /// Episode index (0-based).
+    /// Episode number, 1-based like the curve's `episode` (the curve point k follows
+    /// episode k).
     pub episode: usize,
     /// ε used.
     pub epsilon: f64,
@@ -195,8 +233,14 @@ pub struct EpisodeLog {
     pub steps: usize,
     /// Sum of rewards.
     pub total_reward: f64,
-    /// Dictionary size afterwards.
+    /// Dictionary size of the learning estimator afterwards.
     pub dictionary_size: usize,
+    /// Ended by a simulation failure (treated as a time-out).
+    pub failure: bool,
+    /// Started from the initial configuration rather than from a dictionary state.
+    pub from_initial: bool,
+    /// The actions taken.
+    pub actions: Vec<usize>,
 }
 
 /// The outcome of a training run.
@@ -207,19 +251,20 @@ pub struct TrainOutcome {
     pub episodes: Vec<EpisodeLog>,
     /// The last evaluation.
     pub final_evaluation: Evaluation,
-    /// The final estimator frozen in f64 (mean only), as evaluated.
+    /// The evaluated estimator frozen in f64 (mean only), as evaluated.
     pub model_f64: Vec<u8>,
-    /// The final estimator frozen in f32, mean only (the shipped controller, as a
+    /// The evaluated estimator frozen in f32, mean only (the shipped controller, as a
     /// microcontroller embeds it).
     pub model_f32: Vec<u8>,
-    /// Learner counters of the final estimator.
+    /// Learner counters of the frozen estimator.
     pub stats: LearnerStats,
-    /// Simulation failures met during training.
+    /// Training episodes ended by a simulation failure.
     pub simulation_failures: usize,
     /// Actor-critic role swaps.
     pub swaps: usize,
-    /// The live learner's greedy first decision on every test state: (action, margin between
-    /// the best and the runner-up score). A frozen model must reproduce these.
+    /// The frozen estimator's own greedy first decision on every test state (through its
+    /// posterior, not a frozen copy): (action, margin between the best and the runner-up
+    /// score). A frozen model must reproduce these.
     pub learner_decisions: Vec<(usize, f64)>,
 }
 
@@ -265,61 +310,92 @@ impl QFunction<f64, STATE_DIM> for QByWeights<'_> {
 /// The estimators of a run.
 enum Estimators {
     Opi(Box<StateLearner>),
+    /// Policy iteration with two estimators: the actor's greedy policy acts, the critic
+    /// learns its value; when the critic is done, it becomes the actor and a fresh critic
+    /// starts. Before the first swap there is no actor, and the acting policy is greedy on
+    /// V̂ ≡ 0, that is on immediate rewards (not on the critic's own values, which would make
+    /// the first phase optimistic policy iteration).
     ActorCritic {
-        /// The frozen policy (`None` before the first swap: V̂ ≡ 0).
         actor: Option<Box<StateLearner>>,
         critic: Box<StateLearner>,
         phase_episodes: usize,
+        /// `swap_min_episodes`: a critic with fewer episodes in its phase is not ready to act,
+        /// nor to be evaluated while an actor exists.
+        min_phase: usize,
     },
     Sarsa(Box<PairLearner>),
 }
 
-/// The estimator that learns, and that is evaluated and frozen.
-enum Learning<'a> {
+/// The estimator whose greedy policy is evaluated and frozen: the learning estimator, or
+/// V̂ ≡ 0 while it has learned nothing. For actor-critic it is the critic (the newest
+/// estimate, whose greedy policy the actor will follow after the next swap) once the critic
+/// has had `swap_min_episodes` episodes in its phase, and the actor before that: right after
+/// a swap the critic is empty, and for a few episodes more it knows too little to stand for
+/// what was learned, while the actor is the critic that just finished its phase (so the
+/// curve does not jump at a swap, and a swap at the last episode freezes the actor). Before
+/// the first swap there is no actor and the critic is evaluated from its first episode on,
+/// as OPI's estimator is.
+enum Policy<'a> {
+    Untrained { state_action: bool },
     State(&'a StateLearner),
     Pair(&'a PairLearner),
 }
 
-impl Learning<'_> {
+impl Policy<'_> {
     fn len(&self) -> usize {
         match self {
-            Learning::State(l) => l.len(),
-            Learning::Pair(q) => q.learner().len(),
-        }
-    }
-
-    fn dictionary_variance(&self, i: usize) -> Option<f64> {
-        match self {
-            Learning::State(l) => l.dictionary_variance(i),
-            Learning::Pair(q) => q.learner().dictionary_variance(i),
+            Policy::Untrained { .. } => 0,
+            Policy::State(l) => l.len(),
+            Policy::Pair(q) => q.learner().len(),
         }
     }
 
     fn stats(&self) -> LearnerStats {
         match self {
-            Learning::State(l) => l.stats(),
-            Learning::Pair(q) => q.learner().stats(),
+            Policy::Untrained { .. } => LearnerStats::default(),
+            Policy::State(l) => l.stats(),
+            Policy::Pair(q) => q.learner().stats(),
         }
     }
 
-    fn freeze(&self, scalar: ScalarKind, include_variance: bool) -> Result<Vec<u8>> {
-        let options = FreezeOptions { scalar, include_variance };
+    fn freeze(&self, scalar: ScalarKind) -> Result<Vec<u8>> {
+        let options = FreezeOptions { scalar, include_variance: false };
         let mut scratch = vec![0.0; self.len()];
-        let (len, written) = match self {
-            Learning::State(l) => {
+        let (out, written) = match self {
+            Policy::Untrained { .. } => bail!("nothing was learned: the dictionary is empty"),
+            Policy::State(l) => {
                 let mut out = vec![0u8; l.frozen_len(options).map_err(|e| anyhow!("freezing the model: {e}"))?];
                 let n = l.freeze_into(options, &mut out, &mut scratch);
                 (out, n)
             }
-            Learning::Pair(q) => {
+            Policy::Pair(q) => {
                 let mut out = vec![0u8; q.frozen_len(options).map_err(|e| anyhow!("freezing the model: {e}"))?];
                 let n = q.freeze_into(options, &mut out, &mut scratch);
                 (out, n)
             }
         };
         written.map_err(|e| anyhow!("freezing the model: {e}"))?;
-        Ok(len)
+        Ok(out)
     }
+
+    /// Greedy evaluation on the test states (through the f64 frozen model, as shipped
+    /// controllers decide).
+    fn evaluate(&self, evaluator: &Evaluator<'_>) -> Result<Evaluation> {
+        let env = evaluator.env();
+        match self {
+            Policy::Untrained { state_action } => evaluator.evaluate(&Controller::untrained(env, *state_action)),
+            _ => {
+                let bytes = self.freeze(ScalarKind::F64)?;
+                evaluator.evaluate(&Controller::new(ModelRef::parse(&bytes)?, env)?)
+            }
+        }
+    }
+}
+
+/// Actor-critic with an actor: whether the actor, not the critic, is the estimator evaluated
+/// and frozen (see [`Policy`]).
+fn actor_stands_in(critic: &StateLearner, phase_episodes: usize, min_phase: usize) -> bool {
+    phase_episodes < min_phase || critic.is_empty()
 }
 
 fn new_state_learner(s: &TrainSettings, env: &Environment) -> Result<Box<StateLearner>> {
@@ -333,7 +409,8 @@ impl Estimators {
         Ok(match s.method {
             Method::Opi => Estimators::Opi(new_state_learner(s, env)?),
             Method::ActorCritic => {
-                Estimators::ActorCritic { actor: None, critic: new_state_learner(s, env)?, phase_episodes: 0 }
+                let critic = new_state_learner(s, env)?;
+                Estimators::ActorCritic { actor: None, critic, phase_episodes: 0, min_phase: s.swap_min_episodes }
             }
             Method::Sarsa => {
                 let mut q = Box::new(GpSarsa::new(
@@ -349,11 +426,27 @@ impl Estimators {
         })
     }
 
-    fn learning(&self) -> Learning<'_> {
+    /// The learning estimator's dictionary size.
+    fn learning_len(&self) -> usize {
         match self {
-            Estimators::Opi(l) => Learning::State(l),
-            Estimators::ActorCritic { critic, .. } => Learning::State(critic),
-            Estimators::Sarsa(q) => Learning::Pair(q),
+            Estimators::Opi(l) | Estimators::ActorCritic { critic: l, .. } => l.len(),
+            Estimators::Sarsa(q) => q.learner().len(),
+        }
+    }
+
+    /// See [`Policy`].
+    fn policy(&self) -> Policy<'_> {
+        match self {
+            Estimators::Opi(l) if !l.is_empty() => Policy::State(l),
+            Estimators::ActorCritic { actor: Some(actor), critic, phase_episodes, min_phase }
+                if actor_stands_in(critic, *phase_episodes, *min_phase) =>
+            {
+                Policy::State(actor)
+            }
+            Estimators::ActorCritic { critic, .. } if !critic.is_empty() => Policy::State(critic),
+            Estimators::Sarsa(q) if !q.learner().is_empty() => Policy::Pair(q),
+            Estimators::Sarsa(_) => Policy::Untrained { state_action: true },
+            Estimators::Opi(_) | Estimators::ActorCritic { .. } => Policy::Untrained { state_action: false },
         }
     }
 }
@@ -364,49 +457,64 @@ impl Estimators {
 /// dictionary point is kept, indexed like the dictionary, to restart the arm there.
 struct StartStates {
     initial: ArmState,
-    by_dictionary_index: Vec<ArmState>,
+    /// The learning estimator's dictionary points (the critic's for actor-critic).
+    learning: Vec<ArmState>,
+    /// Actor-critic: the actor's dictionary points (the critic's before the last swap), so
+    /// that the episode after a swap still starts where the new actor is uncertain.
+    actor: Vec<ArmState>,
 }
 
 impl StartStates {
     fn record(&mut self, admission: Admission, state: &ArmState) {
         if let Admission::Added { index } = admission {
-            debug_assert_eq!(index, self.by_dictionary_index.len());
-            self.by_dictionary_index.push(state.clone());
+            debug_assert_eq!(index, self.learning.len());
+            self.learning.push(state.clone());
         }
     }
 
+    /// The next start state, and whether it is the initial configuration (when there is no
+    /// dictionary to draw from, or every draw touches the goal or the obstacle). Draws come
+    /// from the learning estimator's dictionary, where learning is uncertain; for
+    /// actor-critic right after a swap, when the new critic has none yet, from the actor's.
     fn next(
         &self,
-        learning: &Learning<'_>,
+        estimators: &Estimators,
         env: &Environment,
         candidates: usize,
         rng: &mut Xoshiro256PlusPlus,
-    ) -> ArmState {
-        let m = self.by_dictionary_index.len().min(learning.len());
+    ) -> (ArmState, bool) {
+        let (states, learner): (&[ArmState], &StateLearner) = match estimators {
+            Estimators::Opi(l) => (&self.learning, l),
+            Estimators::ActorCritic { critic, .. } if !critic.is_empty() => (&self.learning, critic),
+            Estimators::ActorCritic { actor: Some(actor), .. } => (&self.actor, actor),
+            Estimators::ActorCritic { critic, .. } => (&self.learning, critic),
+            Estimators::Sarsa(q) => (&self.learning, q.learner()),
+        };
+        let m = states.len().min(learner.len());
         if m == 0 {
-            return self.initial.clone();
+            return (self.initial.clone(), true);
         }
         let mut best: Option<(f64, usize)> = None;
         for _ in 0..candidates {
             let i = (rng.next_u64() % m as u64) as usize;
-            let state = &self.by_dictionary_index[i];
+            let state = &states[i];
             if env.in_contact(state) {
                 continue;
             }
-            let v = learning.dictionary_variance(i).unwrap_or(0.0);
+            let v = learner.dictionary_variance(i).unwrap_or(0.0);
             if best.is_none_or(|(b, _)| v > b) {
                 best = Some((v, i));
             }
         }
-        best.map_or_else(|| self.initial.clone(), |(_, i)| self.by_dictionary_index[i].clone())
+        best.map_or_else(|| (self.initial.clone(), true), |(_, i)| (states[i].clone(), false))
     }
 }
 
 struct EpisodeOutcome {
     success: bool,
-    steps: usize,
+    actions: Vec<usize>,
     total_reward: f64,
-    failures: usize,
+    failure: bool,
 }
 
 fn exploration(epsilon: f64) -> Result<EpsilonGreedy> {
@@ -421,11 +529,21 @@ struct EpisodeContext<'a> {
     parallel: bool,
 }
 
-/// One lookahead episode: `values` picks, `learner` learns from the transitions taken.
-/// For OPI both are the same estimator (`values = None`).
+/// Which values a lookahead episode acts on.
+enum Acting<'a> {
+    /// The learning estimator's own (OPI).
+    Own,
+    /// V̂ ≡ 0: greedy on immediate rewards (actor-critic before its first swap).
+    Untrained,
+    /// A separate, fixed actor.
+    Actor(&'a mut StateLearner),
+}
+
+/// One lookahead episode: ε-greedy on r + V̂(x′) with the values of `acting`; `learner`
+/// learns from the transitions taken.
 fn lookahead_episode(
     cx: &mut EpisodeContext<'_>,
-    mut values: Option<&mut StateLearner>,
+    mut acting: Acting<'_>,
     learner: &mut StateLearner,
     start: &ArmState,
     epsilon: f64,
@@ -438,16 +556,21 @@ fn lookahead_episode(
     let mut state = start.clone();
     let admission = learner.start_episode(&env.features(&state)).map_err(|e| anyhow!("learner: {e}"))?;
     starts.record(admission, &state);
-    let mut out = EpisodeOutcome { success: false, steps: 0, total_reward: 0.0, failures: 0 };
+    let mut out = EpisodeOutcome { success: false, actions: Vec::new(), total_reward: 0.0, failure: false };
     for _ in 0..env.task().episode.max_decisions() {
-        let mut look = Lookahead::simulate(env, &state, parallel, &mut ws)?;
-        let choice = match values.as_deref_mut() {
-            Some(actor) => choose_by_lookahead(&mut ByWeights(actor), &mut look, 1.0, explore, rng),
-            None => choose_by_lookahead(&mut ByWeights(learner), &mut look, 1.0, explore, rng),
+        let look = Lookahead::simulate(env, &state, parallel, &mut ws)?;
+        let choice = match &mut acting {
+            Acting::Own => look.choose(&mut ByWeights(learner), DISCOUNT, explore, rng).map_err(|e| anyhow!("{e}")),
+            Acting::Untrained => look
+                .choose(&mut Zero { actions: env.action_count() }, DISCOUNT, explore, rng)
+                .map_err(|e| anyhow!("{e}")),
+            Acting::Actor(actor) => {
+                look.choose(&mut ByWeights(actor), DISCOUNT, explore, rng).map_err(|e| anyhow!("{e}"))
+            }
         }
-        .map_err(|e| anyhow!("action selection: {e}"))?;
+        .map_err(|e| e.context("action selection"))?;
         let t = look.into_transition(choice.action);
-        out.steps += 1;
+        out.actions.push(choice.action);
         out.total_reward += t.reward;
         match t.outcome {
             Outcome::Running => {
@@ -457,10 +580,14 @@ fn lookahead_episode(
                 starts.record(admission, &t.state);
                 state = t.state;
             }
+            Outcome::Failure(_) => {
+                learner.end_episode();
+                out.failure = true;
+                return Ok(out);
+            }
             outcome => {
                 learner.observe(t.reward, Next::Terminal).map_err(|e| anyhow!("learner: {e}"))?;
                 out.success = matches!(outcome, Outcome::Goal { .. });
-                out.failures += usize::from(matches!(outcome, Outcome::Failure(_)));
                 return Ok(out);
             }
         }
@@ -487,10 +614,10 @@ fn sarsa_episode(
         choose_by_q(&mut QByWeights(q), &x, explore, rng).map_err(|e| anyhow!("action selection: {e}"))?.action;
     let admission = q.start_episode(&x, action).map_err(|e| anyhow!("learner: {e}"))?;
     starts.record(admission, &state);
-    let mut out = EpisodeOutcome { success: false, steps: 0, total_reward: 0.0, failures: 0 };
+    let mut out = EpisodeOutcome { success: false, actions: Vec::new(), total_reward: 0.0, failure: false };
     for _ in 0..env.task().episode.max_decisions() {
         let t = env.step(&state, action, &mut ws)?;
-        out.steps += 1;
+        out.actions.push(action);
         out.total_reward += t.reward;
         match t.outcome {
             Outcome::Running => {
@@ -502,10 +629,14 @@ fn sarsa_episode(
                 starts.record(admission, &t.state);
                 state = t.state;
             }
+            Outcome::Failure(_) => {
+                q.end_episode();
+                out.failure = true;
+                return Ok(out);
+            }
             outcome => {
                 q.observe(t.reward, NextPair::Terminal).map_err(|e| anyhow!("learner: {e}"))?;
                 out.success = matches!(outcome, Outcome::Goal { .. });
-                out.failures += usize::from(matches!(outcome, Outcome::Failure(_)));
                 return Ok(out);
             }
         }
@@ -514,7 +645,9 @@ fn sarsa_episode(
     Ok(out)
 }
 
-/// Mean of S̃_ii over the dictionary relative to the mean prior variance k(x̃_i, x̃_i).
+/// Mean of S̃_ii over the dictionary relative to the mean prior variance k(x̃_i, x̃_i). A
+/// critic is fresh at the start of its phase, so its dictionary holds exactly the distinct
+/// states (in the ALD sense) that the phase visited.
 fn relative_dictionary_variance(l: &StateLearner) -> f64 {
     let m = l.len();
     if m == 0 {
@@ -530,22 +663,13 @@ fn relative_dictionary_variance(l: &StateLearner) -> f64 {
     if prior > 0.0 { post / prior } else { 1.0 }
 }
 
-fn evaluate_learning(env: &Environment, tests: &TestSet, learning: &Learning<'_>) -> Result<Evaluation> {
-    if learning.len() == 0 {
-        // An empty estimator is V̂ ≡ 0; evaluate it as such through a one-point-free path.
-        return Err(anyhow!("cannot evaluate an empty estimator"));
-    }
-    let bytes = learning.freeze(ScalarKind::F64, false)?;
-    let model = ModelRef::parse(&bytes)?;
-    let controller = Controller::new(model, env)?;
-    evaluate(env, &controller, tests)
+/// A cancelled evaluation becomes an [`Interrupted`] training run.
+fn interrupted(e: anyhow::Error, episodes: usize) -> anyhow::Error {
+    if e.is::<Cancelled>() { Interrupted { episodes }.into() } else { e }
 }
 
-/// Trains with `settings` on `env`, evaluating on `tests` after every `eval_every` episodes.
-///
-/// Deterministic: the same task, settings and seed give the same curve (except `wall_s`,
-/// which is 0 when `reproducible`), whatever the number of threads. Raising `cancel` stops
-/// after the current episode with [`Interrupted`].
+/// Trains with `settings` on `env`, evaluating on `tests` (see [`train_with`]); the
+/// successor cache lives as long as the call.
 pub fn train(
     env: &Environment,
     tests: &TestSet,
@@ -554,113 +678,158 @@ pub fn train(
     progress: &mut dyn Progress,
     cancel: &AtomicBool,
 ) -> Result<TrainOutcome> {
+    train_with(&Evaluator::new(env, tests).with_cancel(cancel), settings, reproducible, progress)
+}
+
+/// Trains with `settings` on the evaluator's environment, evaluating on its test states
+/// before training, after every `eval_every`-th episode and after the last one.
+///
+/// Deterministic: the same task, settings and seed give the same curve (except `wall_s`,
+/// which is 0 when `reproducible`), whatever the number of threads. When the evaluator's
+/// cancel flag is raised, training stops with [`Interrupted`] before the next episode,
+/// during an evaluation (checked per test state) or after the last episode.
+pub fn train_with(
+    evaluator: &Evaluator<'_>,
+    settings: &TrainSettings,
+    reproducible: bool,
+    progress: &mut dyn Progress,
+) -> Result<TrainOutcome> {
     settings.validate()?;
+    let env = evaluator.env();
     let started = Instant::now();
     let wall = || if reproducible { 0.0 } else { started.elapsed().as_secs_f64() };
+    let schedule = |successes: u64| epsilon_schedule(settings.epsilon0, settings.n_half, successes);
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(settings.seed);
     let mut estimators = Estimators::new(settings, env)?;
-    let mut starts = StartStates { initial: env.model().initial_state(), by_dictionary_index: Vec::new() };
-    let mut curve = Vec::new();
+    let initial = env.model().initial_state();
+    let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
     let mut episodes = Vec::new();
-    let mut successes = 0u64;
-    let mut failures = 0usize;
-    let mut swaps = 0usize;
-    let mut last_eval: Option<Evaluation> = None;
-    let mut start = starts.initial.clone();
+    let (mut successes, mut failures, mut swaps) = (0u64, 0usize, 0usize);
+
+    let untrained = estimators.policy().evaluate(evaluator).map_err(|e| interrupted(e, 0))?;
+    let mut curve = vec![CurvePoint {
+        episode: 0,
+        success_rate: untrained.success_rate,
+        mean_time_to_goal_s: untrained.mean_time_to_goal_s,
+        dictionary_size: 0,
+        epsilon: schedule(0),
+        wall_s: wall(),
+    }];
+    let mut last_eval = untrained;
+    let (mut start, mut from_initial) = (initial, true);
     for episode in 0..settings.episodes {
-        if cancel.load(Ordering::Relaxed) {
+        if evaluator.cancelled() {
             return Err(Interrupted { episodes: episode }.into());
         }
-        let epsilon = epsilon_schedule(settings.epsilon0, settings.n_half, successes);
+        let epsilon = schedule(successes);
         let mut cx = EpisodeContext { env, rng: &mut rng, starts: &mut starts, parallel: settings.parallel_lookahead };
         let outcome = match &mut estimators {
-            Estimators::Opi(l) => lookahead_episode(&mut cx, None, l, &start, epsilon)?,
+            Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &start, epsilon)?,
             Estimators::ActorCritic { actor, critic, .. } => {
-                lookahead_episode(&mut cx, actor.as_deref_mut(), critic, &start, epsilon)?
+                let acting = actor.as_deref_mut().map_or(Acting::Untrained, Acting::Actor);
+                lookahead_episode(&mut cx, acting, critic, &start, epsilon)?
             }
             Estimators::Sarsa(q) => sarsa_episode(&mut cx, q, &start, epsilon)?,
         };
         successes += u64::from(outcome.success);
-        failures += outcome.failures;
-        if let Estimators::ActorCritic { actor, critic, phase_episodes } = &mut estimators {
+        failures += usize::from(outcome.failure);
+        if let Estimators::ActorCritic { actor, critic, phase_episodes, .. } = &mut estimators {
             *phase_episodes += 1;
-            let settled = relative_dictionary_variance(critic) < settings.swap_variance_ratio;
-            if settled || *phase_episodes >= settings.swap_max_episodes {
+            let ready = *phase_episodes >= settings.swap_min_episodes;
+            if ready
+                && (*phase_episodes >= settings.swap_max_episodes
+                    || relative_dictionary_variance(critic) < settings.swap_variance_ratio)
+            {
                 // The critic has evaluated the actor's policy: it becomes the actor, and a fresh
-                // critic evaluates the new, improved policy.
+                // critic evaluates the new, improved policy. Its dictionary's simulator states
+                // go with it, for the start states until the new critic has its own.
                 let fresh = new_state_learner(settings, env)?;
                 *actor = Some(std::mem::replace(critic, fresh));
                 *phase_episodes = 0;
-                starts.by_dictionary_index.clear();
+                starts.actor = std::mem::take(&mut starts.learning);
                 swaps += 1;
             }
         }
-        let learning = estimators.learning();
+        let done = episode + 1;
         episodes.push(EpisodeLog {
-            episode,
+            episode: done,
             epsilon,
             success: outcome.success,
-            steps: outcome.steps,
+            steps: outcome.actions.len(),
             total_reward: outcome.total_reward,
-            dictionary_size: learning.len(),
+            dictionary_size: estimators.learning_len(),
+            failure: outcome.failure,
+            from_initial,
+            actions: outcome.actions,
         });
-        let done = episode + 1;
         let point = if done % settings.eval_every == 0 || done == settings.episodes {
-            let evaluation = match learning.len() {
-                0 => last_eval.clone().ok_or_else(|| anyhow!("nothing learned yet"))?,
-                _ => evaluate_learning(env, tests, &learning)?,
-            };
+            let policy = estimators.policy();
+            let evaluation = policy.evaluate(evaluator).map_err(|e| interrupted(e, done))?;
             let p = CurvePoint {
                 episode: done,
                 success_rate: evaluation.success_rate,
                 mean_time_to_goal_s: evaluation.mean_time_to_goal_s,
-                dictionary_size: learning.len(),
-                epsilon: epsilon_schedule(settings.epsilon0, settings.n_half, successes),
+                dictionary_size: policy.len(),
+                epsilon: schedule(successes),
                 wall_s: wall(),
             };
-            last_eval = Some(evaluation);
+            last_eval = evaluation;
             curve.push(p.clone());
             Some(p)
         } else {
             None
         };
         progress.episode(done, settings.episodes, point.as_ref());
-        start = starts.next(&learning, env, settings.start_candidates, &mut rng);
+        (start, from_initial) = starts.next(&estimators, env, settings.start_candidates, &mut rng);
     }
-    let learner_decisions = greedy_decisions(env, tests, &mut estimators)?;
-    let learning = estimators.learning();
-    let final_evaluation = last_eval.ok_or_else(|| anyhow!("no evaluation ran"))?;
+    // A cancel during the last episode or evaluation must not yield a complete-looking run.
+    if evaluator.cancelled() {
+        return Err(Interrupted { episodes: settings.episodes }.into());
+    }
+    let learner_decisions =
+        greedy_decisions(evaluator, &mut estimators).map_err(|e| interrupted(e, settings.episodes))?;
+    let policy = estimators.policy();
     Ok(TrainOutcome {
         curve,
         episodes,
-        final_evaluation,
-        model_f64: learning.freeze(ScalarKind::F64, false)?,
-        model_f32: learning.freeze(ScalarKind::F32, false)?,
-        stats: learning.stats(),
+        final_evaluation: last_eval,
+        model_f64: policy.freeze(ScalarKind::F64)?,
+        model_f32: policy.freeze(ScalarKind::F32)?,
+        stats: policy.stats(),
         simulation_failures: failures,
         swaps,
         learner_decisions,
     })
 }
 
-/// The greedy first decision of the learning estimator itself (through its own posterior,
-/// not a frozen copy) on every test state.
-fn greedy_decisions(env: &Environment, tests: &TestSet, estimators: &mut Estimators) -> Result<Vec<(usize, f64)>> {
+/// The greedy first decision of the evaluated estimator itself (through its own posterior,
+/// not a frozen copy) on every test state, from the evaluator's cached lookaheads.
+fn greedy_decisions(evaluator: &Evaluator<'_>, estimators: &mut Estimators) -> Result<Vec<(usize, f64)>> {
+    let env = evaluator.env();
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
-    let mut ws = env.workspace();
-    let mut out = Vec::with_capacity(tests.states.len());
-    for s in &tests.states {
-        let choice = match estimators {
-            Estimators::Opi(l) | Estimators::ActorCritic { critic: l, .. } => {
-                let mut look = Lookahead::simulate(env, s, false, &mut ws)?;
-                choose_by_lookahead(&mut **l, &mut look, 1.0, EpsilonGreedy::GREEDY, &mut rng)
-                    .map_err(|e| anyhow!("{e}"))?
-            }
-            Estimators::Sarsa(q) => {
-                choose_by_q(&mut **q, &env.features(s), EpsilonGreedy::GREEDY, &mut rng).map_err(|e| anyhow!("{e}"))?
-            }
-        };
-        out.push((choice.action, choice.best_score - choice.runner_up.unwrap_or(f64::NEG_INFINITY)));
+    let greedy = EpsilonGreedy::GREEDY;
+    let n = evaluator.tests().states.len();
+    let margin = |c: gptd_core::Choice<f64>| (c.action, c.best_score - c.runner_up.unwrap_or(f64::NEG_INFINITY));
+    // The same estimator as `Estimators::policy`, mutably (posterior queries use scratch).
+    let learner: &mut StateLearner = match estimators {
+        Estimators::Sarsa(q) => {
+            return (0..n)
+                .map(|i| {
+                    let x = env.features(&evaluator.tests().states[i]);
+                    choose_by_q(&mut **q, &x, greedy, &mut rng).map(margin).map_err(|e| anyhow!("{e}"))
+                })
+                .collect();
+        }
+        Estimators::Opi(l) => l,
+        Estimators::ActorCritic { actor, critic, phase_episodes, min_phase } => match actor.as_deref_mut() {
+            Some(actor) if actor_stands_in(critic, *phase_episodes, *min_phase) => actor,
+            _ => critic,
+        },
+    };
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        let look = evaluator.root_lookahead(i)?;
+        out.push(look.choose(learner, DISCOUNT, greedy, &mut rng).map(margin).map_err(|e| anyhow!("{e}"))?);
     }
     Ok(out)
 }

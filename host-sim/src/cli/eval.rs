@@ -1,30 +1,34 @@
 //! `octo eval` and `octo inspect`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail, ensure};
 use clap::Args;
 use gptd_core::AnyKernel;
 
+use super::train::cancel_flag;
 use crate::controller::{Controller, ModelRef};
 use crate::env::Environment;
-use crate::eval::{TestSet, evaluate};
+use crate::eval::{Evaluator, TestSet};
 use crate::run::require_complete;
 use crate::task::TaskSpec;
+use crate::train::{DISCOUNT, kernel};
 
 /// Evaluate a frozen model on a task's test states.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
     /// The model file (for example runs/<name>/model.gptd).
     pub model: PathBuf,
-    /// Built-in task.
-    #[arg(long, default_value = "fixed-zero-g", conflicts_with = "task_file")]
-    pub task: String,
+    /// Built-in task (default: the task.toml of the run directory holding the model; a task
+    /// given for a model in a run directory must pose the same problem as the run's task:
+    /// only its name, description, test-state protocol and training defaults may differ).
+    #[arg(long, conflicts_with = "task_file")]
+    pub task: Option<String>,
     /// Task file instead of a built-in task.
     #[arg(long)]
     pub task_file: Option<PathBuf>,
-    /// Test states file (default: the run directory's test-states.json if present, else
-    /// freshly generated from the task's protocol).
+    /// Test states file (default: the run directory's test-states.json if it fits the task's
+    /// test-state protocol, else freshly generated from that protocol).
     #[arg(long)]
     pub test_states: Option<PathBuf>,
     /// Print one line per test state.
@@ -32,33 +36,94 @@ pub struct EvalArgs {
     pub verbose: bool,
 }
 
+/// The run directory a model file lives in, if any: a directory with a summary, test
+/// states or task file beside the model.
+fn run_dir_of(model: &Path) -> Option<PathBuf> {
+    let dir = model.parent().map(|d| if d.as_os_str().is_empty() { Path::new(".") } else { d })?;
+    ["summary.json", "test-states.json", "task.toml"].iter().any(|f| dir.join(f).exists()).then(|| dir.to_path_buf())
+}
+
+/// True if two task definitions pose the same control problem: everything but the name,
+/// the description, the test-state protocol and the training defaults (a run's actual
+/// training settings are in its summary) is equal.
+fn same_problem(a: &TaskSpec, b: &TaskSpec) -> bool {
+    let mut a = a.clone();
+    a.name.clone_from(&b.name);
+    a.description.clone_from(&b.description);
+    a.test_states = b.test_states;
+    a.training = b.training;
+    a == *b
+}
+
+/// The kernel amplitude a run was trained with, from its summary.
+fn run_kernel_amplitude(dir: &Path) -> Result<f64> {
+    let path = dir.join("summary.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let summary: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    summary["settings"]["kernel_amplitude"]
+        .as_f64()
+        .with_context(|| format!("{} has no kernel amplitude", path.display()))
+}
+
 /// Runs `octo eval`.
 pub fn run_eval(args: &EvalArgs) -> Result<()> {
     let bytes = std::fs::read(&args.model).with_context(|| format!("reading {}", args.model.display()))?;
-    let dir = args.model.parent().map(PathBuf::from).unwrap_or_default();
-    let run_states = dir.join("test-states.json");
-    if run_states.exists() {
-        require_complete(&dir)?;
-    }
-    let task = match &args.task_file {
-        Some(p) => TaskSpec::load(p)?,
-        None => TaskSpec::builtin(&args.task)?,
-    };
-    let env = Environment::new(task)?;
     let model = ModelRef::parse(&bytes).with_context(|| format!("{} is not a usable model", args.model.display()))?;
-    let controller = Controller::new(model, &env)?;
-    let tests = match &args.test_states {
-        Some(p) => TestSet::load(p)?,
-        None if run_states.exists() => TestSet::load(&run_states)?,
-        None => TestSet::generate(&env, &env.task().test_states)?,
+    let run_dir = run_dir_of(&args.model);
+    if let Some(dir) = &run_dir {
+        require_complete(dir)?;
+    }
+    let run_task = run_dir.as_ref().map(|d| TaskSpec::load(&d.join("task.toml"))).transpose()?;
+    let task = match (&args.task_file, &args.task, &run_task) {
+        (Some(p), _, _) => TaskSpec::load(p)?,
+        (None, Some(name), _) => TaskSpec::builtin(name)?,
+        (None, None, Some(t)) => t.clone(),
+        (None, None, None) => bail!(
+            "{} is not in a run directory: give the task it was trained on with --task or --task-file",
+            args.model.display()
+        ),
     };
-    anyhow::ensure!(
-        tests.task == env.task().name,
-        "test states belong to task `{}`, not `{}`",
-        tests.task,
-        env.task().name
-    );
-    let e = evaluate(&env, &controller, &tests)?;
+    if let (Some(dir), Some(trained_on)) = (&run_dir, &run_task) {
+        ensure!(
+            same_problem(trained_on, &task),
+            "{} was trained on the task in {} (`{}`), which differs from the given task `{}`; \
+             omit --task/--task-file to evaluate it on its own task",
+            args.model.display(),
+            dir.join("task.toml").display(),
+            trained_on.name,
+            task.name
+        );
+    }
+    let env = Environment::new(task)?;
+    let amplitude = match &run_dir {
+        Some(dir) => run_kernel_amplitude(dir)?,
+        None => env.task().training.kernel_amplitude,
+    };
+    model
+        .check_matches(&env, &kernel(amplitude), DISCOUNT)
+        .with_context(|| format!("{} does not fit task `{}`", args.model.display(), env.task().name))?;
+    let controller = Controller::new(model, &env)?;
+    let run_states = run_dir.map(|d| d.join("test-states.json")).filter(|p| p.exists());
+    let tests = match (&args.test_states, run_states) {
+        (Some(p), _) => TestSet::load(p, &env)?,
+        (None, Some(p)) => {
+            let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+            let set: TestSet =
+                serde_json::from_str(&text).with_context(|| format!("parsing test states {}", p.display()))?;
+            if set.spec == env.task().test_states {
+                // The run's own states: any defect in them is an error, never papered over.
+                set.check(&env).with_context(|| format!("test states {}", p.display()))?;
+                set
+            } else {
+                // Made with another protocol (for example `train --test-states 20`).
+                eprintln!("note: {} follows another test-state protocol; making the task's own", p.display());
+                TestSet::generate(&env, &env.task().test_states)?
+            }
+        }
+        (None, None) => TestSet::generate(&env, &env.task().test_states)?,
+    };
+    let e = Evaluator::new(&env, &tests).without_cache().with_cancel(cancel_flag()).evaluate(&controller)?;
     if args.verbose {
         for (i, ep) in e.episodes.iter().enumerate() {
             println!("state {i:3}: success {:5} time {:.2} s actions {:?}", ep.success, ep.time, ep.actions);

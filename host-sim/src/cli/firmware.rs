@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, ensure};
 use clap::Args;
-use gptd_core::{EpsilonGreedy, FrozenModel, InputScaling, ModelHeader, NoiseModel, Polynomial, choose_by_lookahead};
+use gptd_core::{EpsilonGreedy, FrozenModel, InputScaling, ModelHeader, NoiseModel, Polynomial};
 use rand_core::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 
@@ -105,9 +105,9 @@ fn record_stream(
         visited.push(x0);
         let mut ended = false;
         for _ in 0..env.task().episode.max_decisions() {
-            let mut look = Lookahead::simulate(env, &state, false, &mut ws)?;
-            let choice = choose_by_lookahead(model, &mut look, 1.0, explore, &mut rng)
-                .map_err(|e| anyhow::anyhow!("action selection: {e}"))?;
+            let look = Lookahead::simulate(env, &state, false, &mut ws)?;
+            let choice =
+                look.choose(model, 1.0, explore, &mut rng).map_err(|e| anyhow::anyhow!("action selection: {e}"))?;
             let t = look.into_transition(choice.action);
             match t.outcome {
                 Outcome::Running => {
@@ -116,6 +116,8 @@ fn record_stream(
                     visited.push(x);
                     state = t.state;
                 }
+                // A failure is no task outcome: like training, end the episode as a time-out.
+                Outcome::Failure(_) => break,
                 _ => {
                     records.push(Record::Terminal { reward: t.reward as f32 });
                     ended = true;
@@ -143,7 +145,7 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     let sarsa_task = TaskSpec::load(&args.sarsa_run.join("task.toml"))?;
     ensure!(task == sarsa_task, "the two runs were trained on different task definitions");
     let env = Environment::new(task.clone())?;
-    let tests = TestSet::load(&args.opi_run.join("test-states.json"))?;
+    let tests = TestSet::load(&args.opi_run.join("test-states.json"), &env)?;
 
     let opi_f32 = read_model(&args.opi_run, "model.gptd", false)?;
     let opi_f64 = read_model(&args.opi_run, "model-f64.gptd", false)?;

@@ -8,6 +8,7 @@ use anyhow::{Context, Result, ensure};
 use clap::Args;
 
 use super::train::{Bar, cancel_flag};
+use crate::arm::Preset;
 use crate::pipeline::{Summary, TrainJob, execute};
 use crate::plot::{Series, curve_svg};
 use crate::run::write_file;
@@ -47,6 +48,10 @@ pub struct ReproduceArgs {
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
+    /// Replace existing runs under the output directory even if they were made with another
+    /// task definition or other settings (for example after editing a task file).
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -62,6 +67,31 @@ fn stat(values: &[f64], fmt: impl Fn(f64) -> String) -> String {
     let mut v = values.to_vec();
     let m = median(&mut v);
     if v.len() == 1 { fmt(m) } else { format!("{} ({}–{})", fmt(m), fmt(v[0]), fmt(v[v.len() - 1])) }
+}
+
+/// Median and range over seeds of "episodes to target", where a seed that never reached the
+/// target within its `budget` of episodes is right-censored: it counts as "more than
+/// `budget`", never as a small number. A median that involves a censored seed is reported
+/// as a lower bound (`>N`).
+fn censored_stat(values: &[Option<usize>], budget: usize) -> String {
+    if values.is_empty() {
+        return "–".into();
+    }
+    let mut v = values.to_vec();
+    v.sort_by_key(|e| e.unwrap_or(usize::MAX));
+    let n = v.len();
+    let show = |e: Option<usize>| e.map_or_else(|| format!(">{budget}"), |e| e.to_string());
+    let median = if n % 2 == 1 {
+        show(v[n / 2])
+    } else {
+        match (v[n / 2 - 1], v[n / 2]) {
+            (Some(a), Some(b)) => format!("{:.0}", 0.5 * (a + b) as f64),
+            // The mean of a and something beyond the budget exceeds (a + budget)/2.
+            (Some(a), None) => format!(">{:.0}", 0.5 * (a + budget) as f64),
+            (None, _) => format!(">{budget}"),
+        }
+    };
+    if n == 1 { median } else { format!("{median} ({}–{})", show(v[0]), show(v[n - 1])) }
 }
 
 fn episodes_to(s: &Summary, target: f64) -> Option<usize> {
@@ -88,7 +118,9 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         "Command: `cargo run --release -- reproduce --seeds {} --method {}`; {} seed(s) per task, \
          medians with ranges over seeds. Success rates are greedy-policy rates on each task's 100 fixed \
          test start states; \"episodes to target\" is the first evaluated training episode at which the \
-         paper's target rate was reached.\n",
+         paper's target rate was reached (episode 0: the untrained policy), a seed that never reached it \
+         counting as more than its episode budget (`>N`), so that a median over seeds is never taken over \
+         the successful seeds only.\n",
         args.seeds,
         args.method.name(),
         args.seeds
@@ -99,23 +131,34 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     );
     let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|");
     let mut sections = String::new();
+    // Every job is built and validated before the first one runs, so that a refused run
+    // (a bad task, a run it may not replace) does not surface after hours of work.
+    let mut plan = Vec::new();
     for name in &tasks {
         let task = TaskSpec::builtin(name)?;
         let index = BUILTIN_TASKS.iter().position(|t| t == name).context("unknown task")?;
-        let paper = &PAPER[index];
-        let mut summaries = Vec::new();
-        let mut curves = Vec::new();
-        for seed in 1..=args.seeds {
-            let settings = TrainSettings::from_task(&task, args.method, seed);
-            let job = TrainJob {
+        let jobs: Vec<TrainJob> = (1..=args.seeds)
+            .map(|seed| TrainJob {
                 task: task.clone(),
-                settings,
+                settings: TrainSettings::from_task(&task, args.method, seed),
                 runs_root: runs_root.clone(),
                 name: format!("{}-{}-seed{}", name, args.method.name(), seed),
                 reproducible: false,
-            };
+                force: args.force,
+            })
+            .collect();
+        for job in &jobs {
+            job.validate().with_context(|| format!("run {}", job.name))?;
+        }
+        plan.push((name, task, &PAPER[index], jobs));
+    }
+    for (name, task, paper, jobs) in plan {
+        let mut summaries = Vec::new();
+        let mut curves = Vec::new();
+        for job in &jobs {
+            let seed = job.settings.seed;
             let mut bar = Bar::new(job.settings.episodes, &format!("{name} s{seed}"), args.quiet);
-            let result = execute(&job, &mut bar, cancel_flag());
+            let result = execute(job, &mut bar, cancel_flag());
             bar.finish();
             let (dir, summary) = result?;
             let csv = std::fs::read_to_string(dir.join("curve.csv"))?;
@@ -130,9 +173,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             curves.push((format!("seed {seed}"), points));
             summaries.push(summary);
         }
-        let to_target: Vec<f64> =
-            summaries.iter().filter_map(|s| episodes_to(s, paper.target)).map(|e| e as f64).collect();
-        let reached = format!("{}/{} seeds", to_target.len(), summaries.len());
+        let to_target: Vec<Option<usize>> = summaries.iter().map(|s| episodes_to(s, paper.target)).collect();
+        let reached = format!("{}/{} seeds reached it", to_target.iter().flatten().count(), summaries.len());
         let pct = |v: f64| format!("{:.0} %", 100.0 * v);
         let int = |v: f64| format!("{v:.0}");
         let finals: Vec<f64> = summaries.iter().map(|s| s.final_success_rate).collect();
@@ -144,7 +186,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let episodes_cell = if paper.target < 0.99 {
             format!("n/a (best {})", stat(&bests, pct))
         } else {
-            format!("{} ({reached}; paper {})", stat(&to_target, int), paper.episodes)
+            format!("{} ({reached}; paper {})", censored_stat(&to_target, task.training.episodes), paper.episodes)
         };
         let _ = writeln!(
             report,
@@ -168,10 +210,11 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let _ = writeln!(sections, "\n## {name}\n\n{}\n\n![{name} learning curves]({file})\n", task.description);
         let _ = writeln!(
             sections,
-            "Goal ({:.3}, {:.3}) radius {:.3} m, contact: {:?}; {} actions; {} training episodes, evaluation every {}.\n",
+            "Goal ({:.3}, {:.3}) radius {:.3} {}, contact: {:?}; {} actions; {} training episodes, evaluation every {}.\n",
             task.goal.circle.x,
             task.goal.circle.y,
             task.goal.circle.radius,
+            if task.arm.preset == Preset::PaperSi { "m" } else { "arm units" },
             task.goal.contact,
             task.actions.len(),
             task.training.episodes,
@@ -195,4 +238,21 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     write_file(&args.out.join("report.md"), report.as_bytes())?;
     println!("report written to {}", args.out.join("report.md").display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::censored_stat;
+
+    #[test]
+    fn seeds_that_never_reach_the_target_count_as_beyond_the_budget() {
+        assert_eq!(censored_stat(&[Some(7)], 50), "7");
+        assert_eq!(censored_stat(&[None], 50), ">50");
+        // Only the reaching seeds' median would claim 5; the median seed never got there.
+        assert_eq!(censored_stat(&[Some(5), None, None], 50), ">50 (5–>50)");
+        assert_eq!(censored_stat(&[None, Some(9), Some(5)], 50), "9 (5–>50)");
+        assert_eq!(censored_stat(&[Some(4), Some(8)], 50), "6 (4–8)");
+        assert_eq!(censored_stat(&[Some(10), None], 50), ">30 (10–>50)");
+        assert_eq!(censored_stat(&[], 50), "–");
+    }
 }

@@ -40,7 +40,7 @@ pub struct TrainArgs {
     /// ε₀ of the exploration schedule.
     #[arg(long)]
     pub epsilon0: Option<f64>,
-    /// N½ of the exploration schedule.
+    /// N½ of the exploration schedule (successes that halve ε; 0 keeps ε = ε₀).
     #[arg(long)]
     pub n_half: Option<f64>,
     /// Kernel amplitude a of a·(xᵀy + 1)³.
@@ -49,7 +49,7 @@ pub struct TrainArgs {
     /// Noise variance σ².
     #[arg(long)]
     pub noise_variance: Option<f64>,
-    /// ALD threshold ν.
+    /// ALD threshold ν (absolute, in the kernel's units).
     #[arg(long)]
     pub ald_threshold: Option<f64>,
     /// Dictionary capacity M.
@@ -70,6 +70,10 @@ pub struct TrainArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Replace an existing run of the same name even if it was made with another task
+    /// definition or other settings.
+    #[arg(long)]
+    pub force: bool,
 }
 
 impl TrainArgs {
@@ -92,7 +96,14 @@ impl TrainArgs {
         set!(episodes, eval_every, epsilon0, n_half, kernel_amplitude, noise_variance, ald_threshold, capacity, noise);
         let name =
             self.name.clone().unwrap_or_else(|| format!("{}-{}-seed{}", task.name, self.method.name(), self.seed));
-        Ok(TrainJob { task, settings: s, runs_root: self.runs_dir.clone(), name, reproducible: self.reproducible })
+        Ok(TrainJob {
+            task,
+            settings: s,
+            runs_root: self.runs_dir.clone(),
+            name,
+            reproducible: self.reproducible,
+            force: self.force,
+        })
     }
 }
 
@@ -132,13 +143,27 @@ impl Progress for Bar {
     }
 }
 
-/// The process-wide Ctrl-C flag: the first Ctrl-C asks training to stop after the current
-/// episode (the run directory is then left marked incomplete).
+/// The exit status of a process stopped by Ctrl-C (128 + SIGINT), as shells report it.
+pub const INTERRUPTED_EXIT_CODE: i32 = 130;
+
+/// The process-wide Ctrl-C flag: the first Ctrl-C asks the work to stop at the next check
+/// (before an episode, per test state of an evaluation, after training, before the run is
+/// moved into place), leaving the run directory marked incomplete; a second one exits at
+/// once with status 130 (the hidden partial directory then has no `INCOMPLETE` note, but its
+/// process is gone, which is how later runs recognise it).
 pub fn cancel_flag() -> &'static AtomicBool {
     static FLAG: AtomicBool = AtomicBool::new(false);
     static INSTALL: std::sync::Once = std::sync::Once::new();
     INSTALL.call_once(|| {
-        let _ = ctrlc::set_handler(|| FLAG.store(true, Ordering::SeqCst));
+        // ctrlc runs the handler on its own thread, not in signal context: printing and
+        // exiting are fine here.
+        let _ = ctrlc::set_handler(|| {
+            if FLAG.swap(true, Ordering::SeqCst) {
+                eprintln!("\ninterrupted again: exiting now");
+                std::process::exit(INTERRUPTED_EXIT_CODE);
+            }
+            eprintln!("\ninterrupted: stopping at the next check (Ctrl-C again to exit now)");
+        });
     });
     &FLAG
 }
@@ -146,8 +171,13 @@ pub fn cancel_flag() -> &'static AtomicBool {
 /// Runs `octo train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
     let job = args.job()?;
+    job.validate()?;
     for stale in interrupted_runs(&job.runs_root) {
-        eprintln!("note: {} is an interrupted run (incomplete; safe to delete)", stale.display());
+        eprintln!(
+            "note: {} looks like the leftover of an interrupted run (incomplete, and no process is writing it); \
+             delete it if you do not need it",
+            stale.display()
+        );
     }
     let mut bar = Bar::new(job.settings.episodes, &job.task.name, args.quiet);
     let result = execute(&job, &mut bar, cancel_flag());
@@ -156,7 +186,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let pct = |r: f64| format!("{:.0}%", 100.0 * r);
     let eps = |e: Option<usize>| e.map_or("never".to_string(), |e| e.to_string());
     println!("run written to {}", dir.display());
-    println!("task {} · method {} · seed {} · {} episodes in {:.1} s", s.task, s.method, s.seed, s.episodes, s.wall_s);
+    let wall = if job.reproducible {
+        "(wall time not recorded: --reproducible)".to_string()
+    } else {
+        format!("in {:.1} s", s.wall_s)
+    };
+    println!("task {} · method {} · seed {} · {} episodes {wall}", s.task, s.method, s.seed, s.episodes);
     println!(
         "success: final {} · best {} · reached 90% at {} · 99% at {} · 100% at {} (episodes)",
         pct(s.final_success_rate),
