@@ -190,7 +190,7 @@ cat "$out/link-failures.md"
 echo "# opt-level s versus 3 (shipped data)"
 opt="$out/opt-level.md"
 {
-  echo "| opt-level | \`measure\` text | state-value decision m=200 (\`budget_frozen\`) | GPSARSA decision m=200 (shipped) | learning step M=64 (mean / at m = M) | \`budget_frozen\` flash (m=200 model 71972 B) |"
+  echo "| opt-level | \`measure\` text | state-value decision m=200 (\`budget_frozen\`) | GPSARSA decision (shipped model) | learning step M=64 (mean / at m = M) | \`budget_frozen\` flash (m=200 model 71972 B) |"
   echo "|---|---:|---:|---:|---:|---:|"
 } > "$opt"
 for level in s 3; do
