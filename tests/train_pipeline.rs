@@ -547,4 +547,7 @@ fn the_command_line_reports_errors_plainly() {
         &format!("{runs}/a/test-states.json"),
     ]);
     assert_fails(&out, "protocol");
+    // A damaged test-state file in the run directory is an error, not silently replaced.
+    std::fs::write(format!("{runs}/a/test-states.json"), b"{\"task\": \"test-reach\", \"spec\"").unwrap();
+    assert_fails(&octo(&["eval", &model]), "parsing test states");
 }

@@ -231,6 +231,15 @@ mod tests {
     }
 
     #[test]
+    fn a_run_moved_aside_is_not_reported_as_a_partial_one() {
+        let root = tempfile::tempdir().unwrap();
+        let aside = root.path().join(format!(".r{PARTIAL_TAG}{DEAD_PID}{OLD_SUFFIX}"));
+        fs::create_dir(&aside).unwrap();
+        fs::write(aside.join(SUMMARY_FILE), b"{}").unwrap();
+        assert!(interrupted_runs(root.path()).is_empty(), "{:?}", interrupted_runs(root.path()));
+    }
+
+    #[test]
     fn replacing_a_run_uses_a_unique_aside_name_and_clears_stale_ones() {
         let root = tempfile::tempdir().unwrap();
         let first = RunWriter::create(root.path(), "r").unwrap();
