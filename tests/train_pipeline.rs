@@ -2,9 +2,9 @@
 //! frozen-model fidelity, learning beyond chance, actor-critic swaps, interruption handling,
 //! thread-count and cache independence, and the command line's error cases.
 //!
-//! The tests build their own small task (below) instead of using the built-in task files,
-//! which are tuned independently; the `rl-competition` arm makes an episode cost a few
-//! milliseconds.
+//! Most tests build their own small task (below) so that they do not move with the built-in
+//! task files; one checks the built-in task 1 itself. The `rl-competition` arm makes an
+//! episode cost a few milliseconds.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -550,4 +550,27 @@ fn the_command_line_reports_errors_plainly() {
     // A damaged test-state file in the run directory is an error, not silently replaced.
     std::fs::write(format!("{runs}/a/test-states.json"), b"{\"task\": \"test-reach\", \"spec\"").unwrap();
     assert_fails(&octo(&["eval", &model]), "parsing test states");
+}
+
+/// The built-in task 1 itself, on a small budget (20 test states, 30 episodes): learning must
+/// lift the success rate far above what a random policy and the untrained controller reach
+/// (both 6–7 % on the full test set).
+#[test]
+fn short_training_on_task_one_learns_beyond_chance() {
+    let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+    task.test_states.count = 20;
+    let env = Environment::new(task.clone()).unwrap();
+    let tests = TestSet::generate(&env, &task.test_states).unwrap();
+    let random = (0..3).map(|s| random_policy_success(&env, &tests, s)).sum::<f64>() / 3.0;
+    let mut best = Vec::new();
+    for seed in 1..=3 {
+        let mut settings = TrainSettings::from_task(&task, Method::Opi, seed);
+        settings.episodes = 30;
+        settings.eval_every = 5;
+        let out = train(&env, &tests, &settings, true, &mut (), &never()).unwrap();
+        best.push(out.curve[1..].iter().map(|p| p.success_rate).fold(0.0, f64::max));
+    }
+    best.sort_by(f64::total_cmp);
+    eprintln!("task 1: random policy {random:.2}, best after training (per seed) {best:?}");
+    assert!(best[1] >= random + 0.3, "median best {} vs random {random}", best[1]);
 }
