@@ -62,6 +62,38 @@ macro_rules! ensure {
     };
 }
 
+/// The stack budget every on-target test program is held to.
+pub const STACK_LIMIT: usize = 8 * 1024;
+
+/// The test every test program ends with: its stack high-water mark (painted at reset, so it
+/// covers all the tests before it) stays within [`STACK_LIMIT`].
+pub const STACK_TEST: Test = Test { name: "stack_high_water_within_8_kib", run: stack_high_water_within_limit };
+
+fn stack_high_water_within_limit(_: &mut Context) -> Outcome {
+    let used = crate::stack::high_water();
+    outln!("  stack high-water mark {} bytes of {} (region {})", used, STACK_LIMIT, crate::stack::size());
+    crate::ensure!(used <= STACK_LIMIT, "stack high-water mark {} bytes", used);
+    Ok(())
+}
+
+/// The body of a firmware binary: prints the banner, starts the instruction clock, runs
+/// `body` and exits QEMU with its verdict (an error is printed first).
+#[inline(always)] // keeps each binary's code and stack exactly as with a hand-written main
+pub fn run_binary(name: &str, body: fn(&Clock) -> Result<(), Failure>) -> ! {
+    crate::banner(name);
+    let Some(peripherals) = cortex_m::Peripherals::take() else {
+        outln!("error: core peripherals already taken");
+        exit(false)
+    };
+    match body(&Clock::start(peripherals.SYST)) {
+        Ok(()) => exit(true),
+        Err(f) => {
+            outln!("error: {}", f.0.as_str());
+            exit(false)
+        }
+    }
+}
+
 /// Runs every test in order, prints libtest-style lines and exits QEMU with the verdict.
 pub fn run(tests: &[Test]) -> ! {
     let Some(peripherals) = cortex_m::Peripherals::take() else {

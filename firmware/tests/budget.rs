@@ -13,13 +13,12 @@ use gptd_firmware::cost::ICOUNT_SHIFT;
 use gptd_firmware::data::Decisions;
 use gptd_firmware::embedded::{BENCH_M, BENCH_OPI, BENCH_OPI_VAR, BENCH_VAR_M, DECISIONS};
 use gptd_firmware::harness::{self, Context, Outcome, Test};
-use gptd_firmware::{D, ensure, outln, stack};
+use gptd_firmware::{D, ensure, outln};
 use panic_semihosting as _;
 
 const TARGET_M: usize = 200;
 const TARGET_ACTIONS: usize = 6;
 const TARGET_INSTRUCTIONS: u64 = 1_000_000;
-const STACK_LIMIT: usize = 8 * 1024;
 
 fn instruction_counter_is_calibrated(cx: &mut Context) -> Outcome {
     let cal = cx.clock.calibrate();
@@ -87,13 +86,6 @@ fn mean_plus_variance_at_m200(cx: &mut Context) -> Outcome {
     Ok(())
 }
 
-fn stack_high_water_within_8_kib(_: &mut Context) -> Outcome {
-    let used = stack::high_water();
-    outln!("  stack high-water mark {} bytes of {} (region {})", used, STACK_LIMIT, stack::size());
-    ensure!(used <= STACK_LIMIT, "stack high-water mark {} bytes", used);
-    Ok(())
-}
-
 #[entry]
 fn main() -> ! {
     harness::run(&[
@@ -104,6 +96,6 @@ fn main() -> ! {
             run: decision_at_m200_within_one_million_instructions,
         },
         Test { name: "mean_plus_variance_at_m200", run: mean_plus_variance_at_m200 },
-        Test { name: "stack_high_water_within_8_kib", run: stack_high_water_within_8_kib },
+        harness::STACK_TEST,
     ])
 }

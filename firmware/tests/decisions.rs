@@ -12,14 +12,13 @@ use gptd_firmware::controller::{self, Tally, Verdict};
 use gptd_firmware::data::Decisions;
 use gptd_firmware::embedded::{DECISION_ACTIONS, DECISION_STATES, DECISIONS, MODEL_OPI, MODEL_SARSA, OPI_M, SARSA_M};
 use gptd_firmware::harness::{self, Context, Outcome, Test};
-use gptd_firmware::{D, ensure, outln, stack};
+use gptd_firmware::{D, ensure, outln};
 use panic_semihosting as _;
 
 /// Issue 5's budget: one state-value decision with m = 200, d = 88, 6 actions in at most
 /// 10⁶ instructions. A shipped model of another size gets the same budget per dictionary
 /// point (the cost is linear in m); tests/budget.rs checks m = 200 itself.
 const INSTRUCTIONS_PER_DECISION_AT_M200: u64 = 1_000_000;
-const STACK_LIMIT: usize = 8 * 1024;
 
 fn budget_for(m: usize) -> u64 {
     INSTRUCTIONS_PER_DECISION_AT_M200 * (m.max(200) as u64) / 200
@@ -99,13 +98,6 @@ fn gpsarsa_controller_agrees_with_host_f64(cx: &mut Context) -> Outcome {
     agreement(cx, "sarsa", MODEL_SARSA, Controller::QValues)
 }
 
-fn stack_high_water_within_8_kib(_: &mut Context) -> Outcome {
-    let used = stack::high_water();
-    outln!("  stack high-water mark {} bytes of {} (region {})", used, STACK_LIMIT, stack::size());
-    ensure!(used <= STACK_LIMIT, "stack high-water mark {} bytes", used);
-    Ok(())
-}
-
 #[entry]
 fn main() -> ! {
     harness::run(&[
@@ -113,6 +105,6 @@ fn main() -> ! {
         Test { name: "models_parse_with_expected_shape", run: models_parse_with_expected_shape },
         Test { name: "state_value_controller_agrees_with_host_f64", run: state_value_controller_agrees_with_host_f64 },
         Test { name: "gpsarsa_controller_agrees_with_host_f64", run: gpsarsa_controller_agrees_with_host_f64 },
-        Test { name: "stack_high_water_within_8_kib", run: stack_high_water_within_8_kib },
+        harness::STACK_TEST,
     ])
 }

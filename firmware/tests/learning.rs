@@ -16,7 +16,6 @@ use panic_semihosting as _;
 
 /// A learning step gets the same budget as one m = 200 decision.
 const INSTRUCTIONS_PER_STEP: u64 = 1_000_000;
-const STACK_LIMIT: usize = 8 * 1024;
 
 fn stream_matches_the_firmware_learner(_: &mut Context) -> Outcome {
     let file = Transitions::parse(TRANSITIONS)?;
@@ -116,19 +115,12 @@ fn replay_ends_within_tolerance_of_host_f64(cx: &mut Context) -> Outcome {
     Ok(())
 }
 
-fn stack_high_water_within_8_kib(_: &mut Context) -> Outcome {
-    let used = stack::high_water();
-    outln!("  stack high-water mark {} bytes of {} (region {})", used, STACK_LIMIT, stack::size());
-    ensure!(used <= STACK_LIMIT, "stack high-water mark {} bytes", used);
-    Ok(())
-}
-
 #[entry]
 fn main() -> ! {
     harness::run(&[
         Test { name: "stream_matches_the_firmware_learner", run: stream_matches_the_firmware_learner },
         Test { name: "learner_is_a_static_of_the_documented_size", run: learner_is_a_static_of_the_documented_size },
         Test { name: "replay_ends_within_tolerance_of_host_f64", run: replay_ends_within_tolerance_of_host_f64 },
-        Test { name: "stack_high_water_within_8_kib", run: stack_high_water_within_8_kib },
+        harness::STACK_TEST,
     ])
 }

@@ -13,10 +13,10 @@ use cortex_m_rt::entry;
 use gptd_core::Next;
 use gptd_firmware::cost::Clock;
 use gptd_firmware::embedded::LEARN_M;
-use gptd_firmware::harness::{Failure, exit};
+use gptd_firmware::harness::{Failure, run_binary};
 use gptd_firmware::learn::{LEARNER_BYTES, STORAGE_BYTES, with_learner};
 use gptd_firmware::synthetic::StateStream;
-use gptd_firmware::{D, banner, bench, ensure, outln, stack};
+use gptd_firmware::{D, bench, ensure, outln, stack};
 use panic_semihosting as _;
 
 const EPISODE: usize = 10;
@@ -74,16 +74,5 @@ fn run(clock: &Clock) -> Result<(), Failure> {
 
 #[entry]
 fn main() -> ! {
-    banner("budget_learn");
-    let Some(p) = cortex_m::Peripherals::take() else {
-        outln!("error: core peripherals already taken");
-        exit(false)
-    };
-    match run(&Clock::start(p.SYST)) {
-        Ok(()) => exit(true),
-        Err(f) => {
-            outln!("error: {}", f.0.as_str());
-            exit(false)
-        }
-    }
+    run_binary("budget_learn", run)
 }

@@ -11,8 +11,8 @@ use cortex_m_rt::entry;
 use gptd_core::FrozenModel;
 use gptd_firmware::cost::Clock;
 use gptd_firmware::embedded::BENCH_OPI_VAR;
-use gptd_firmware::harness::{Failure, exit};
-use gptd_firmware::{D, banner, bench, outln, stack};
+use gptd_firmware::harness::{Failure, run_binary};
+use gptd_firmware::{D, bench, outln, stack};
 use panic_semihosting as _;
 
 const DECISIONS: usize = 20;
@@ -40,16 +40,5 @@ fn run(clock: &Clock) -> Result<(), Failure> {
 
 #[entry]
 fn main() -> ! {
-    banner("budget_variance");
-    let Some(p) = cortex_m::Peripherals::take() else {
-        outln!("error: core peripherals already taken");
-        exit(false)
-    };
-    match run(&Clock::start(p.SYST)) {
-        Ok(()) => exit(true),
-        Err(f) => {
-            outln!("error: {}", f.0.as_str());
-            exit(false)
-        }
-    }
+    run_binary("budget_variance", run)
 }

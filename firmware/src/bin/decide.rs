@@ -18,8 +18,8 @@ use gptd_firmware::controller::{self, Tally, XorShift32};
 use gptd_firmware::cost::Clock;
 use gptd_firmware::data::Decisions;
 use gptd_firmware::embedded::{DECISIONS, MODEL_OPI, MODEL_SARSA};
-use gptd_firmware::harness::{Failure, exit};
-use gptd_firmware::{D, banner, outln};
+use gptd_firmware::harness::{Failure, run_binary};
+use gptd_firmware::{D, outln};
 use panic_semihosting as _;
 
 fn run(clock: &Clock) -> Result<(), Failure> {
@@ -61,16 +61,5 @@ fn run(clock: &Clock) -> Result<(), Failure> {
 
 #[entry]
 fn main() -> ! {
-    banner("decide");
-    let Some(p) = cortex_m::Peripherals::take() else {
-        outln!("error: core peripherals already taken");
-        exit(false)
-    };
-    match run(&Clock::start(p.SYST)) {
-        Ok(()) => exit(true),
-        Err(f) => {
-            outln!("error: {}", f.0.as_str());
-            exit(false)
-        }
-    }
+    run_binary("decide", run)
 }

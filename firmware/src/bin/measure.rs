@@ -18,8 +18,8 @@ use gptd_firmware::bench::{self, Controller};
 use gptd_firmware::cost::{Clock, ICOUNT_SHIFT};
 use gptd_firmware::data::{Decisions, Transitions};
 use gptd_firmware::embedded::{DECISIONS, LEARN_M, MODEL_OPI, MODEL_SARSA, TRANSITIONS};
-use gptd_firmware::harness::{Failure, exit};
-use gptd_firmware::{D, banner, learn, outln, stack};
+use gptd_firmware::harness::{Failure, run_binary};
+use gptd_firmware::{D, learn, outln, stack};
 use panic_semihosting as _;
 
 fn run(clock: &Clock) -> Result<(), Failure> {
@@ -70,17 +70,5 @@ fn run(clock: &Clock) -> Result<(), Failure> {
 
 #[entry]
 fn main() -> ! {
-    banner("measure");
-    let Some(p) = cortex_m::Peripherals::take() else {
-        outln!("error: core peripherals already taken");
-        exit(false)
-    };
-    let clock = Clock::start(p.SYST);
-    match run(&clock) {
-        Ok(()) => exit(true),
-        Err(f) => {
-            outln!("error: {}", f.0.as_str());
-            exit(false)
-        }
-    }
+    run_binary("measure", run)
 }
