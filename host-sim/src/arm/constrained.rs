@@ -23,7 +23,7 @@
 
 use super::config::{BaseMode, EnergyModel};
 use super::geometry::signed_area;
-use super::integrator::{BANDWIDTH, Substep, Workspace};
+use super::integrator::{Substep, Workspace};
 use super::model::ArmModel;
 
 /// Most Gauss–Newton passes of the position projection; bilinear areas converge
@@ -172,18 +172,8 @@ impl ArmModel {
         self.assemble_jacobians(&ws.nodes, &ws.forces, act, &mut ws.k_band, &mut ws.c_band);
         self.add_constraint_curvature(&ws.nodes, &ws.constraint.pressure, &mut ws.k_band);
         let h2 = h * h;
-        {
-            let w = 2 * BANDWIDTH + 1;
-            let (s, kb, cb) = (&mut ws.s_band.a, &ws.k_band.a, &ws.c_band.a);
-            for i in 0..s.len() {
-                s[i] = -h * cb[i] - h2 * kb[i];
-            }
-            for i in 0..nd {
-                s[i * w + BANDWIDTH] += self.gen_mass(i);
-            }
-        }
-        if let Err((unknown, pivot)) = ws.s_band.factor_lu() {
-            return Substep::Singular { unknown, pivot };
+        if let Err(singular) = self.factor_iteration_matrix(ws, h, h2) {
+            return singular;
         }
         // 1. Unconstrained implicit velocity u* = u + W⁻¹(h·F + h²·K·u), kept in kv1.
         self.generalised(&ws.forces, s0.base_torque, &mut ws.kv1);

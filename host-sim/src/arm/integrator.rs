@@ -304,6 +304,20 @@ impl ArmModel {
 
     /// One ROS2 step of length h on the velocity-reduced system
     /// (M − γhC − γ²h²K)·k_v = M·r_v + γh·K·r_q, k_q = r_q + γh·k_v.
+    /// Forms the implicit iteration matrix S = M − a·C − b·K in `ws.s_band` from the
+    /// Jacobians in `ws.c_band` and `ws.k_band` and LU-factors it in place.
+    pub(super) fn factor_iteration_matrix(&self, ws: &mut Workspace, a: f64, b: f64) -> Result<(), Substep> {
+        let w = 2 * BANDWIDTH + 1;
+        let (s, kb, cb) = (&mut ws.s_band.a, &ws.k_band.a, &ws.c_band.a);
+        for i in 0..s.len() {
+            s[i] = -a * cb[i] - b * kb[i];
+        }
+        for i in 0..ws.q.len() {
+            s[i * w + BANDWIDTH] += self.gen_mass(i);
+        }
+        ws.s_band.factor_lu().map_err(|(unknown, pivot)| Substep::Singular { unknown, pivot })
+    }
+
     fn ros2_substep(&self, ws: &mut Workspace, act: &[f64], h: f64, force: bool) -> Substep {
         let g = ROS2_GAMMA;
         let nd = ws.q.len();
@@ -314,18 +328,8 @@ impl ArmModel {
         self.begin_projection(ws);
         self.assemble_jacobians(&ws.nodes, &ws.forces, act, &mut ws.k_band, &mut ws.c_band);
         let (gh, g2h2) = (g * h, g * g * h * h);
-        {
-            let w = 2 * BANDWIDTH + 1;
-            let (s, kb, cb) = (&mut ws.s_band.a, &ws.k_band.a, &ws.c_band.a);
-            for i in 0..s.len() {
-                s[i] = -gh * cb[i] - g2h2 * kb[i];
-            }
-            for i in 0..nd {
-                s[i * w + BANDWIDTH] += self.gen_mass(i);
-            }
-        }
-        if let Err((unknown, pivot)) = ws.s_band.factor_lu() {
-            return Substep::Singular { unknown, pivot };
+        if let Err(singular) = self.factor_iteration_matrix(ws, gh, g2h2) {
+            return singular;
         }
         // rhs1 = Q0 + γh·K·u.
         self.generalised(&ws.forces, s0.base_torque, &mut ws.kv1);
