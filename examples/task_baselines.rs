@@ -16,10 +16,8 @@ use anyhow::{Context, Result};
 use host_sim::arm::contact::ContactPart;
 use host_sim::arm::state::ArmState;
 use host_sim::env::{Environment, Outcome};
-use host_sim::eval::TestSet;
+use host_sim::eval::{TestSet, random_policy};
 use host_sim::task::{BUILTIN_TASKS, TaskSpec};
-use rand_core::{Rng, SeedableRng};
-use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 
 fn main() -> Result<()> {
@@ -45,9 +43,9 @@ fn main() -> Result<()> {
         let tests = TestSet::generate(&env, &task.test_states)?;
         let (mut goals, mut obstacles) = (0usize, 0usize);
         for seed in 1..=5 {
-            let (g, o) = random_policy(&env, &tests, seed)?;
-            goals += g;
-            obstacles += o;
+            let r = random_policy(&env, &tests, seed)?;
+            goals += r.goals;
+            obstacles += r.obstacles;
         }
         let runs = (5 * tests.states.len()) as f64;
         let untrained = tests.states.iter().map(|s| untrained_reaches(&env, s)).collect::<Result<Vec<bool>>>()?;
@@ -68,32 +66,6 @@ fn main() -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// Goal and obstacle counts of one uniformly random episode from every test state.
-fn random_policy(env: &Environment, tests: &TestSet, seed: u64) -> Result<(usize, usize)> {
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
-    let mut ws = env.workspace();
-    let (mut goals, mut obstacles) = (0, 0);
-    for start in &tests.states {
-        let mut state = start.clone();
-        for _ in 0..env.task().episode.max_decisions() {
-            let t = env.step(&state, rng.next_u32() as usize % env.action_count(), &mut ws)?;
-            match t.outcome {
-                Outcome::Running => state = t.state,
-                Outcome::Goal { .. } => {
-                    goals += 1;
-                    break;
-                }
-                Outcome::Obstacle { .. } => {
-                    obstacles += 1;
-                    break;
-                }
-                Outcome::Failure(_) => break,
-            }
-        }
-    }
-    Ok((goals, obstacles))
 }
 
 /// Whether the untrained controller (V̂ ≡ 0) reaches the goal from `start`.

@@ -11,14 +11,12 @@ use std::process::{Command, Output};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use host_sim::controller::{Controller, ModelRef};
-use host_sim::env::{Environment, Outcome};
-use host_sim::eval::{Evaluator, TestSet, evaluate, run_episode};
+use host_sim::env::Environment;
+use host_sim::eval::{Evaluator, TestSet, evaluate, random_policy, run_episode};
 use host_sim::pipeline::{TrainJob, execute};
 use host_sim::run::{INCOMPLETE_FILE, interrupted_runs, require_complete};
 use host_sim::task::TaskSpec;
 use host_sim::train::{CurvePoint, Method, Progress, TrainOutcome, TrainSettings, train, train_with};
-use rand_core::{Rng, SeedableRng};
-use rand_xoshiro::Xoshiro256PlusPlus;
 
 /// A reaching task on the RL-Competition arm: the goal lies on the ventral side, so the
 /// untrained policy (V̂ ≡ 0 picks the first action, a dorsal bend, whenever no single step
@@ -212,25 +210,7 @@ fn the_frozen_model_decides_like_the_learner() {
 }
 
 fn random_policy_success(env: &Environment, tests: &TestSet, seed: u64) -> f64 {
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
-    let mut ws = env.workspace();
-    let mut wins = 0;
-    for s in &tests.states {
-        let mut state = s.clone();
-        for _ in 0..env.task().episode.max_decisions() {
-            let a = rng.next_u32() as usize % env.action_count();
-            let t = env.step(&state, a, &mut ws).unwrap();
-            match t.outcome {
-                Outcome::Running => state = t.state,
-                Outcome::Goal { .. } => {
-                    wins += 1;
-                    break;
-                }
-                _ => break,
-            }
-        }
-    }
-    wins as f64 / tests.states.len() as f64
+    random_policy(env, tests, seed).unwrap().goals as f64 / tests.states.len() as f64
 }
 
 /// A short training run must beat a uniformly random policy and the untrained one by a wide

@@ -196,6 +196,41 @@ pub fn run_episode(env: &Environment, controller: &Controller<'_>, start: &ArmSt
     episode(env, controller, start, None)
 }
 
+/// How one uniformly random episode from every test state ended: goals and obstacle hits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RandomPolicyOutcome {
+    /// Episodes that reached the goal.
+    pub goals: usize,
+    /// Episodes that touched the obstacle.
+    pub obstacles: usize,
+}
+
+/// A uniformly random policy (seeded) from every test state, the chance baseline of a task.
+pub fn random_policy(env: &Environment, tests: &TestSet, seed: u64) -> Result<RandomPolicyOutcome> {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    let mut ws = env.workspace();
+    let mut out = RandomPolicyOutcome { goals: 0, obstacles: 0 };
+    for start in &tests.states {
+        let mut state = start.clone();
+        for _ in 0..env.task().episode.max_decisions() {
+            let t = env.step(&state, rng.next_u32() as usize % env.action_count(), &mut ws)?;
+            match t.outcome {
+                Outcome::Running => state = t.state,
+                Outcome::Goal { .. } => {
+                    out.goals += 1;
+                    break;
+                }
+                Outcome::Obstacle { .. } => {
+                    out.obstacles += 1;
+                    break;
+                }
+                Outcome::Failure(_) => break,
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Runs the greedy controller from every test state, in parallel on the rayon pool, without
 /// a cache or a cancel flag (see [`Evaluator`] for those).
 pub fn evaluate(env: &Environment, controller: &Controller<'_>, tests: &TestSet) -> Result<Evaluation> {
