@@ -1,6 +1,9 @@
 //! `paper-si` time-step convergence: over a demanding 4 s episode (full activations, a new
-//! pattern every 0.4 s, torque actions mixed in, gravity on), halving dt must move the tip by
-//! less than 1 % of the arm length at every decision, with both bases.
+//! pattern every 0.4 s, torque actions mixed in, gravity on), with both bases, refining the
+//! default adaptive integrator (half the substep, a quarter of the local error tolerance:
+//! the steps of a second-order method halve) must move the tip by less than 1 % of the arm
+//! length at every decision, and so must replacing it by the fixed-step implicit Euler with
+//! 6,400 substeps a decision (62.5 µs), an independent first-order reference.
 
 use host_sim::arm::*;
 
@@ -43,21 +46,35 @@ fn tips(m: &ArmModel, sequence: &[Activations]) -> (Vec<[f64; 2]>, f64) {
     (out, area)
 }
 
+fn tip_gap(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+    a.iter().zip(b).map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1])).fold(0.0, f64::max)
+}
+
 #[test]
-fn halving_dt_moves_the_tip_less_than_one_percent_over_a_demanding_episode() {
+fn refining_the_steps_moves_the_tip_less_than_one_percent_over_a_demanding_episode() {
     let sequence = demanding_sequence();
     for base in [BaseMode::Fixed, BaseMode::Rotating] {
         let cfg = ArmConfig::preset(Preset::PaperSi, base).with_gravity(9.8);
+        assert_eq!(cfg.integrator, Integrator::AdaptiveEuler);
         let coarse = ArmModel::new(cfg.clone()).unwrap();
-        let fine = ArmModel::new(cfg.with_substeps(2 * coarse.substeps_per_decision())).unwrap();
-        let ((a, ea), (b, eb)) = (tips(&coarse, &sequence), tips(&fine, &sequence));
-        let worst = a.iter().zip(&b).map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1])).fold(0.0, f64::max);
         let len = coarse.rest_length();
-        eprintln!(
-            "paper-si {base:?}: max tip gap {:.3} % of L, max area error {ea:.1e} / {eb:.1e}",
-            100.0 * worst / len
-        );
-        assert!(ea.max(eb) < 1e-9, "the exact constraint keeps areas: {ea} / {eb}");
-        assert!(worst < 0.01 * len, "{base:?}: tip gap {worst} m ≥ 1 % of {len} m");
+        let refined = ArmModel::new(
+            cfg.clone()
+                .with_substeps(2 * coarse.substeps_per_decision())
+                .with_step_tolerance(0.25 * cfg.step_tolerance),
+        )
+        .unwrap();
+        let fixed = ArmModel::new(cfg.with_integrator(Integrator::ImplicitEuler).with_substeps(6400)).unwrap();
+        let (a, ea) = tips(&coarse, &sequence);
+        for (what, other) in [("refined adaptive", &refined), ("fixed-step implicit Euler", &fixed)] {
+            let (b, eb) = tips(other, &sequence);
+            let gap = tip_gap(&a, &b);
+            eprintln!(
+                "paper-si {base:?} against the {what}: max tip gap {:.3} % of L, max area error {ea:.1e} / {eb:.1e}",
+                100.0 * gap / len
+            );
+            assert!(ea.max(eb) < 1e-9, "the exact constraint keeps areas: {ea} / {eb}");
+            assert!(gap < 0.01 * len, "{base:?}, {what}: tip gap {gap} m ≥ 1 % of {len} m");
+        }
     }
 }

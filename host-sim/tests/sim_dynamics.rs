@@ -44,6 +44,11 @@ fn invalid_configurations_are_rejected() {
     assert!(matches!(ArmModel::new(base().with_dt(0.3)), Err(ConfigError::NonIntegerSubsteps { .. })));
     assert!(matches!(ArmModel::new(base().with_dt(0.5)), Err(ConfigError::UnstableTimeStep { .. })));
     assert!(matches!(ArmModel::new(base().with_dt(-0.1)), Err(ConfigError::BadParameter { name: "dt", .. })));
+    let si = || ArmConfig::preset(Preset::PaperSi, BaseMode::Fixed);
+    for tolerance in [0.0, -1e-5, f64::NAN] {
+        let err = ArmModel::new(si().with_step_tolerance(tolerance)).unwrap_err();
+        assert!(matches!(err, ConfigError::BadParameter { name: "step_tolerance", .. }), "{err:?}");
+    }
     let mut c = base();
     c.geometry.masses[4] = 0.0;
     assert!(matches!(ArmModel::new(c), Err(ConfigError::BadMass { node: 4, .. })));
@@ -226,6 +231,13 @@ fn stepping_is_deterministic_and_pure() {
         let a = m.step(&s, &act, &[]).unwrap();
         let b = m.step(&s, &act, &[]).unwrap();
         assert_eq!(a, b);
+        // A workspace that stepped elsewhere first (the adaptive step length, the pressures)
+        // carries nothing over into the next interval.
+        let mut ws = m.workspace();
+        let other = random_activations(&mut rng, m.compartments());
+        m.step_with(&a.state, &other, &[], &StepOptions::default(), &mut ws).unwrap();
+        let c = m.step_with(&s, &act, &[], &StepOptions::default(), &mut ws).unwrap();
+        assert_eq!(a, c);
         let bits = |r: &StepReport| r.state.to_vector().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&a), bits(&b));
         // A state survives a serde round trip bit for bit.

@@ -85,9 +85,13 @@ pub enum Integrator {
     /// implicit iteration matrix, then a Gauss–Newton projection of the positions onto the
     /// rest areas. L-stable, first order; needs [`PressureLaw::Constraint`].
     ImplicitEuler,
-    /// [`Integrator::ImplicitEuler`] with Richardson extrapolation (two half steps against
-    /// one full step, then re-projection): second order, still L-stable.
-    ExtrapolatedEuler,
+    /// [`Integrator::ImplicitEuler`] with step doubling inside every substep: one step of h
+    /// and two of h/2 estimate the local error, the accepted state is their Richardson
+    /// extrapolation (second order) projected back onto the rest areas, and h adapts so
+    /// that the estimate stays under [`ArmConfig::step_tolerance`]. Short steps where the
+    /// arm moves fast (the first milliseconds after an activation change), long ones where it
+    /// does not; needs [`PressureLaw::Constraint`].
+    AdaptiveEuler,
 }
 
 impl Integrator {
@@ -97,7 +101,7 @@ impl Integrator {
             Integrator::Rk4 => "RK4",
             Integrator::Ros2 => "ROS2",
             Integrator::ImplicitEuler => "implicit Euler",
-            Integrator::ExtrapolatedEuler => "extrapolated implicit Euler",
+            Integrator::AdaptiveEuler => "adaptive extrapolated implicit Euler",
         }
     }
 }
@@ -314,14 +318,24 @@ pub struct ArmConfig {
     pub base: BaseParams,
     /// Time integrator.
     pub integrator: Integrator,
-    /// Integrator time step.
+    /// Integrator time step: the substep at whose end failure, areas and contacts are
+    /// checked (for [`Integrator::AdaptiveEuler`] also the longest step it takes).
     pub dt: f64,
+    /// [`Integrator::AdaptiveEuler`]: the largest accepted local error estimate, the largest
+    /// change of any coordinate (m; the base angle weighted by the arm's rest length) between
+    /// one step of h and two of h/2. Ignored by the fixed-step integrators.
+    #[serde(default = "default_step_tolerance")]
+    pub step_tolerance: f64,
     /// Duration of one decision interval (activations held constant).
     pub decision_interval: f64,
     /// Largest admissible |A/A0 − 1| at any substep before stepping fails.
     pub area_tolerance: f64,
     /// How the reported muscle energy is defined.
     pub energy_model: EnergyModel,
+}
+
+fn default_step_tolerance() -> f64 {
+    paper_si::STEP_TOLERANCE
 }
 
 /// Constants of the `rl-competition` preset (Java `ConstantSet` defaults and `ArmSpec`).
@@ -440,11 +454,18 @@ pub mod paper_si {
     pub const ANGULAR_DAMPING: f64 = 1.0e-2;
     /// Decision interval (s).
     pub const DECISION_INTERVAL: f64 = 0.4;
-    /// Default substeps per decision: dt = 0.125 ms. Full-activation reversals reach tip
-    /// speeds of 4–5 m/s with distal segments turning at ≈ 100 rad/s, so the first-order
-    /// implicit Euler needs sub-millisecond steps: halving dt from here moves the tip by
-    /// < 0.5 % of the arm length over a demanding 4 s sequence (`tests/sim_convergence.rs`).
-    pub const SUBSTEPS: usize = 3200;
+    /// Default substeps per decision: dt = 2.5 ms, the interval of the failure, area and
+    /// contact checks (the tip moves at most ≈ 1.2 cm in one) and the longest adaptive step.
+    pub const SUBSTEPS: usize = 160;
+    /// Default local error tolerance of the adaptive integrator (m): 10 µm per step.
+    /// Full-activation reversals reach tip speeds of 4–5 m/s with distal segments turning at
+    /// ≈ 100 rad/s, so steps shrink to tens of µs after an activation change and grow to the
+    /// full 2.5 ms as the arm settles. Over a demanding 4 s sequence the tip stays within
+    /// 0.34 % of the arm length (both bases) of a fixed-step implicit Euler with 25,600
+    /// substeps a decision, and a 4× tighter tolerance with half the substep moves it by
+    /// 0.27 % / 0.32 % (`tests/sim_convergence.rs`); the fixed-step implicit Euler with 3,200
+    /// substeps a decision is 0.45 % from that reference and 3.6× slower.
+    pub const STEP_TOLERANCE: f64 = 1e-5;
     /// Default area tolerance.
     pub const AREA_TOLERANCE: f64 = 0.01;
 }
@@ -495,6 +516,7 @@ impl ArmConfig {
             },
             integrator: Integrator::Rk4,
             dt: c::DT,
+            step_tolerance: paper_si::STEP_TOLERANCE,
             decision_interval: c::DECISION_INTERVAL,
             area_tolerance: c::AREA_TOLERANCE,
             energy_model: EnergyModel::PositiveActiveWork,
@@ -563,8 +585,9 @@ impl ArmConfig {
                 angular_damping: c::ANGULAR_DAMPING,
                 wrap_angle: false,
             },
-            integrator: Integrator::ImplicitEuler,
+            integrator: Integrator::AdaptiveEuler,
             dt: c::DECISION_INTERVAL / c::SUBSTEPS as f64,
+            step_tolerance: c::STEP_TOLERANCE,
             decision_interval: c::DECISION_INTERVAL,
             area_tolerance: c::AREA_TOLERANCE,
             energy_model: EnergyModel::PositiveActiveWork,
@@ -605,6 +628,12 @@ impl ArmConfig {
     /// Sets the decision interval (keeps dt; it must still divide the interval).
     pub fn with_decision_interval(mut self, interval: f64) -> Self {
         self.decision_interval = interval;
+        self
+    }
+
+    /// Sets the local error tolerance of [`Integrator::AdaptiveEuler`] (m).
+    pub fn with_step_tolerance(mut self, tolerance: f64) -> Self {
+        self.step_tolerance = tolerance;
         self
     }
 

@@ -17,6 +17,13 @@
 //!
 //! Muscle energy of the step: h·Σ max(0, F_active(q)·(−dℓ/dt)(q, u₁)), the positive work of
 //! the active tension along the step's actual velocity.
+//!
+//! The step is first order, and its accuracy is set by the fastest motion: full-activation
+//! reversals turn the thin distal segments at ≈ 100 rad/s for a few tens of milliseconds
+//! after each activation change, and the arm then settles. A fixed step small enough for the
+//! first phase (3,200 a decision) wastes most of its work on the second, so the default
+//! `adaptive_substep` doubles steps (h against two h/2) for a local error estimate,
+//! extrapolates the pair to second order, and adapts h: better accuracy at 3.6× the speed.
 
 // Index loops mirror the matrix and node index arithmetic of the equations.
 #![allow(clippy::needless_range_loop)]
@@ -31,6 +38,15 @@ use super::model::ArmModel;
 const PROJECTION_MAX_ITERATIONS: usize = 8;
 /// The projection stops when every |A/A0 − 1| is below this.
 const PROJECTION_TOLERANCE: f64 = 1e-12;
+/// The adaptive integrator's first step in a decision interval, as a fraction of the substep:
+/// activations change there, and the fastest transients follow.
+const ADAPTIVE_FIRST_STEP: f64 = 0.01;
+/// Step-size control: aim at 0.9 of the tolerance, grow at most 2× and shrink at most 5× a step.
+const ADAPTIVE_SAFETY: f64 = 0.9;
+const ADAPTIVE_MAX_GROWTH: f64 = 2.0;
+const ADAPTIVE_MIN_SHRINK: f64 = 0.2;
+/// Below this fraction of a substep the motion cannot be resolved: the step fails.
+const ADAPTIVE_SMALLEST_STEP: f64 = 1e-9;
 
 /// Scratch for the constrained step.
 #[derive(Debug, Clone)]
@@ -163,20 +179,34 @@ impl ArmModel {
 
     /// One linearly implicit Euler step of length h with the exact area constraint.
     pub(crate) fn implicit_euler_substep(&self, ws: &mut Workspace, act: &[f64], h: f64) -> Substep {
-        let nd = ws.q.len();
-        let n = self.n;
-        let rotating = self.base.mode == BaseMode::Rotating;
+        let base_torque = self.linearize(ws, act);
+        self.linearized_euler_step(ws, act, h, base_torque)
+    }
+
+    /// Forces and their Jacobians at the workspace state (`forces`, `k_band`, `c_band`);
+    /// returns the base torque. Depends only on the state, the activations and the stored
+    /// pressures, so steps of different lengths from one state can share it.
+    fn linearize(&self, ws: &mut Workspace, act: &[f64]) -> f64 {
         self.nodes_from_qu(&ws.q, &ws.u, &ws.pinned, &mut ws.nodes);
-        let omega = if rotating { ws.u[0] } else { 0.0 };
+        let omega = if self.base.mode == BaseMode::Rotating { ws.u[0] } else { 0.0 };
         let s0 = self.eval_forces(&ws.nodes, act, omega, &mut ws.forces);
         self.assemble_jacobians(&ws.nodes, &ws.forces, act, &mut ws.k_band, &mut ws.c_band);
         self.add_constraint_curvature(&ws.nodes, &ws.constraint.pressure, &mut ws.k_band);
+        s0.base_torque
+    }
+
+    /// The implicit Euler step of length h from the workspace state, with the linearisation
+    /// `linearize` made at that state.
+    fn linearized_euler_step(&self, ws: &mut Workspace, act: &[f64], h: f64, base_torque: f64) -> Substep {
+        let nd = ws.q.len();
+        let n = self.n;
+        self.nodes_from_qu(&ws.q, &ws.u, &ws.pinned, &mut ws.nodes);
         let h2 = h * h;
         if let Err(singular) = self.factor_iteration_matrix(ws, h, h2) {
             return singular;
         }
         // 1. Unconstrained implicit velocity u* = u + W⁻¹(h·F + h²·K·u), kept in kv1.
-        self.generalised(&ws.forces, s0.base_torque, &mut ws.kv1);
+        self.generalised(&ws.forces, base_torque, &mut ws.kv1);
         ws.k_band.mul_vec(&ws.u, &mut ws.kx);
         for i in 0..nd {
             ws.kv1[i] = h * ws.kv1[i] + h2 * ws.kx[i];
@@ -236,38 +266,106 @@ impl ArmModel {
 }
 
 impl ArmModel {
-    /// Richardson extrapolation of [`ArmModel::implicit_euler_substep`]: y = 2·y_{h/2,h/2} − y_h,
-    /// projected back onto the rest areas.
-    pub(crate) fn extrapolated_substep(&self, ws: &mut Workspace, act: &[f64], h: f64) -> Substep {
-        let (q0, u0) = (ws.q.clone(), ws.u.clone());
-        let e_full = match self.implicit_euler_substep(ws, act, h) {
-            Substep::Ok { energy, .. } => energy,
-            other => return other,
-        };
-        let (q1, u1) = (ws.q.clone(), ws.u.clone());
-        ws.q.copy_from_slice(&q0);
-        ws.u.copy_from_slice(&u0);
-        let mut e_half = 0.0;
-        for _ in 0..2 {
-            match self.implicit_euler_substep(ws, act, 0.5 * h) {
-                Substep::Ok { energy, .. } => e_half += energy,
-                other => return other,
+    /// [`Integrator::AdaptiveEuler`](super::config::Integrator::AdaptiveEuler) over one
+    /// substep of length `span`: attempts of one step of h and two of h/2 from the same
+    /// state; the largest coordinate difference of the two results estimates the local error
+    /// of the half steps. An attempt within the tolerance is accepted as the Richardson
+    /// extrapolation 2·y_{h/2,h/2} − y_h, projected back onto the rest areas (the half-step
+    /// result itself when that projection fails); h then grows or shrinks with the square
+    /// root of the error ratio (the half-step error is O(h²)). A rejected or failed attempt
+    /// is retried from the same state with a shorter h. The proposed h carries over to the
+    /// next substep and restarts with every decision interval (`load`), so a
+    /// step stays a pure function of its inputs.
+    pub(crate) fn adaptive_substep(&self, ws: &mut Workspace, act: &[f64], span: f64) -> Substep {
+        let tolerance = self.config.step_tolerance;
+        let nd = ws.q.len();
+        let angle_weight = if self.base.mode == BaseMode::Rotating { self.rest_length() } else { 1.0 };
+        let mut h = if ws.adaptive_h > 0.0 { ws.adaptive_h } else { span * ADAPTIVE_FIRST_STEP };
+        let (mut t, mut energy, mut solves) = (0.0, 0.0, 0usize);
+        while t < span * (1.0 - 1e-12) {
+            let remaining = span - t;
+            // Stretch a step that would leave a sliver of the substep behind.
+            let this = if h >= 0.9 * remaining { remaining } else { h };
+            ws.save_q.copy_from_slice(&ws.q);
+            ws.save_u.copy_from_slice(&ws.u);
+            ws.save_pressure.copy_from_slice(&ws.constraint.pressure);
+            solves += 3;
+            let attempt = self.step_doubling(ws, act, this);
+            let ratio = match attempt {
+                Some(e_half) => {
+                    let mut err: f64 = 0.0;
+                    for i in 0..nd {
+                        let w = if i == 0 { angle_weight } else { 1.0 };
+                        err = err.max(w * (ws.q[i] - ws.full_q[i]).abs());
+                    }
+                    let ratio = err / tolerance;
+                    if ratio <= 1.0 {
+                        self.extrapolate(ws);
+                        energy += e_half;
+                        t += this;
+                        let grow = if ratio > 0.0 {
+                            (ADAPTIVE_SAFETY / ratio.sqrt()).min(ADAPTIVE_MAX_GROWTH)
+                        } else {
+                            ADAPTIVE_MAX_GROWTH
+                        };
+                        // A step shortened to fit the substep says nothing against the longer h.
+                        h = (this * grow).max(if this < h { h } else { 0.0 }).min(span);
+                        continue;
+                    }
+                    ratio
+                }
+                None => f64::INFINITY,
+            };
+            ws.q.copy_from_slice(&ws.save_q);
+            ws.u.copy_from_slice(&ws.save_u);
+            ws.constraint.pressure.copy_from_slice(&ws.save_pressure);
+            h = this * (ADAPTIVE_SAFETY / ratio.sqrt()).max(ADAPTIVE_MIN_SHRINK);
+            if h < span * ADAPTIVE_SMALLEST_STEP {
+                return Substep::Constraint {
+                    reason: "the adaptive step fell below 1e-9 of a substep",
+                    residual: ratio,
+                };
             }
         }
+        ws.adaptive_h = h;
+        Substep::Ok { energy, steps: solves }
+    }
+
+    /// One implicit Euler step of h (kept in `full_q`, `full_u`) and two of h/2 (left in
+    /// `q`, `u`) from the saved state; the half steps' energy, or None if a step failed.
+    fn step_doubling(&self, ws: &mut Workspace, act: &[f64], h: f64) -> Option<f64> {
+        let base_torque = self.linearize(ws, act);
+        if !matches!(self.linearized_euler_step(ws, act, h, base_torque), Substep::Ok { .. }) {
+            return None;
+        }
+        ws.full_q.copy_from_slice(&ws.q);
+        ws.full_u.copy_from_slice(&ws.u);
+        ws.q.copy_from_slice(&ws.save_q);
+        ws.u.copy_from_slice(&ws.save_u);
+        ws.constraint.pressure.copy_from_slice(&ws.save_pressure);
+        // The first half step starts where the full one did: same forces and Jacobians.
+        let first = self.linearized_euler_step(ws, act, 0.5 * h, base_torque);
+        let Substep::Ok { energy: e1, .. } = first else { return None };
+        let Substep::Ok { energy: e2, .. } = self.implicit_euler_substep(ws, act, 0.5 * h) else { return None };
+        Some(e1 + e2)
+    }
+
+    /// Replaces the half-step result in `q`, `u` by the extrapolation 2·y_{h/2,h/2} − y_h
+    /// projected onto the rest areas, or keeps it if the projection fails.
+    fn extrapolate(&self, ws: &mut Workspace) {
+        ws.save_q.copy_from_slice(&ws.q);
+        ws.save_u.copy_from_slice(&ws.u);
         for i in 0..ws.q.len() {
-            ws.q[i] = 2.0 * ws.q[i] - q1[i];
-            ws.u[i] = 2.0 * ws.u[i] - u1[i];
+            ws.q[i] = 2.0 * ws.q[i] - ws.full_q[i];
+            ws.u[i] = 2.0 * ws.u[i] - ws.full_u[i];
         }
         let directions = std::mem::take(&mut ws.constraint.directions);
         let projected = self.project_positions(ws, &directions);
         ws.constraint.directions = directions;
-        if let Err(failure) = projected {
-            return failure;
+        if projected.is_err() {
+            ws.q.copy_from_slice(&ws.save_q);
+            ws.u.copy_from_slice(&ws.save_u);
         }
-        // The extrapolated energy 2·e_half − e_full can come out negative; the two half steps'
-        // energy is the better-behaved estimate.
-        let _ = e_full;
-        Substep::Ok { energy: e_half, steps: 3 }
     }
 
     /// Gauss–Newton onto the rest areas along the directions W⁻¹∇A (column j of

@@ -41,6 +41,14 @@ pub struct Workspace {
     q2: Vec<f64>,
     u2: Vec<f64>,
     pub(crate) kx: Vec<f64>,
+    /// Adaptive Euler: the start of an attempted step, the full-step result, and the
+    /// proposed next step length (0 at the start of a decision interval).
+    pub(crate) save_q: Vec<f64>,
+    pub(crate) save_u: Vec<f64>,
+    pub(crate) full_q: Vec<f64>,
+    pub(crate) full_u: Vec<f64>,
+    pub(crate) save_pressure: Vec<f64>,
+    pub(crate) adaptive_h: f64,
     pub(crate) k_band: Band,
     pub(crate) c_band: Band,
     pub(crate) s_band: Band,
@@ -103,6 +111,12 @@ impl ArmModel {
             q2: zero(nd),
             u2: zero(nd),
             kx: zero(nd),
+            save_q: zero(nd),
+            save_u: zero(nd),
+            full_q: zero(nd),
+            full_u: zero(nd),
+            save_pressure: zero(self.n),
+            adaptive_h: 0.0,
             k_band: Band::new(nd, BANDWIDTH),
             c_band: Band::new(nd, BANDWIDTH),
             s_band: Band::new(nd, BANDWIDTH),
@@ -120,6 +134,7 @@ impl ArmModel {
     /// Loads the integrator's generalised state from node states (base angle/omega given).
     pub(crate) fn load(&self, ws: &mut Workspace, nodes: &[[f64; 4]], theta: f64, omega: f64) {
         ws.constraint.pressure.iter_mut().for_each(|p| *p = 0.0);
+        ws.adaptive_h = 0.0;
         ws.pinned = [nodes[0], nodes[1]];
         ws.pinned[0][2..].copy_from_slice(&[0.0, 0.0]);
         ws.pinned[1][2..].copy_from_slice(&[0.0, 0.0]);
@@ -137,7 +152,7 @@ impl ArmModel {
                     ws.y[o + 4 * (k - 2)..o + 4 * (k - 2) + 4].copy_from_slice(n);
                 }
             }
-            Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler => {
+            Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::AdaptiveEuler => {
                 let o = if rot {
                     ws.q[0] = theta;
                     ws.u[0] = omega;
@@ -162,7 +177,7 @@ impl ArmModel {
         match (self.base.mode, self.config.integrator) {
             (BaseMode::Fixed, _) => (0.0, 0.0),
             (BaseMode::Rotating, Integrator::Rk4) => (ws.y[0], ws.y[1]),
-            (BaseMode::Rotating, Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler) => {
+            (BaseMode::Rotating, Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::AdaptiveEuler) => {
                 (ws.q[0], ws.u[0])
             }
         }
@@ -214,7 +229,7 @@ impl ArmModel {
                 let Workspace { y, pinned, nodes, .. } = ws;
                 self.nodes_from_y(y, pinned, nodes);
             }
-            Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler => {
+            Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::AdaptiveEuler => {
                 let Workspace { q, u, pinned, nodes, .. } = ws;
                 self.nodes_from_qu(q, u, pinned, nodes);
             }
@@ -424,7 +439,7 @@ impl ArmModel {
             Integrator::Rk4 => Substep::Ok { energy: self.rk4_substep(ws, act, h), steps: 1 },
             Integrator::Ros2 => self.ros2_adaptive(ws, act, h, 0),
             Integrator::ImplicitEuler => self.implicit_euler_substep(ws, act, h),
-            Integrator::ExtrapolatedEuler => self.extrapolated_substep(ws, act, h),
+            Integrator::AdaptiveEuler => self.adaptive_substep(ws, act, h),
         }
     }
 
@@ -439,7 +454,7 @@ impl ArmModel {
                 }
                 ws.y[o..].chunks_exact(4).position(|c| c.iter().any(|v| !v.is_finite())).map(|p| p + 2)
             }
-            Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler => {
+            Integrator::Ros2 | Integrator::ImplicitEuler | Integrator::AdaptiveEuler => {
                 let o = usize::from(rot);
                 if rot && !(ws.q[0].is_finite() && ws.u[0].is_finite()) {
                     return Some(self.node_count());

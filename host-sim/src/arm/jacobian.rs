@@ -312,7 +312,7 @@ mod tests {
 
     fn check(base: BaseMode) {
         let exact = ArmConfig::preset(Preset::PaperSi, base).with_gravity(9.8);
-        assert_eq!(exact.integrator, Integrator::ImplicitEuler);
+        assert_eq!(exact.integrator, Integrator::AdaptiveEuler);
         let mut penalty = exact.clone().with_integrator(Integrator::Ros2);
         penalty.pressure = super::super::config::PressureLaw::LinearPenalty { bulk_modulus: 1e9 };
         for cfg in [exact, penalty] {

@@ -7,7 +7,9 @@
 //! law for law and operation for operation (RK4, dt = 0.2, 25 substeps per 5-unit step);
 //! `paper-si` is the SI arm after Yekutieli et al. 2005 with the paper's linear muscle law,
 //! integrated by linearly implicit Euler on a banded system with the constant-area constraint
-//! enforced exactly ([`Integrator::ImplicitEuler`]).
+//! enforced exactly, with step doubling, Richardson extrapolation and error control inside
+//! each 2.5 ms substep ([`Integrator::AdaptiveEuler`]; the fixed-step
+//! [`Integrator::ImplicitEuler`] is its building block and reference).
 //!
 //! ```
 //! use host_sim::arm::{Activations, ArmConfig, ArmModel, BaseMode, Preset};
@@ -20,7 +22,7 @@
 //!
 //! Module map: [`config`] (parameters, presets), `model` (validated model, state checks),
 //! `forces` (force laws), `jacobian` + `band` (implicit integrator's matrices), `integrator`
-//! (RK4, ROS2), `constrained` (implicit Euler with the exact area constraint), `step` (decision interval, checks, contacts), [`contact`], `energy`,
+//! (RK4, ROS2), `constrained` (implicit Euler with the exact area constraint, fixed-step and adaptive), `step` (decision interval, checks, contacts), [`contact`], `energy`,
 //! [`activation`], [`state`], [`error`].
 
 #![deny(missing_docs)]

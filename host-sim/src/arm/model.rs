@@ -177,6 +177,7 @@ impl ArmModel {
             positive("geometry.depths", d)?;
         }
         positive("dt", config.dt)?;
+        positive("step_tolerance", config.step_tolerance)?;
         positive("decision_interval", config.decision_interval)?;
         positive("area_tolerance", config.area_tolerance)?;
         let ratio = config.decision_interval / config.dt;
@@ -376,7 +377,7 @@ impl ArmModel {
         };
         let initial_angle = rad[1].atan2(rad[0]);
 
-        if matches!(config.integrator, Integrator::ImplicitEuler | Integrator::ExtrapolatedEuler)
+        if matches!(config.integrator, Integrator::ImplicitEuler | Integrator::AdaptiveEuler)
             != (pressure == Pressure::Constraint)
         {
             return Err(ConfigError::Unsupported(
