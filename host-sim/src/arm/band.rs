@@ -9,17 +9,19 @@
 #![allow(clippy::needless_range_loop)]
 
 /// n×n matrix with half-bandwidth `b`; row i holds columns i−b ..= i+b, the diagonal at
-/// slot b.
+/// slot b. After [`Band::factor_lu`], `inv_pivot` holds the reciprocals of U's diagonal, so
+/// that a solve multiplies instead of dividing.
 #[derive(Debug, Clone)]
 pub(crate) struct Band {
     pub n: usize,
     pub b: usize,
     pub a: Vec<f64>,
+    inv_pivot: Vec<f64>,
 }
 
 impl Band {
     pub fn new(n: usize, b: usize) -> Self {
-        Band { n, b, a: vec![0.0; n * (2 * b + 1)] }
+        Band { n, b, a: vec![0.0; n * (2 * b + 1)], inv_pivot: vec![0.0; n] }
     }
 
     pub fn clear(&mut self) {
@@ -73,17 +75,23 @@ impl Band {
                 return Err((i, piv));
             }
             let inv = 1.0 / piv;
+            self.inv_pivot[i] = inv;
             let r1 = (i + b + 1).min(n);
+            let (upper, below) = self.a.split_at_mut((i + 1) * w);
+            // Row i of U right of the diagonal: columns i+1 .. r1.
+            let u_row = &upper[i * w + b + 1..i * w + b + (r1 - i)];
             for r in i + 1..r1 {
-                let li = r * w + b + i - r;
-                let l = self.a[li] * inv;
+                let row = &mut below[(r - i - 1) * w..(r - i) * w];
+                let li = b + i - r;
+                let l = row[li] * inv;
                 if l == 0.0 {
                     continue;
                 }
-                self.a[li] = l;
-                for c in i + 1..r1 {
-                    let u = self.a[i * w + b + c - i];
-                    self.a[r * w + b + c - r] -= l * u;
+                row[li] = l;
+                // Columns i+1 .. r1 of row r start at slot b + (i + 1) − r.
+                let start = li + 1;
+                for (dst, &u) in row[start..start + u_row.len()].iter_mut().zip(u_row) {
+                    *dst -= l * u;
                 }
             }
         }
@@ -92,23 +100,25 @@ impl Band {
 
     /// Solves (L U) x = rhs in place after [`Band::factor_lu`].
     pub fn solve_in_place(&self, x: &mut [f64]) {
+        self.solve_from(x, 0);
+    }
+
+    /// [`Band::solve_in_place`] for a right-hand side that is zero above row `first`: the
+    /// forward substitution starts there.
+    pub fn solve_from(&self, x: &mut [f64], first: usize) {
         let (n, b) = (self.n, self.b);
         let w = 2 * b + 1;
-        for i in 0..n {
-            let j0 = i.saturating_sub(b);
-            let mut s = x[i];
-            for j in j0..i {
-                s -= self.a[i * w + b + j - i] * x[j];
-            }
-            x[i] = s;
+        for i in first..n {
+            let j0 = i.saturating_sub(b).max(first);
+            let row = &self.a[i * w + b - (i - j0)..i * w + b];
+            let s: f64 = row.iter().zip(&x[j0..i]).map(|(l, v)| l * v).sum();
+            x[i] -= s;
         }
         for i in (0..n).rev() {
             let j1 = (i + b + 1).min(n);
-            let mut s = x[i];
-            for j in i + 1..j1 {
-                s -= self.a[i * w + b + j - i] * x[j];
-            }
-            x[i] = s / self.a[i * w + b];
+            let row = &self.a[i * w + b + 1..i * w + b + (j1 - i)];
+            let s: f64 = row.iter().zip(&x[i + 1..j1]).map(|(u, v)| u * v).sum();
+            x[i] = (x[i] - s) * self.inv_pivot[i];
         }
     }
 }
@@ -137,5 +147,12 @@ mod tests {
             assert!((rhs[i] - x[i]).abs() < 1e-12, "{i}: {} vs {}", rhs[i], x[i]);
         }
         assert_eq!(m.get(0, n - 1), 0.0);
+        // A right-hand side that is zero above row 5 gives the same solution from there.
+        let mut sparse = vec![0.0; n];
+        sparse[5..9].copy_from_slice(&[1.0, -2.0, 0.5, 3.0]);
+        let mut full = sparse.clone();
+        f.solve_in_place(&mut full);
+        f.solve_from(&mut sparse, 5);
+        assert_eq!(sparse, full);
     }
 }

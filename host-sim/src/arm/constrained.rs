@@ -118,20 +118,25 @@ fn dense_solve(a: &mut [f64], b: &mut [f64], pivots: &mut [usize], n: usize) -> 
 }
 
 impl ArmModel {
-    /// ∇A_i in generalised coordinates (θ first when rotating), from `ws.proj` gradients.
-    fn constraint_row(&self, ws: &Workspace, i: usize, out: &mut [f64]) {
+    /// ∇A_i in generalised coordinates (θ first when rotating), from `ws.proj` gradients;
+    /// returns the index of its first entry that may be nonzero.
+    fn constraint_row(&self, ws: &Workspace, i: usize, out: &mut [f64]) -> usize {
         out.iter_mut().for_each(|v| *v = 0.0);
         let off = usize::from(self.base.mode == BaseMode::Rotating);
+        let mut first = out.len();
         if off == 1 {
             out[0] = ws.proj.theta_grad[i];
+            first = 0;
         }
         for (j, &k) in self.comps[i].corners.iter().enumerate() {
             if k >= 2 {
                 let d = off + 2 * (k - 2);
                 out[d] = ws.proj.grad[i][j][0];
                 out[d + 1] = ws.proj.grad[i][j][1];
+                first = first.min(d);
             }
         }
+        first
     }
 
     /// The dot product of ∇A_i (from `ws.proj`) with a generalised vector.
@@ -220,8 +225,8 @@ impl ArmModel {
         let mut column = std::mem::take(&mut ws.constraint.column);
         let mut directions = std::mem::take(&mut ws.constraint.directions);
         for i in 0..n {
-            self.constraint_row(ws, i, &mut column);
-            ws.s_band.solve_in_place(&mut column);
+            let first = self.constraint_row(ws, i, &mut column);
+            ws.s_band.solve_from(&mut column, first);
             directions[i * nd..(i + 1) * nd].copy_from_slice(&column);
         }
         self.areas_error(&ws.nodes, &mut ws.constraint.multipliers);
