@@ -554,3 +554,23 @@ fn short_training_on_task_one_learns_beyond_chance() {
     eprintln!("task 1: random policy {random:.2}, best after training (per seed) {best:?}");
     assert!(best[1] >= random + 0.3, "median best {} vs random {random}", best[1]);
 }
+
+/// The `paper-si` task files under `tasks/paper-si/` (not built in) load, validate against
+/// their arm, and run one decision of every action.
+#[test]
+fn the_paper_si_task_files_load_and_run() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tasks/paper-si");
+    let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    files.retain(|p| p.extension().is_some_and(|e| e == "toml"));
+    assert!(!files.is_empty(), "no task files in {}", dir.display());
+    for path in files {
+        let task = TaskSpec::load(&path).unwrap();
+        assert_eq!(task.arm.preset, host_sim::arm::Preset::PaperSi, "{}", path.display());
+        let env = Environment::new(task).unwrap();
+        let start = env.model().initial_state();
+        let mut ws = env.workspace();
+        for action in 0..env.action_count() {
+            env.step(&start, action, &mut ws).unwrap_or_else(|e| panic!("{}: action {action}: {e:#}", path.display()));
+        }
+    }
+}

@@ -39,9 +39,14 @@ pub struct ReproduceArgs {
     /// Output directory for the report, curves and run directories.
     #[arg(long, default_value = "docs/reproduce")]
     pub out: PathBuf,
-    /// Only these tasks (default: all four).
+    /// Only these tasks (default: all four, or with `--task-dir` those of the four it holds).
     #[arg(long, value_delimiter = ',')]
     pub tasks: Vec<String>,
+    /// Read each task from `<DIR>/<task>.toml` instead of the built-in definition (for
+    /// example `tasks/paper-si`, the experiments on the SI arm); the paper's results are
+    /// matched by the task name.
+    #[arg(long, value_name = "DIR")]
+    pub task_dir: Option<PathBuf>,
     /// Learning algorithm.
     #[arg(long, value_enum, default_value_t = Method::Opi)]
     pub method: Method,
@@ -107,22 +112,49 @@ fn episodes_to(s: &Summary, target: f64) -> Option<usize> {
 /// Runs `octo reproduce`.
 pub fn run(args: &ReproduceArgs) -> Result<()> {
     ensure!(args.seeds >= 1, "--seeds must be at least 1");
-    let tasks: Vec<String> =
-        if args.tasks.is_empty() { BUILTIN_TASKS.iter().map(|s| s.to_string()).collect() } else { args.tasks.clone() };
+    let tasks: Vec<String> = match (&args.task_dir, args.tasks.is_empty()) {
+        (_, false) => args.tasks.clone(),
+        (None, true) => BUILTIN_TASKS.iter().map(|s| s.to_string()).collect(),
+        (Some(dir), true) => {
+            let held: Vec<String> = BUILTIN_TASKS
+                .iter()
+                .filter(|t| dir.join(format!("{t}.toml")).is_file())
+                .map(|t| t.to_string())
+                .collect();
+            ensure!(
+                !held.is_empty(),
+                "{} holds none of {}",
+                dir.display(),
+                BUILTIN_TASKS.map(|t| format!("{t}.toml")).join(", ")
+            );
+            held
+        }
+    };
+    let load = |name: &str| -> Result<TaskSpec> {
+        match &args.task_dir {
+            Some(dir) => TaskSpec::load(&dir.join(format!("{name}.toml"))),
+            None => TaskSpec::builtin(name),
+        }
+    };
+    let command = format!(
+        "cargo run --release -- reproduce --seeds {} --method {}{}{}",
+        args.seeds,
+        args.method.name(),
+        args.task_dir.as_ref().map_or(String::new(), |d| format!(" --task-dir {}", d.display())),
+        if args.tasks.is_empty() { String::new() } else { format!(" --tasks {}", args.tasks.join(",")) },
+    );
     let runs_root = args.out.join("runs");
     let started = std::time::Instant::now();
     let mut report = String::new();
     let _ = writeln!(report, "# Reproducing Engel, Szabo & Volkinshtein (NIPS 2005)\n");
     let _ = writeln!(
         report,
-        "Command: `cargo run --release -- reproduce --seeds {} --method {}`; {} seed(s) per task, \
+        "Command: `{command}`; {} seed(s) per task, \
          medians with ranges over seeds. Success rates are greedy-policy rates on each task's 100 fixed \
          test start states; \"episodes to target\" is the first evaluated training episode at which the \
          paper's target rate was reached (episode 0: the untrained policy), a seed that never reached it \
          counting as more than its episode budget (`>N`), so that a median over seeds is never taken over \
          the successful seeds only.\n",
-        args.seeds,
-        args.method.name(),
         args.seeds
     );
     let _ = writeln!(
@@ -135,8 +167,11 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     // (a bad task, a run it may not replace) does not surface after hours of work.
     let mut plan = Vec::new();
     for name in &tasks {
-        let task = TaskSpec::builtin(name)?;
-        let index = BUILTIN_TASKS.iter().position(|t| t == name).context("unknown task")?;
+        let index = BUILTIN_TASKS
+            .iter()
+            .position(|t| t == name)
+            .with_context(|| format!("unknown task `{name}` (the paper's tasks: {})", BUILTIN_TASKS.join(", ")))?;
+        let task = load(name)?;
         let jobs: Vec<TrainJob> = (1..=args.seeds)
             .map(|seed| TrainJob {
                 task: task.clone(),
