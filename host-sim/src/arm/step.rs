@@ -61,8 +61,10 @@ pub struct StepReport {
     pub max_area_error: f64,
     /// Substeps integrated (the full count unless stopped early).
     pub substeps: usize,
-    /// Integrator steps actually taken: equal to `substeps` except where ROS2 split a substep
-    /// into halves to keep its linearisation local (after abrupt activation changes).
+    /// Integrator steps actually taken: equal to `substeps` for RK4 and the fixed-step
+    /// implicit Euler, more where ROS2 split a substep into halves to keep its linearisation
+    /// local (after abrupt activation changes); for the adaptive implicit Euler, the implicit
+    /// Euler solves of all its attempts, accepted or not (three per attempt).
     pub integrator_steps: usize,
     /// Simulated time (`substeps` × dt).
     pub duration: f64,
