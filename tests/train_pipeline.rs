@@ -490,6 +490,10 @@ fn the_command_line_reports_errors_plainly() {
     let started = std::time::Instant::now();
     assert_fails(&train(&["--episodes", "0"]), "episodes");
     assert_fails(&train(&["--test-states", "0"]), "test-states");
+    let empty = p("no-tasks-here");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert_fails(&octo(&["reproduce", "--task-dir", &empty, "--out", &p("report")]), "holds none of");
+    assert_fails(&octo(&["reproduce", "--tasks", "fixed-zero", "--out", &p("report")]), "unknown task `fixed-zero`");
     assert!(started.elapsed().as_secs_f64() < 5.0, "bad settings must fail at once");
     assert!(!Path::new(&runs).exists() || interrupted_runs(Path::new(&runs)).is_empty());
 
