@@ -2,7 +2,7 @@
 //! paper's results.
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, ensure};
 use clap::Args;
@@ -30,6 +30,9 @@ const PAPER: [PaperResult; 4] = [
     PaperResult { target: 0.40, episodes: 1000, dictionary: None, note: "peak ≈ 40 % after ≈ 1000 episodes" },
 ];
 
+/// Where `octo reproduce` writes unless told otherwise.
+const DEFAULT_OUT: &str = "docs/reproduce";
+
 /// Reproduce the paper's four experiments.
 #[derive(Debug, Args)]
 pub struct ReproduceArgs {
@@ -37,7 +40,7 @@ pub struct ReproduceArgs {
     #[arg(long, default_value_t = 1)]
     pub seeds: u64,
     /// Output directory for the report, curves and run directories.
-    #[arg(long, default_value = "docs/reproduce")]
+    #[arg(long, default_value = DEFAULT_OUT)]
     pub out: PathBuf,
     /// Only these tasks (default: all four, or with `--task-dir` those of the four it holds).
     #[arg(long, value_delimiter = ',')]
@@ -136,12 +139,14 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             None => TaskSpec::builtin(name),
         }
     };
+    // The command that regenerates this report, where it is.
     let command = format!(
-        "cargo run --release -- reproduce --seeds {} --method {}{}{}",
+        "cargo run --release -- reproduce --seeds {} --method {}{}{}{}",
         args.seeds,
         args.method.name(),
         args.task_dir.as_ref().map_or(String::new(), |d| format!(" --task-dir {}", d.display())),
         if args.tasks.is_empty() { String::new() } else { format!(" --tasks {}", args.tasks.join(",")) },
+        if args.out == Path::new(DEFAULT_OUT) { String::new() } else { format!(" --out {}", args.out.display()) },
     );
     let runs_root = args.out.join("runs");
     let started = std::time::Instant::now();
