@@ -10,12 +10,13 @@ use std::path::Path;
 use std::process::{Command, Output};
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use gptd_core::{QFunction, ValueFunction};
 use host_sim::controller::{Controller, ModelRef};
 use host_sim::env::Environment;
 use host_sim::eval::{Evaluator, TestSet, evaluate, random_policy, run_episode};
 use host_sim::pipeline::{TrainJob, execute};
 use host_sim::run::{INCOMPLETE_FILE, interrupted_runs, require_complete};
-use host_sim::task::TaskSpec;
+use host_sim::task::{TaskSpec, TimeOut};
 use host_sim::train::{CurvePoint, Method, Progress, TrainOutcome, TrainSettings, train, train_with};
 
 /// A reaching task on the RL-Competition arm: the goal lies on the ventral side, so the
@@ -502,8 +503,11 @@ fn the_command_line_reports_errors_plainly() {
 
     // A tiny run, then its model evaluated on its own task (by default), and refused on
     // another task, in and out of its run directory.
-    let out = train(&["--episodes", "1", "--test-states", "3", "--name", "a"]);
+    let out = train(&["--episodes", "1", "--test-states", "3", "--name", "a", "--timeout", "terminal"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(format!("{runs}/a/summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["settings"]["timeout"], "terminal", "--timeout reaches the run's settings");
     let model = format!("{runs}/a/model.gptd");
     let out = octo(&["eval", &model]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -577,4 +581,90 @@ fn the_paper_si_task_files_load_and_run() {
             env.step(&start, action, &mut ws).unwrap_or_else(|e| panic!("{}: action {action}: {e:#}", path.display()));
         }
     }
+}
+
+/// One greedy episode that cannot reach the goal, learned with each time-out treatment. As
+/// terminal, the last transition is absorbing: the state reached at the time-out is never
+/// offered to the learner, and the values along the miss are anchored at the rewards that
+/// followed them (the start state near the sum of ten −1 rewards, shrunk toward the prior's
+/// 0). Bootstrapped, the state reached at the time-out joins the dictionary with a value of
+/// its own and only differences along the episode are learned, which leaves every state of
+/// the miss higher. The task setting reaches the run's settings, and the default is not
+/// written out, so the settings of runs made before the option existed still compare equal.
+#[test]
+fn a_time_out_learned_as_terminal_anchors_the_values_of_a_miss() {
+    let mut task = small_task(1);
+    task.goal.circle.x = 1000.0;
+    let env = Environment::new(task.clone()).unwrap();
+    let tests = TestSet::generate(&env, &task.test_states).unwrap();
+    let x0 = env.features(&env.model().initial_state());
+    let decisions = task.episode.max_decisions();
+    let learn_one_miss = |method: Method, timeout: TimeOut| {
+        let mut settings = TrainSettings::from_task(&task, method, 1);
+        settings.episodes = 1;
+        settings.eval_every = 1;
+        settings.epsilon0 = 0.0;
+        settings.timeout = timeout;
+        let out = train(&env, &tests, &settings, true, &mut (), &never()).unwrap();
+        let log = &out.episodes[0];
+        assert!(log.steps == decisions && !log.success, "{method:?}, {timeout:?}: the episode must run out of time");
+        let mut model = ModelRef::parse(&out.model_f64).unwrap();
+        let start_value =
+            if method == Method::Sarsa { model.q_value(&x0, 0).unwrap() } else { model.value(&x0).unwrap() };
+        (start_value, log.dictionary_size)
+    };
+    // GPSARSA, greedy on Q̂ ≡ 0 (always the first action), likewise.
+    let (sarsa_terminal, sarsa_bootstrap) =
+        (learn_one_miss(Method::Sarsa, TimeOut::Terminal).0, learn_one_miss(Method::Sarsa, TimeOut::Bootstrap).0);
+    eprintln!(
+        "GPSARSA Q̂(start, first action) after one miss: terminal {sarsa_terminal:.3}, bootstrap {sarsa_bootstrap:.3}"
+    );
+    assert!(
+        sarsa_bootstrap > sarsa_terminal + 0.5,
+        "GPSARSA: bootstrap {sarsa_bootstrap} vs terminal {sarsa_terminal}"
+    );
+    let (terminal, terminal_dictionary) = learn_one_miss(Method::Opi, TimeOut::Terminal);
+    let (bootstrap, bootstrap_dictionary) = learn_one_miss(Method::Opi, TimeOut::Bootstrap);
+    eprintln!(
+        "V̂(start) after one miss: terminal {terminal:.3} ({terminal_dictionary} points), \
+         bootstrap {bootstrap:.3} ({bootstrap_dictionary} points)"
+    );
+    assert_eq!(terminal_dictionary, decisions, "the states before each of the {decisions} decisions");
+    assert_eq!(bootstrap_dictionary, decisions + 1, "and the state reached at the time-out");
+    assert!(terminal < -0.5 * decisions as f64, "terminal time-out: V̂(start) = {terminal}");
+    assert!(bootstrap > terminal + 0.5, "bootstrap {bootstrap} vs terminal {terminal}");
+
+    let with = |line: &str| TaskSpec::from_toml(&TASK.replace("capacity = 500", &format!("capacity = 500\n{line}")));
+    assert_eq!(with("timeout = \"terminal\"").unwrap().training.timeout, TimeOut::Terminal);
+    assert!(format!("{:#}", with("timeout = \"never\"").unwrap_err()).contains("never"));
+    let settings = TrainSettings::from_task(&with("timeout = \"terminal\"").unwrap(), Method::Opi, 1);
+    assert_eq!(settings.timeout, TimeOut::Terminal);
+    assert_eq!(serde_json::to_value(&settings).unwrap()["timeout"], "terminal");
+    let default = serde_json::to_value(TrainSettings::from_task(&task, Method::Opi, 1)).unwrap();
+    assert!(default.get("timeout").is_none(), "the default is not written: {default}");
+}
+
+/// `octo reproduce --task-dir` on a tiny copy of the test task (one seed, one episode, three
+/// test states): the report names the regenerating command and each task's time-out
+/// treatment, and links the curves it wrote.
+#[test]
+fn reproduce_reports_a_task_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let tasks = dir.path().join("tasks");
+    std::fs::create_dir_all(&tasks).unwrap();
+    let tiny = TASK
+        .replace("count = 20", "count = 3")
+        .replace("episodes = 12", "episodes = 1")
+        .replace("capacity = 500", "capacity = 500\ntimeout = \"terminal\"");
+    std::fs::write(tasks.join("fixed-zero-g.toml"), tiny).unwrap();
+    let out_dir = dir.path().join("report");
+    let (tasks_arg, out_arg) = (tasks.to_str().unwrap(), out_dir.to_str().unwrap());
+    let out = octo(&["reproduce", "--seeds", "1", "--task-dir", tasks_arg, "--out", out_arg, "--quiet"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
+    assert!(report.contains(&format!("--task-dir {tasks_arg} --out {out_arg}`")), "{report}");
+    assert!(report.contains("1 training episodes, evaluation every 4; time-outs learned as terminal."), "{report}");
+    assert!(report.contains("![fixed-zero-g learning curves](curve-fixed-zero-g.svg)"), "{report}");
+    assert!(out_dir.join("curve-fixed-zero-g.svg").is_file());
+    require_complete(&out_dir.join("runs/fixed-zero-g-opi-seed1")).unwrap();
 }

@@ -276,6 +276,37 @@ pub struct TrainingSpec {
     pub ald_threshold: f64,
     /// Dictionary capacity M.
     pub capacity: usize,
+    /// How the learner treats the last transition of an episode that runs out of time.
+    #[serde(default, skip_serializing_if = "TimeOut::is_bootstrap")]
+    pub timeout: TimeOut,
+}
+
+/// How a training episode that runs out of time ends for the learner.
+///
+/// The state carries no clock, so the time limit is not part of the dynamics, and the
+/// textbook treatment bootstraps from the last state reached. GPTD then learns only value
+/// differences along a missed episode; the level of the whole chain is left to the prior and
+/// the rest of the dictionary, and can come out above the values of unexplored states, which
+/// draws the greedy policy back to the states of a miss (after one 10-step miss, GPSARSA's
+/// Q̂ at the start is +1.8 bootstrapped and −10.0 as terminal: `tests/train_pipeline.rs`).
+/// Learning the time-out as terminal anchors the last state at its reward. Which one a task
+/// uses is chosen on held-out seeds (the README gives the measurements).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum TimeOut {
+    /// V̂(x_T) continues from the last state (written out only when not the default, so
+    /// the settings of runs made before the option existed still match).
+    #[default]
+    Bootstrap,
+    /// The last transition is absorbing, like reaching the goal.
+    Terminal,
+}
+
+impl TimeOut {
+    /// Whether this is the default, [`TimeOut::Bootstrap`].
+    pub fn is_bootstrap(&self) -> bool {
+        *self == TimeOut::Bootstrap
+    }
 }
 
 impl TaskSpec {

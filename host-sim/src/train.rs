@@ -6,12 +6,13 @@
 //! estimator (V̂ ≡ 0: a lookahead on immediate rewards; for GPSARSA Q̂ ≡ 0, always the first
 //! action), then has a point after every `eval_every`-th episode and after the last one.
 //!
-//! A simulation failure ends a training episode like a time-out: the failed transition is
-//! not learned from. Learning it as an absorbing −2 would make breaking the simulator look
-//! cheaper than a 10-step miss (−10), which GPSARSA, which does not look ahead, would learn
-//! to seek; failures are counted instead. Since the lookahead never chooses a failing action
-//! while another one simulates, only GPSARSA or a state from which every action fails can
-//! meet one.
+//! A simulation failure ends a training episode, and the failed transition is not learned
+//! from. Learning it as an absorbing −2 would make breaking the simulator look cheaper than
+//! a 10-step miss (−10), which GPSARSA, which does not look ahead, would learn to seek;
+//! failures are counted instead. Since the lookahead never chooses a failing action while
+//! another one simulates, only GPSARSA or a state from which every action fails can meet
+//! one. An episode that runs out of time learns its last transition either bootstrapped or
+//! as terminal ([`TimeOut`], a task setting).
 
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -31,7 +32,7 @@ use crate::env::{Environment, Features, Outcome, STATE_DIM};
 use crate::eval::{Cancelled, Evaluation, Evaluator, TestSet};
 use crate::learner_storage::HeapStorage;
 use crate::lookahead::Lookahead;
-use crate::task::TaskSpec;
+use crate::task::{TaskSpec, TimeOut};
 
 /// A state-value learner on the host.
 pub type StateLearner = Learner<f64, Polynomial<f64>, HeapStorage<f64, STATE_DIM>, STATE_DIM>;
@@ -131,6 +132,9 @@ pub struct TrainSettings {
     pub swap_min_episodes: usize,
     /// Simulate lookahead successors in parallel.
     pub parallel_lookahead: bool,
+    /// How the last transition of an episode that runs out of time is learned.
+    #[serde(default, skip_serializing_if = "TimeOut::is_bootstrap")]
+    pub timeout: TimeOut,
 }
 
 impl TrainSettings {
@@ -155,6 +159,7 @@ impl TrainSettings {
             swap_max_episodes: 25,
             swap_min_episodes: 5,
             parallel_lookahead: true,
+            timeout: t.timeout,
         }
     }
 
@@ -527,6 +532,7 @@ struct EpisodeContext<'a> {
     rng: &'a mut Xoshiro256PlusPlus,
     starts: &'a mut StartStates,
     parallel: bool,
+    timeout: TimeOut,
 }
 
 /// Which values a lookahead episode acts on.
@@ -557,7 +563,8 @@ fn lookahead_episode(
     let admission = learner.start_episode(&env.features(&state)).map_err(|e| anyhow!("learner: {e}"))?;
     starts.record(admission, &state);
     let mut out = EpisodeOutcome { success: false, actions: Vec::new(), total_reward: 0.0, failure: false };
-    for _ in 0..env.task().episode.max_decisions() {
+    let decisions = env.task().episode.max_decisions();
+    for decision in 1..=decisions {
         let look = Lookahead::simulate(env, &state, parallel, &mut ws)?;
         let choice = match &mut acting {
             Acting::Own => look.choose(&mut ByWeights(learner), DISCOUNT, explore, rng).map_err(|e| anyhow!("{e}")),
@@ -573,6 +580,10 @@ fn lookahead_episode(
         out.actions.push(choice.action);
         out.total_reward += t.reward;
         match t.outcome {
+            Outcome::Running if decision == decisions && cx.timeout == TimeOut::Terminal => {
+                learner.observe(t.reward, Next::Terminal).map_err(|e| anyhow!("learner: {e}"))?;
+                return Ok(out);
+            }
             Outcome::Running => {
                 let admission = learner
                     .observe(t.reward, Next::State(&env.features(&t.state)))
@@ -615,11 +626,16 @@ fn sarsa_episode(
     let admission = q.start_episode(&x, action).map_err(|e| anyhow!("learner: {e}"))?;
     starts.record(admission, &state);
     let mut out = EpisodeOutcome { success: false, actions: Vec::new(), total_reward: 0.0, failure: false };
-    for _ in 0..env.task().episode.max_decisions() {
+    let decisions = env.task().episode.max_decisions();
+    for decision in 1..=decisions {
         let t = env.step(&state, action, &mut ws)?;
         out.actions.push(action);
         out.total_reward += t.reward;
         match t.outcome {
+            Outcome::Running if decision == decisions && cx.timeout == TimeOut::Terminal => {
+                q.observe(t.reward, NextPair::Terminal).map_err(|e| anyhow!("learner: {e}"))?;
+                return Ok(out);
+            }
             Outcome::Running => {
                 x = env.features(&t.state);
                 action = choose_by_q(&mut QByWeights(q), &x, explore, rng)
@@ -722,7 +738,13 @@ pub fn train_with(
             return Err(Interrupted { episodes: episode }.into());
         }
         let epsilon = schedule(successes);
-        let mut cx = EpisodeContext { env, rng: &mut rng, starts: &mut starts, parallel: settings.parallel_lookahead };
+        let mut cx = EpisodeContext {
+            env,
+            rng: &mut rng,
+            starts: &mut starts,
+            parallel: settings.parallel_lookahead,
+            timeout: settings.timeout,
+        };
         let outcome = match &mut estimators {
             Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &start, epsilon)?,
             Estimators::ActorCritic { actor, critic, .. } => {

@@ -12,7 +12,7 @@ use crate::arm::Preset;
 use crate::pipeline::{Summary, TrainJob, execute};
 use crate::plot::{Series, curve_svg};
 use crate::run::write_file;
-use crate::task::{BUILTIN_TASKS, TaskSpec};
+use crate::task::{BUILTIN_TASKS, TaskSpec, TimeOut};
 use crate::train::{Method, TrainSettings};
 
 /// What the paper reports per task: success target, episodes to reach it, dictionary size.
@@ -250,7 +250,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let _ = writeln!(sections, "\n## {name}\n\n{}\n\n![{name} learning curves]({file})\n", task.description);
         let _ = writeln!(
             sections,
-            "Goal ({:.3}, {:.3}) radius {:.3} {}, contact: {:?}; {} actions; {} training episodes, evaluation every {}.\n",
+            "Goal ({:.3}, {:.3}) radius {:.3} {}, contact: {:?}; {} actions; {} training episodes, evaluation every {}{}.\n",
             task.goal.circle.x,
             task.goal.circle.y,
             task.goal.circle.radius,
@@ -258,7 +258,11 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             task.goal.contact,
             task.actions.len(),
             task.training.episodes,
-            task.training.eval_every
+            task.training.eval_every,
+            match task.training.timeout {
+                TimeOut::Bootstrap => "",
+                TimeOut::Terminal => "; time-outs learned as terminal",
+            }
         );
         let first = &summaries[0];
         let _ = writeln!(

@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::pipeline::{TrainJob, execute};
 use crate::run::interrupted_runs;
-use crate::task::TaskSpec;
+use crate::task::{TaskSpec, TimeOut};
 use crate::train::{CurvePoint, Method, Noise, Progress, TrainSettings};
 
 /// Train, evaluate and freeze a controller; writes `runs/<name>/`.
@@ -58,6 +58,10 @@ pub struct TrainArgs {
     /// GPTD noise model (default: deterministic for lookahead methods, monte-carlo for sarsa).
     #[arg(long, value_enum)]
     pub noise: Option<Noise>,
+    /// How a training episode that runs out of time is learned (task default if omitted):
+    /// `bootstrap` continues from the last state, `terminal` ends there like the goal.
+    #[arg(long, value_enum)]
+    pub timeout: Option<TimeOut>,
     /// Directory holding run directories.
     #[arg(long, default_value = "runs")]
     pub runs_dir: PathBuf,
@@ -93,7 +97,18 @@ impl TrainArgs {
         macro_rules! set {
             ($($field:ident),*) => { $( if let Some(v) = self.$field { s.$field = v; } )* };
         }
-        set!(episodes, eval_every, epsilon0, n_half, kernel_amplitude, noise_variance, ald_threshold, capacity, noise);
+        set!(
+            episodes,
+            eval_every,
+            epsilon0,
+            n_half,
+            kernel_amplitude,
+            noise_variance,
+            ald_threshold,
+            capacity,
+            noise,
+            timeout
+        );
         let name =
             self.name.clone().unwrap_or_else(|| format!("{}-{}-seed{}", task.name, self.method.name(), self.seed));
         Ok(TrainJob {
