@@ -48,6 +48,12 @@ impl TestSet {
     /// initial configuration, as does a failed simulation step, so every test state is
     /// reachable from the initial configuration without touching the obstacle.
     pub fn generate(env: &Environment, spec: &TestStateSpec) -> Result<TestSet> {
+        Self::generate_unless_cancelled(env, spec, &AtomicBool::new(false))
+    }
+
+    /// [`TestSet::generate`], stopping with [`Cancelled`] within one decision interval of
+    /// `cancel` being raised (the random run of a `paper-si` task takes seconds).
+    pub fn generate_unless_cancelled(env: &Environment, spec: &TestStateSpec, cancel: &AtomicBool) -> Result<TestSet> {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(spec.seed);
         let mut ws = env.workspace();
         let initial = env.model().initial_state();
@@ -55,6 +61,9 @@ impl TestSet {
         let mut since_restart = 0usize;
         let mut candidates = Vec::new();
         for _ in 0..spec.run_decisions {
+            if cancel.load(Ordering::Relaxed) {
+                return Err(Cancelled.into());
+            }
             let action = (rng.next_u32() as usize) % env.action_count();
             match env.explore_step(&state, action, &mut ws) {
                 Ok(Explored::Moved(next)) => {
@@ -592,6 +601,16 @@ mod tests {
 
     fn env_activations(env: &Environment, a: usize) -> crate::arm::Activations {
         env.task().actions[a].activations(env.model().compartments()).unwrap()
+    }
+
+    #[test]
+    fn a_raised_cancel_flag_stops_test_state_generation() {
+        let env = env_with_obstacle();
+        let spec = env.task().test_states;
+        let err = TestSet::generate_unless_cancelled(&env, &spec, &AtomicBool::new(true)).unwrap_err();
+        assert!(err.is::<Cancelled>(), "{err:#}");
+        let lowered = TestSet::generate_unless_cancelled(&env, &spec, &AtomicBool::new(false)).unwrap();
+        assert_eq!(lowered, TestSet::generate(&env, &spec).unwrap());
     }
 
     #[test]
