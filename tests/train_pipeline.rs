@@ -588,8 +588,8 @@ fn the_paper_si_task_files_load_and_run() {
 /// offered to the learner, and the values along the miss are anchored at the rewards that
 /// followed them (the start state near the sum of ten −1 rewards, shrunk toward the prior's
 /// 0). Bootstrapped, the state reached at the time-out joins the dictionary with a value of
-/// its own and only differences along the episode are learned, which leaves every state of
-/// the miss higher. The task setting reaches the run's settings, and the default is not
+/// its own and only differences along the episode are learned, which leaves the start state
+/// higher. The task setting reaches the run's settings, and the default is not
 /// written out, so the settings of runs made before the option existed still compare equal.
 #[test]
 fn a_time_out_learned_as_terminal_anchors_the_values_of_a_miss() {
@@ -613,7 +613,7 @@ fn a_time_out_learned_as_terminal_anchors_the_values_of_a_miss() {
             if method == Method::Sarsa { model.q_value(&x0, 0).unwrap() } else { model.value(&x0).unwrap() };
         (start_value, log.dictionary_size)
     };
-    // GPSARSA, greedy on Q̂ ≡ 0 (always the first action), likewise.
+    // GPSARSA likewise (ε₀ = 0: greedy on its own Q̂ as it learns).
     let (sarsa_terminal, sarsa_bootstrap) =
         (learn_one_miss(Method::Sarsa, TimeOut::Terminal).0, learn_one_miss(Method::Sarsa, TimeOut::Bootstrap).0);
     eprintln!(

@@ -32,9 +32,9 @@ pub enum Outcome {
     },
     /// The simulation failed; the state is the one the step started from. The episode ends,
     /// but a failure is not a task outcome: the lookahead never prefers a failing action
-    /// while another one simulates ([`crate::lookahead`]), training ends the episode like a
-    /// time-out without learning from the failed transition, and evaluation counts it as
-    /// a failed episode of full length.
+    /// while another one simulates ([`crate::lookahead`]), training ends the episode without
+    /// learning from the failed transition (whatever the task's `timeout`), and evaluation
+    /// counts it as a failed episode of full length.
     Failure(SimError),
 }
 

@@ -262,6 +262,7 @@ pub fn execute(job: &TrainJob, progress: &mut dyn Progress, cancel: &AtomicBool)
     let tests = TestSet::generate_unless_cancelled(&env, &job.task.test_states, cancel).map_err(|e| {
         if e.is::<Cancelled>() { Interrupted { episodes: 0 }.into() } else { e.context("making the test states") }
     })?;
+    check_cancel(cancel, 0)?;
     let episodes = job.settings.episodes;
     let writer = RunWriter::create(&job.runs_root, &job.name)?;
     let result = (|| -> Result<Summary> {

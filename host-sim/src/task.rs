@@ -120,8 +120,8 @@ pub struct RewardSpec {
     /// Reward of a step whose simulation fails (an inverted compartment, an area error
     /// beyond tolerance); the episode ends. A failure is no task outcome, so this reward
     /// never makes an action attractive: the lookahead skips failing actions unless all fail,
-    /// training ends such an episode like a time-out without learning from it, and
-    /// evaluation counts it as a failed episode. It only enters logged reward totals.
+    /// training ends such an episode without learning from the failed transition (whatever
+    /// `timeout` says), and evaluation counts it as a failed episode. It only enters logged reward totals.
     pub failure: f64,
     /// Subtracted per unit of muscle energy expended in the interval.
     pub energy_penalty: f64,
@@ -287,10 +287,12 @@ pub struct TrainingSpec {
 /// textbook treatment bootstraps from the last state reached. GPTD then learns only value
 /// differences along a missed episode; the level of the whole chain is left to the prior and
 /// the rest of the dictionary, and can come out above the values of unexplored states, which
-/// draws the greedy policy back to the states of a miss (after one 10-step miss, GPSARSA's
-/// Q̂ at the start is +1.8 bootstrapped and −10.0 as terminal: `tests/train_pipeline.rs`).
-/// Learning the time-out as terminal anchors the last state at its reward. Which one a task
-/// uses is chosen on held-out seeds (the README gives the measurements).
+/// draws the greedy policy back to the states of a miss (after one 10-step miss in
+/// `tests/train_pipeline.rs`, GPSARSA's Q̂ at the start is +1.8 bootstrapped and −10.0 as
+/// terminal; with deterministic GPTD, OPI's V̂ there is −6.5 and −7.5, a smaller effect).
+/// Learning the time-out as terminal anchors the last state at its reward, and also keeps
+/// that state out of the dictionary and of the start states. Which one a task uses is
+/// chosen on held-out seeds (the README gives the measurements).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum TimeOut {

@@ -85,7 +85,10 @@ fn test_cases(env: &Environment, tests: &TestSet) -> Result<Vec<TestCase<STATE_D
 }
 
 /// Episodes of the trained state-value controller, ε-greedy so that the stream mixes goal
-/// reaches and time-outs, from the test states in turn.
+/// reaches and time-outs, from the test states in turn. The stream is a fidelity fixture for
+/// the on-chip learner, not a replay of training: a time-out is always recorded bootstrapped
+/// (its last `Step`, then `TimeOut`), whatever the task's `timeout` setting, so that it
+/// exercises both ways an episode ends.
 fn record_stream(
     env: &Environment,
     tests: &TestSet,
@@ -116,7 +119,7 @@ fn record_stream(
                     visited.push(x);
                     state = t.state;
                 }
-                // A failure is no task outcome: like training, end the episode as a time-out.
+                // A failure is no task outcome: as in training, end the episode unlearned.
                 Outcome::Failure(_) => break,
                 _ => {
                     records.push(Record::Terminal { reward: t.reward as f32 });
