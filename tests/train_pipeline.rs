@@ -563,14 +563,18 @@ fn short_training_on_task_one_learns_beyond_chance() {
     assert!(best[1] >= random + 0.3, "median best {} vs random {random}", best[1]);
 }
 
-/// The `paper-si` task files under `tasks/paper-si/` (not built in) load, validate against
-/// their arm, and run one decision of every action.
+/// The `paper-si` task files under `tasks/paper-si/` and `tasks/paper-si-rotating/` (not
+/// built in) load, validate against their arm, and run one decision of every action.
 #[test]
 fn the_paper_si_task_files_load_and_run() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tasks/paper-si");
-    let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
-    files.retain(|p| p.extension().is_some_and(|e| e == "toml"));
-    assert!(!files.is_empty(), "no task files in {}", dir.display());
+    let mut files = Vec::new();
+    for sub in ["tasks/paper-si", "tasks/paper-si-rotating"] {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join(sub);
+        let before = files.len();
+        files.extend(std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()));
+        files.retain(|p| p.extension().is_some_and(|e| e == "toml"));
+        assert!(files.len() > before, "no task files in {}", dir.display());
+    }
     for path in files {
         let task = TaskSpec::load(&path).unwrap();
         assert_eq!(task.arm.preset, host_sim::arm::Preset::PaperSi, "{}", path.display());
