@@ -363,6 +363,17 @@ fn a_cancel_during_the_last_episode_leaves_no_run() {
     assert_left_incomplete(root.path(), "last");
 }
 
+/// Ctrl-C before the test states are made: the run stops there and writes nothing.
+#[test]
+fn a_cancel_before_the_test_states_writes_nothing() {
+    let root = tempfile::tempdir().unwrap();
+    let j = job(root.path(), "early", 2, Method::Opi);
+    let err = execute(&j, &mut (), &AtomicBool::new(true)).unwrap_err();
+    assert!(err.is::<host_sim::train::Interrupted>(), "{err:#}");
+    assert!(format!("{err:#}").contains("interrupted after 0 episodes"), "{err:#}");
+    assert_eq!(std::fs::read_dir(root.path()).unwrap().count(), 0, "nothing is written");
+}
+
 #[test]
 fn an_evaluation_stops_when_cancelled() {
     let (env, tests) = setup(6);

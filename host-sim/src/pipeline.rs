@@ -11,12 +11,12 @@ use serde::{Deserialize, Serialize};
 use crate::arm::ArmState;
 use crate::controller::{Controller, ModelRef};
 use crate::env::Environment;
-use crate::eval::{Cancelled, EpisodeResult, Evaluator, TestSet};
+use crate::eval::{EpisodeResult, Evaluator, TestSet};
 use crate::plot::{Series, curve_svg};
 use crate::render::{RenderOptions, trajectory_svg};
 use crate::run::{RunWriter, SUMMARY_FILE, check_name};
 use crate::task::TaskSpec;
-use crate::train::{CurvePoint, EpisodeLog, Interrupted, Progress, TrainSettings, train_with};
+use crate::train::{CurvePoint, EpisodeLog, Interrupted, Progress, TrainSettings, interrupted, train_with};
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -259,9 +259,9 @@ pub fn execute(job: &TrainJob, progress: &mut dyn Progress, cancel: &AtomicBool)
     let started = std::time::Instant::now();
     job.validate()?;
     let env = Environment::new(job.task.clone())?;
-    let tests = TestSet::generate_unless_cancelled(&env, &job.task.test_states, cancel).map_err(|e| {
-        if e.is::<Cancelled>() { Interrupted { episodes: 0 }.into() } else { e.context("making the test states") }
-    })?;
+    let tests = TestSet::generate_unless_cancelled(&env, &job.task.test_states, cancel)
+        .context("making the test states")
+        .map_err(|e| interrupted(e, 0))?;
     check_cancel(cancel, 0)?;
     let episodes = job.settings.episodes;
     let writer = RunWriter::create(&job.runs_root, &job.name)?;
@@ -286,9 +286,8 @@ pub fn execute(job: &TrainJob, progress: &mut dyn Progress, cancel: &AtomicBool)
 
         let shipped = Controller::new(ModelRef::parse(&outcome.model_f32)?, &env)?;
         let reference = Controller::new(ModelRef::parse(&outcome.model_f64)?, &env)?;
-        let as_interrupted = |e: anyhow::Error| if e.is::<Cancelled>() { Interrupted { episodes }.into() } else { e };
-        let shipped_eval = evaluator.evaluate(&shipped).map_err(as_interrupted)?;
-        let (agree, tied) = first_decisions(&evaluator, &shipped, &reference).map_err(as_interrupted)?;
+        let shipped_eval = evaluator.evaluate(&shipped).map_err(|e| interrupted(e, episodes))?;
+        let (agree, tied) = first_decisions(&evaluator, &shipped, &reference).map_err(|e| interrupted(e, episodes))?;
         writer.write("policy.svg", policy_picture(&env, &tests, &shipped_eval.episodes, &title)?.as_bytes())?;
 
         let curve = &outcome.curve;

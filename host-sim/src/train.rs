@@ -679,8 +679,9 @@ fn relative_dictionary_variance(l: &StateLearner) -> f64 {
     if prior > 0.0 { post / prior } else { 1.0 }
 }
 
-/// A cancelled evaluation becomes an [`Interrupted`] training run.
-fn interrupted(e: anyhow::Error, episodes: usize) -> anyhow::Error {
+/// A cancelled evaluation (or test-state generation) becomes an [`Interrupted`] training run;
+/// any other error passes through.
+pub(crate) fn interrupted(e: anyhow::Error, episodes: usize) -> anyhow::Error {
     if e.is::<Cancelled>() { Interrupted { episodes }.into() } else { e }
 }
 
