@@ -574,12 +574,13 @@ fn short_training_on_task_one_learns_beyond_chance() {
     assert!(best[1] >= random + 0.3, "median best {} vs random {random}", best[1]);
 }
 
-/// The `paper-si` task files under `tasks/paper-si/` and `tasks/paper-si-rotating/` (not
-/// built in) load, validate against their arm, and run one decision of every action.
+/// The `paper-si` task files under `tasks/paper-si/`, `tasks/paper-si-rotating/` and
+/// `tasks/paper-si-obstacle/` (not built in) load, validate against their arm (a goal or
+/// obstacle touching the initial arm is refused), and run one decision of every action.
 #[test]
 fn the_paper_si_task_files_load_and_run() {
     let mut files = Vec::new();
-    for sub in ["tasks/paper-si", "tasks/paper-si-rotating"] {
+    for sub in ["tasks/paper-si", "tasks/paper-si-rotating", "tasks/paper-si-obstacle"] {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join(sub);
         let before = files.len();
         files.extend(std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()));
