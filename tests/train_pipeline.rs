@@ -575,8 +575,8 @@ fn short_training_on_task_one_learns_beyond_chance() {
 }
 
 /// The `paper-si` task files under `tasks/paper-si/`, `tasks/paper-si-rotating/` and
-/// `tasks/paper-si-obstacle/` (not built in) load, validate against their arm (a goal or
-/// obstacle touching the initial arm is refused), and run one decision of every action.
+/// `tasks/paper-si-obstacle/` (not built in) load, validate against their arm (no goal or
+/// obstacle touches the initial arm), and run one decision of every action.
 #[test]
 fn the_paper_si_task_files_load_and_run() {
     let mut files = Vec::new();
