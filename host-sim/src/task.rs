@@ -121,7 +121,8 @@ pub struct RewardSpec {
     /// beyond tolerance); the episode ends. A failure is no task outcome, so this reward
     /// never makes an action attractive: the lookahead skips failing actions unless all fail,
     /// training ends such an episode without learning from the failed transition (whatever
-    /// `timeout` says), and evaluation counts it as a failed episode. It only enters logged reward totals.
+    /// `timeout` says), and evaluation counts it as a failed episode. It only enters logged
+    /// reward totals.
     pub failure: f64,
     /// Subtracted per unit of muscle energy expended in the interval.
     pub energy_penalty: f64,
