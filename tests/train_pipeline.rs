@@ -684,3 +684,110 @@ fn reproduce_reports_a_task_directory() {
     assert!(out_dir.join("curve-fixed-zero-g.svg").is_file());
     require_complete(&out_dir.join("runs/fixed-zero-g-opi-seed1")).unwrap();
 }
+
+/// `octo reproduce --reuse` takes finished runs of the same task and settings as they are
+/// (a seed trained on its own by `octo train`, a seed of an earlier reproduce), names them in
+/// the report, and still refuses a run made with other settings.
+#[test]
+fn reproduce_reuses_finished_runs_of_the_same_job() {
+    let dir = tempfile::tempdir().unwrap();
+    let tasks = dir.path().join("tasks");
+    std::fs::create_dir_all(&tasks).unwrap();
+    let tiny = TASK.replace("count = 20", "count = 3").replace("episodes = 12", "episodes = 1");
+    let task_file = tasks.join("fixed-zero-g.toml");
+    std::fs::write(&task_file, tiny).unwrap();
+    let out_dir = dir.path().join("report");
+    let runs = out_dir.join("runs");
+    let (tasks_arg, out_arg, runs_arg) = (tasks.to_str().unwrap(), out_dir.to_str().unwrap(), runs.to_str().unwrap());
+    let reproduce = |extra: &[&str]| {
+        let mut args = vec!["reproduce", "--seeds", "2", "--task-dir", tasks_arg, "--out", out_arg, "--quiet"];
+        args.extend_from_slice(extra);
+        octo(&args)
+    };
+    let train = |seed: &str, extra: &[&str]| {
+        let name = format!("fixed-zero-g-opi-seed{seed}");
+        let mut args = vec!["train", "--task-file", task_file.to_str().unwrap(), "--seed", seed];
+        args.extend_from_slice(&["--runs-dir", runs_arg, "--name", &name, "--quiet"]);
+        args.extend_from_slice(extra);
+        let out = octo(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    };
+    train("2", &[]);
+    let seed2 = runs.join("fixed-zero-g-opi-seed2");
+    let trained = std::fs::read(seed2.join("summary.json")).unwrap();
+
+    let out = reproduce(&["--reuse"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
+    assert!(
+        report
+            .contains("not trained by this command, their wall times those of their own runs: fixed-zero-g-opi-seed2."),
+        "{report}"
+    );
+    assert_eq!(std::fs::read(seed2.join("summary.json")).unwrap(), trained, "the reused run is left as it was");
+    require_complete(&runs.join("fixed-zero-g-opi-seed1")).unwrap();
+
+    let out = reproduce(&["--reuse"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
+    assert!(report.contains(": fixed-zero-g-opi-seed1, fixed-zero-g-opi-seed2."), "{report}");
+
+    let out = reproduce(&[]);
+    assert!(
+        out.status.success(),
+        "without --reuse every run is trained again: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
+    assert!(!report.contains("not trained by this command"), "{report}");
+
+    train("2", &["--episodes", "2", "--force"]);
+    assert_fails(&reproduce(&["--reuse"]), "settings.episodes differ");
+}
+
+/// `--kernel-length-scale` trains with a Gaussian kernel: the frozen models carry it, `octo
+/// eval` accepts them from the run directory and refuses them where the polynomial is
+/// expected, and a length scale that is not positive is refused before any work.
+#[test]
+fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+    let runs = p("runs");
+    std::fs::write(p("a.toml"), TASK).unwrap();
+    let task_file = p("a.toml");
+    let train = |extra: &[&str]| {
+        let mut args = vec!["train", "--task-file", &task_file, "--runs-dir", &runs, "--quiet", "--reproducible"];
+        args.extend_from_slice(&["--episodes", "2", "--test-states", "3"]);
+        args.extend(extra);
+        octo(&args)
+    };
+    for bad in ["0", "-1", "NaN", "inf"] {
+        assert_fails(&train(&[&format!("--kernel-length-scale={bad}"), "--name", "bad"]), "length scale");
+    }
+    std::fs::write(p("bad.toml"), TASK.replace("capacity = 500", "capacity = 500\nkernel_length_scale = -1.0"))
+        .unwrap();
+    assert_fails(&octo(&["train", "--task-file", &p("bad.toml"), "--runs-dir", &runs, "--quiet"]), "length scale");
+    assert!(!Path::new(&runs).exists() || interrupted_runs(Path::new(&runs)).is_empty());
+
+    let out = train(&["--kernel-length-scale", "0.5", "--name", "g"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(format!("{runs}/g/summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["settings"]["kernel_length_scale"], 0.5);
+    assert!(summary["final_dictionary_size"].as_u64().unwrap() > 0, "the run learned something: {summary}");
+    let model = format!("{runs}/g/model.gptd");
+    let header = octo(&["inspect", &model]);
+    assert!(header.status.success(), "{}", String::from_utf8_lossy(&header.stderr));
+    let printed = String::from_utf8_lossy(&header.stdout);
+    assert!(printed.contains("exp(−‖x−y‖²/(2·0.5²))"), "{printed}");
+    let out = octo(&["eval", &model]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    std::fs::copy(&model, p("loose.gptd")).unwrap();
+    assert_fails(&octo(&["eval", &p("loose.gptd"), "--task-file", &task_file]), "kernel");
+
+    let polynomial = train(&["--name", "p"]);
+    assert!(polynomial.status.success(), "{}", String::from_utf8_lossy(&polynomial.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(format!("{runs}/p/summary.json")).unwrap()).unwrap();
+    assert!(summary["settings"].get("kernel_length_scale").is_none(), "the default is not written: {summary}");
+}

@@ -5,8 +5,8 @@ use std::convert::Infallible;
 
 use anyhow::{Context, Result, bail, ensure};
 use gptd_core::{
-    AnyKernel, Choice, EpsilonGreedy, FrozenModel, ModelHeader, Polynomial, PredictError, QFunction, ScalarKind,
-    ValueFunction, choose_by_q,
+    AnyKernel, Choice, EpsilonGreedy, FrozenModel, ModelHeader, PredictError, QFunction, ScalarKind, ValueFunction,
+    choose_by_q,
 };
 use rand_core::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -50,7 +50,7 @@ impl<'a> ModelRef<'a> {
     /// velocity scales of its preset), so a model trained on another task is caught here even
     /// when its dimension matches; the comparison is exact in the model's scalar type, since
     /// freezing stores the task's scaling rounded to that type.
-    pub fn check_matches(&self, env: &Environment, kernel: &Polynomial<f64>, discount: f64) -> Result<()> {
+    pub fn check_matches(&self, env: &Environment, kernel: &AnyKernel<f64>, discount: f64) -> Result<()> {
         let h = self.header();
         let task = &env.task().name;
         ensure!(
@@ -77,9 +77,9 @@ impl<'a> ModelRef<'a> {
             h.discount
         );
         ensure!(
-            h.kernel == AnyKernel::Polynomial(*kernel),
+            h.kernel == *kernel,
             "the model's kernel {:?} differs from the training kernel {:?} of task `{task}` \
-             (trained with another --kernel-amplitude? evaluate it from its run directory)",
+             (trained with another --kernel-amplitude or --kernel-length-scale? evaluate it from its run directory)",
             h.kernel,
             kernel
         );

@@ -2,7 +2,7 @@
 //! write a complete run directory (curve, pictures, summary, models, test states).
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
@@ -57,14 +57,10 @@ impl TrainJob {
             return Ok(());
         }
         let hint = "pass --force to replace it, or --name to choose another name";
-        let old = std::fs::read_to_string(dir.join(SUMMARY_FILE))
-            .ok()
-            .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok());
-        let Some(old) = old else {
+        let Some(old) = read_summary_json(&dir) else {
             bail!("{} exists but is not a finished run (no readable {SUMMARY_FILE}); {hint}", dir.display());
         };
-        let mut differing = differing_keys("task", &old["task_spec"], &serde_json::to_value(&self.task)?);
-        differing.extend(differing_keys("settings", &old["settings"], &serde_json::to_value(&self.settings)?));
+        let differing = self.differences_from(&old)?;
         if !differing.is_empty() {
             bail!(
                 "{} holds a run made with a different task definition or settings ({} differ); {hint}",
@@ -74,6 +70,35 @@ impl TrainJob {
         }
         Ok(())
     }
+
+    /// The finished run already at `runs_root/name/` if it was made with this job's task
+    /// definition and settings (its wall times aside, it is what running the job would
+    /// write): its directory and summary. `None` if there is none or it differs.
+    pub fn finished_run(&self) -> Result<Option<(PathBuf, Summary)>> {
+        let dir = self.runs_root.join(&self.name);
+        let Some(old) = read_summary_json(&dir) else {
+            return Ok(None);
+        };
+        if !self.differences_from(&old)?.is_empty() {
+            return Ok(None);
+        }
+        let summary = serde_json::from_value(old)
+            .with_context(|| format!("{} of {}: not a summary this version writes", SUMMARY_FILE, dir.display()))?;
+        Ok(Some((dir, summary)))
+    }
+
+    /// The task and settings keys in which a run's `summary.json` differs from this job.
+    fn differences_from(&self, summary: &serde_json::Value) -> Result<Vec<String>> {
+        let mut differing = differing_keys("task", &summary["task_spec"], &serde_json::to_value(&self.task)?);
+        differing.extend(differing_keys("settings", &summary["settings"], &serde_json::to_value(&self.settings)?));
+        Ok(differing)
+    }
+}
+
+/// A finished run's `summary.json` as JSON, or `None` if it has no readable one.
+fn read_summary_json(dir: &Path) -> Option<serde_json::Value> {
+    let text = std::fs::read_to_string(dir.join(SUMMARY_FILE)).ok()?;
+    serde_json::from_str(&text).ok()
 }
 
 /// The top-level keys in which two JSON objects differ, as `prefix.key` (or `prefix` if

@@ -267,8 +267,13 @@ pub struct TrainingSpec {
     pub epsilon0: f64,
     /// N½: successes that halve ε; 0 keeps ε = ε₀ for the whole run.
     pub n_half: f64,
-    /// Polynomial kernel amplitude a in a·(xᵀy + 1)³ (sets the prior value variance).
+    /// Kernel amplitude a in a·(xᵀy + 1)³ (sets the prior value variance), or in
+    /// a·exp(−‖x − y‖²/2ℓ²) with `kernel_length_scale`.
     pub kernel_amplitude: f64,
+    /// A Gaussian kernel of this length scale ℓ (scaled input units) in place of the paper's
+    /// polynomial; absent keeps the polynomial.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kernel_length_scale: Option<f64>,
     /// Noise variance σ².
     pub noise_variance: f64,
     /// ALD threshold ν, absolute: a state joins the dictionary when its residual variance
@@ -370,8 +375,11 @@ impl TaskSpec {
         ensure!(tr.eval_every >= 1, "eval_every must be at least 1");
         ensure!((0.0..=1.0).contains(&tr.epsilon0) && tr.n_half >= 0.0, "ε₀ in [0, 1], N½ ≥ 0");
         ensure!(
-            tr.kernel_amplitude > 0.0 && tr.noise_variance > 0.0 && tr.ald_threshold >= 0.0,
-            "kernel amplitude and noise variance positive, ν ≥ 0"
+            tr.kernel_amplitude > 0.0
+                && tr.kernel_length_scale.is_none_or(|l| l > 0.0)
+                && tr.noise_variance > 0.0
+                && tr.ald_threshold >= 0.0,
+            "kernel amplitude, length scale and noise variance positive, ν ≥ 0"
         );
         ensure!((1..=u16::MAX as usize).contains(&tr.capacity), "capacity must be in 1..=65535");
         ensure!(

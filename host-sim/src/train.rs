@@ -19,8 +19,9 @@ use std::time::Instant;
 
 use anyhow::{Result, anyhow, bail};
 use gptd_core::{
-    ActionKernel, Admission, EpsilonGreedy, FreezeOptions, GpSarsa, Learner, LearnerConfig, LearnerStats, Next,
-    NextPair, NoiseModel, Polynomial, QFunction, ScalarKind, ValueFunction, choose_by_q, epsilon_schedule,
+    ActionKernel, Admission, AnyKernel, EpsilonGreedy, FreezeOptions, Gaussian, GpSarsa, Learner, LearnerConfig,
+    LearnerStats, Next, NextPair, NoiseModel, Polynomial, QFunction, ScalarKind, ValueFunction, choose_by_q,
+    epsilon_schedule,
 };
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -35,9 +36,9 @@ use crate::lookahead::Lookahead;
 use crate::task::{TaskSpec, TimeOut};
 
 /// A state-value learner on the host.
-pub type StateLearner = Learner<f64, Polynomial<f64>, HeapStorage<f64, STATE_DIM>, STATE_DIM>;
+pub type StateLearner = Learner<f64, AnyKernel<f64>, HeapStorage<f64, STATE_DIM>, STATE_DIM>;
 /// A state-action (GPSARSA) learner on the host.
-pub type PairLearner = GpSarsa<f64, Polynomial<f64>, HeapStorage<f64, STATE_DIM>, STATE_DIM>;
+pub type PairLearner = GpSarsa<f64, AnyKernel<f64>, HeapStorage<f64, STATE_DIM>, STATE_DIM>;
 
 /// The learning algorithm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -86,9 +87,13 @@ impl From<Noise> for NoiseModel {
 /// The discount of every training run: the paper's episodes are undiscounted.
 pub const DISCOUNT: f64 = 1.0;
 
-/// The paper's kernel a·(xᵀy + 1)³ with amplitude `amplitude`, on the scaled inputs.
-pub fn kernel(amplitude: f64) -> Polynomial<f64> {
-    Polynomial { offset: 1.0, degree: 3, amplitude }
+/// The state kernel on the scaled inputs: the paper's a·(xᵀy + 1)³, or with a length scale
+/// ℓ the Gaussian a·exp(−‖x − y‖²/2ℓ²).
+pub fn kernel(amplitude: f64, length_scale: Option<f64>) -> AnyKernel<f64> {
+    match length_scale {
+        None => AnyKernel::Polynomial(Polynomial { offset: 1.0, degree: 3, amplitude }),
+        Some(length_scale) => AnyKernel::Gaussian(Gaussian { length_scale, amplitude }),
+    }
 }
 
 /// Everything a training run depends on (with the task and the seed it is reproducible).
@@ -106,8 +111,12 @@ pub struct TrainSettings {
     pub epsilon0: f64,
     /// N½: ε = ε₀·N½/(N½ + successes); 0 keeps ε = ε₀ throughout.
     pub n_half: f64,
-    /// Polynomial kernel amplitude a in a·(xᵀy + 1)³.
+    /// Kernel amplitude a (see [`kernel`]).
     pub kernel_amplitude: f64,
+    /// Gaussian kernel length scale ℓ; `None` is the paper's polynomial (and is not written
+    /// out, so that runs from before the choice existed still compare equal).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kernel_length_scale: Option<f64>,
     /// Noise variance σ².
     pub noise_variance: f64,
     /// ALD threshold ν (absolute, in the kernel's units).
@@ -149,6 +158,7 @@ impl TrainSettings {
             epsilon0: t.epsilon0,
             n_half: t.n_half,
             kernel_amplitude: t.kernel_amplitude,
+            kernel_length_scale: t.kernel_length_scale,
             noise_variance: t.noise_variance,
             ald_threshold: t.ald_threshold,
             capacity: t.capacity,
@@ -163,8 +173,9 @@ impl TrainSettings {
         }
     }
 
-    fn kernel(&self) -> Polynomial<f64> {
-        kernel(self.kernel_amplitude)
+    /// The state kernel these settings train with.
+    pub fn kernel(&self) -> AnyKernel<f64> {
+        kernel(self.kernel_amplitude, self.kernel_length_scale)
     }
 
     fn config(&self) -> LearnerConfig<f64> {
@@ -182,6 +193,11 @@ impl TrainSettings {
             bail!("episodes, eval_every and start_candidates must be positive");
         }
         self.config().validate().map_err(|e| anyhow!("learner settings: {e}"))?;
+        if let Some(l) = self.kernel_length_scale
+            && !(l > 0.0 && l.is_finite())
+        {
+            bail!("the kernel length scale must be finite and positive, not {l}");
+        }
         gptd_core::Kernel::validate(&self.kernel()).map_err(|e| anyhow!("kernel settings: {e}"))?;
         ActionKernel { cross: self.action_cross }.validate().map_err(|e| anyhow!("action kernel: {e}"))?;
         if !((0.0..=1.0).contains(&self.epsilon0) && self.n_half >= 0.0 && self.n_half.is_finite()) {

@@ -55,15 +55,20 @@ fn same_problem(a: &TaskSpec, b: &TaskSpec) -> bool {
     a == *b
 }
 
-/// The kernel amplitude a run was trained with, from its summary.
-fn run_kernel_amplitude(dir: &Path) -> Result<f64> {
+/// The kernel a run was trained with, from its summary.
+fn run_kernel(dir: &Path) -> Result<AnyKernel<f64>> {
     let path = dir.join("summary.json");
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let summary: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    summary["settings"]["kernel_amplitude"]
-        .as_f64()
-        .with_context(|| format!("{} has no kernel amplitude", path.display()))
+    let settings = &summary["settings"];
+    let amplitude =
+        settings["kernel_amplitude"].as_f64().with_context(|| format!("{} has no kernel amplitude", path.display()))?;
+    let length_scale = match &settings["kernel_length_scale"] {
+        serde_json::Value::Null => None,
+        v => Some(v.as_f64().with_context(|| format!("{}: kernel_length_scale is not a number", path.display()))?),
+    };
+    Ok(kernel(amplitude, length_scale))
 }
 
 /// Runs `octo eval`.
@@ -96,12 +101,13 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
         );
     }
     let env = Environment::new(task)?;
-    let amplitude = match &run_dir {
-        Some(dir) => run_kernel_amplitude(dir)?,
-        None => env.task().training.kernel_amplitude,
+    let training = &env.task().training;
+    let trained_with = match &run_dir {
+        Some(dir) => run_kernel(dir)?,
+        None => kernel(training.kernel_amplitude, training.kernel_length_scale),
     };
     model
-        .check_matches(&env, &kernel(amplitude), DISCOUNT)
+        .check_matches(&env, &trained_with, DISCOUNT)
         .with_context(|| format!("{} does not fit task `{}`", args.model.display(), env.task().name))?;
     let controller = Controller::new(model, &env)?;
     let run_states = run_dir.map(|d| d.join("test-states.json")).filter(|p| p.exists());

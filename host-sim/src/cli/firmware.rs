@@ -166,6 +166,12 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
 
     let (records, probes) = record_stream(&env, &tests, &mut opi, args.stream_episodes, args.seed)?;
     let training = &task.training;
+    ensure!(
+        training.kernel_length_scale.is_none(),
+        "task `{}` trains with a Gaussian kernel, but the on-chip learning stream is made for the \
+         polynomial kernel the firmware learns with",
+        task.name
+    );
     let scaling = env.scaling();
     let config = StreamConfig {
         noise: NoiseModel::Deterministic,

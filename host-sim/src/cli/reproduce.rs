@@ -60,6 +60,13 @@ pub struct ReproduceArgs {
     /// task definition or other settings (for example after editing a task file).
     #[arg(long)]
     pub force: bool,
+    /// Take a finished run already under the output directory, made with the same task
+    /// definition and settings, instead of training it again: to finish an interrupted
+    /// reproduce, or to gather seeds trained side by side with `octo train --runs-dir
+    /// <OUT>/runs --name <task>-<method>-seed<S>`. (The task and settings are compared, not
+    /// the program that made the run.)
+    #[arg(long)]
+    pub reuse: bool,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -168,6 +175,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     );
     let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|");
     let mut sections = String::new();
+    let mut reused = Vec::new();
     // Every job is built and validated before the first one runs, so that a refused run
     // (a bad task, a run it may not replace) does not surface after hours of work.
     let mut plan = Vec::new();
@@ -197,10 +205,20 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let mut curves = Vec::new();
         for job in &jobs {
             let seed = job.settings.seed;
-            let mut bar = Bar::new(job.settings.episodes, &format!("{name} s{seed}"), args.quiet);
-            let result = execute(job, &mut bar, cancel_flag());
-            bar.finish();
-            let (dir, summary) = result?;
+            let finished =
+                if args.reuse { job.finished_run().with_context(|| format!("run {}", job.name))? } else { None };
+            let (dir, summary) = match finished {
+                Some(run) => {
+                    reused.push(job.name.clone());
+                    run
+                }
+                None => {
+                    let mut bar = Bar::new(job.settings.episodes, &format!("{name} s{seed}"), args.quiet);
+                    let result = execute(job, &mut bar, cancel_flag());
+                    bar.finish();
+                    result?
+                }
+            };
             let csv = std::fs::read_to_string(dir.join("curve.csv"))?;
             let points: Vec<(f64, f64, f64)> = csv
                 .lines()
@@ -279,6 +297,14 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     }
     let _ = writeln!(report, "{sections}");
     let _ = writeln!(report, "Total wall time: {:.0} s on this machine.", started.elapsed().as_secs_f64());
+    if !reused.is_empty() {
+        let _ = writeln!(
+            report,
+            "\nRuns taken as they were (`--reuse`: finished, same task definition and settings), \
+             not trained by this command, their wall times those of their own runs: {}.",
+            reused.join(", ")
+        );
+    }
     write_file(&args.out.join("report.md"), report.as_bytes())?;
     println!("report written to {}", args.out.join("report.md").display());
     Ok(())

@@ -46,6 +46,10 @@ pub struct TrainArgs {
     /// Kernel amplitude a of a·(xᵀy + 1)³.
     #[arg(long)]
     pub kernel_amplitude: Option<f64>,
+    /// A Gaussian kernel a·exp(−‖x − y‖²/2ℓ²) of this length scale ℓ (scaled input units)
+    /// instead of the paper's polynomial (task default if omitted).
+    #[arg(long)]
+    pub kernel_length_scale: Option<f64>,
     /// Noise variance σ².
     #[arg(long)]
     pub noise_variance: Option<f64>,
@@ -109,6 +113,9 @@ impl TrainArgs {
             noise,
             timeout
         );
+        if self.kernel_length_scale.is_some() {
+            s.kernel_length_scale = self.kernel_length_scale;
+        }
         let name =
             self.name.clone().unwrap_or_else(|| format!("{}-{}-seed{}", task.name, self.method.name(), self.seed));
         Ok(TrainJob {
