@@ -502,6 +502,7 @@ fn the_command_line_reports_errors_plainly() {
     let started = std::time::Instant::now();
     assert_fails(&train(&["--episodes", "0"]), "episodes");
     assert_fails(&train(&["--test-states", "0"]), "test-states");
+    assert_fails(&train(&["--start-candidates", "0"]), "start_candidates must be positive");
     let empty = p("no-tasks-here");
     std::fs::create_dir_all(&empty).unwrap();
     assert_fails(&octo(&["reproduce", "--task-dir", &empty, "--out", &p("report")]), "holds none of");
@@ -519,6 +520,11 @@ fn the_command_line_reports_errors_plainly() {
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(format!("{runs}/a/summary.json")).unwrap()).unwrap();
     assert_eq!(summary["settings"]["timeout"], "terminal", "--timeout reaches the run's settings");
+    let out = train(&["--episodes", "1", "--test-states", "3", "--name", "c", "--start-candidates", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(format!("{runs}/c/summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["settings"]["start_candidates"], 1, "--start-candidates reaches the run's settings");
     let model = format!("{runs}/a/model.gptd");
     let out = octo(&["eval", &model]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

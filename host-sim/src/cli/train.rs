@@ -59,6 +59,10 @@ pub struct TrainArgs {
     /// Dictionary capacity M.
     #[arg(long)]
     pub capacity: Option<usize>,
+    /// Dictionary states drawn after each episode; the one with the largest posterior
+    /// variance starts the next (the paper: 10; 1 draws the start at random).
+    #[arg(long)]
+    pub start_candidates: Option<usize>,
     /// GPTD noise model (default: deterministic for lookahead methods, monte-carlo for sarsa).
     #[arg(long, value_enum)]
     pub noise: Option<Noise>,
@@ -110,6 +114,7 @@ impl TrainArgs {
             noise_variance,
             ald_threshold,
             capacity,
+            start_candidates,
             noise,
             timeout
         );
