@@ -725,11 +725,8 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
     let out = reproduce(&["--reuse"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
-    assert!(
-        report
-            .contains("not trained by this command, their wall times those of their own runs: fixed-zero-g-opi-seed2."),
-        "{report}"
-    );
+    assert!(report.contains("not trained by this command, so not in its total;"), "{report}");
+    assert!(report.contains(" s in sum: fixed-zero-g-opi-seed2."), "{report}");
     assert_eq!(std::fs::read(seed2.join("summary.json")).unwrap(), trained, "the reused run is left as it was");
     require_complete(&runs.join("fixed-zero-g-opi-seed1")).unwrap();
 

@@ -176,6 +176,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|");
     let mut sections = String::new();
     let mut reused = Vec::new();
+    let mut reused_wall_s = 0.0;
     // Every job is built and validated before the first one runs, so that a refused run
     // (a bad task, a run it may not replace) does not surface after hours of work.
     let mut plan = Vec::new();
@@ -210,6 +211,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             let (dir, summary) = match finished {
                 Some(run) => {
                     reused.push(job.name.clone());
+                    reused_wall_s += run.1.wall_s;
                     run
                 }
                 None => {
@@ -301,7 +303,9 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let _ = writeln!(
             report,
             "\nRuns taken as they were (`--reuse`: finished, same task definition and settings), \
-             not trained by this command, their wall times those of their own runs: {}.",
+             not trained by this command, so not in its total; their wall times (the table's) are \
+             those of their own runs, {:.0} s in sum: {}.",
+            reused_wall_s,
             reused.join(", ")
         );
     }
