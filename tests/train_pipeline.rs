@@ -793,4 +793,15 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(format!("{runs}/p/summary.json")).unwrap()).unwrap();
     assert!(summary["settings"].get("kernel_length_scale").is_none(), "the default is not written: {summary}");
+
+    // The firmware's learning stream is for the polynomial: a Gaussian run is refused before
+    // anything is written.
+    let sarsa = train(&["--name", "s", "--method", "sarsa"]);
+    assert!(sarsa.status.success(), "{}", String::from_utf8_lossy(&sarsa.stderr));
+    let (g, s, out) = (format!("{runs}/g"), format!("{runs}/s"), p("firmware-data"));
+    assert_fails(
+        &octo(&["firmware-data", "--opi-run", &g, "--sarsa-run", &s, "--out", &out]),
+        "on-chip learning stream",
+    );
+    assert!(!Path::new(&out).exists(), "nothing written");
 }

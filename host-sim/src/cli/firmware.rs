@@ -23,6 +23,7 @@ use crate::firmware_data::{
 use crate::lookahead::Lookahead;
 use crate::run::require_complete;
 use crate::task::TaskSpec;
+use crate::train::kernel;
 
 /// Write the firmware's data files from a trained state-value run and a trained GPSARSA run.
 #[derive(Debug, Args)]
@@ -156,6 +157,17 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     let sarsa_f64 = read_model(&args.sarsa_run, "model-f64.gptd", true)?;
     let mut opi = FrozenModel::<f64, STATE_DIM>::parse(&opi_f64).context("OPI f64 model")?;
     let mut sarsa = FrozenModel::<f64, STATE_DIM>::parse(&sarsa_f64).context("GPSARSA f64 model")?;
+    // The on-chip learning stream below is built from the task's training settings with the
+    // polynomial kernel the firmware learns with; a run trained otherwise (another kernel or
+    // amplitude, set on the command line) would get a stream that does not match its model.
+    let stream_kernel = kernel(task.training.kernel_amplitude, None);
+    ensure!(
+        opi.header().kernel == stream_kernel,
+        "the OPI run was trained with the kernel {:?}, but the on-chip learning stream is made for the \
+         firmware's {:?} (the task's polynomial and amplitude)",
+        opi.header().kernel,
+        stream_kernel
+    );
 
     let cases = test_cases(&env, &tests)?;
     let discount = opi.header().discount as f32;
@@ -166,12 +178,6 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
 
     let (records, probes) = record_stream(&env, &tests, &mut opi, args.stream_episodes, args.seed)?;
     let training = &task.training;
-    ensure!(
-        training.kernel_length_scale.is_none(),
-        "task `{}` trains with a Gaussian kernel, but the on-chip learning stream is made for the \
-         polynomial kernel the firmware learns with",
-        task.name
-    );
     let scaling = env.scaling();
     let config = StreamConfig {
         noise: NoiseModel::Deterministic,

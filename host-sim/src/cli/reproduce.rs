@@ -196,18 +196,22 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                 force: args.force,
             })
             .collect();
-        for job in &jobs {
+        // With --reuse, the finished runs are read now too, so that an unreadable one is
+        // also refused before any training.
+        let mut planned = Vec::new();
+        for job in jobs {
             job.validate().with_context(|| format!("run {}", job.name))?;
+            let finished =
+                if args.reuse { job.finished_run().with_context(|| format!("run {}", job.name))? } else { None };
+            planned.push((job, finished));
         }
-        plan.push((name, task, &PAPER[index], jobs));
+        plan.push((name, task, &PAPER[index], planned));
     }
     for (name, task, paper, jobs) in plan {
         let mut summaries = Vec::new();
         let mut curves = Vec::new();
-        for job in &jobs {
+        for (job, finished) in jobs {
             let seed = job.settings.seed;
-            let finished =
-                if args.reuse { job.finished_run().with_context(|| format!("run {}", job.name))? } else { None };
             let (dir, summary) = match finished {
                 Some(run) => {
                     reused.push(job.name.clone());
@@ -216,7 +220,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                 }
                 None => {
                     let mut bar = Bar::new(job.settings.episodes, &format!("{name} s{seed}"), args.quiet);
-                    let result = execute(job, &mut bar, cancel_flag());
+                    let result = execute(&job, &mut bar, cancel_flag());
                     bar.finish();
                     result?
                 }

@@ -43,7 +43,7 @@ pub struct TrainArgs {
     /// N½ of the exploration schedule (successes that halve ε; 0 keeps ε = ε₀).
     #[arg(long)]
     pub n_half: Option<f64>,
-    /// Kernel amplitude a of a·(xᵀy + 1)³.
+    /// Kernel amplitude a of a·(xᵀy + 1)³ (or of the Gaussian, with --kernel-length-scale).
     #[arg(long)]
     pub kernel_amplitude: Option<f64>,
     /// A Gaussian kernel a·exp(−‖x − y‖²/2ℓ²) of this length scale ℓ (scaled input units)
