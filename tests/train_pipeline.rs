@@ -122,8 +122,12 @@ fn never() -> AtomicBool {
     AtomicBool::new(false)
 }
 
+fn read_summary(dir: impl AsRef<Path>) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.as_ref().join("summary.json")).unwrap()).unwrap()
+}
+
 fn summary_without_wall_time(dir: &Path) -> serde_json::Value {
-    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let mut v = read_summary(dir);
     v.as_object_mut().unwrap().remove("wall_s").expect("summary has wall_s");
     v
 }
@@ -486,18 +490,42 @@ fn assert_fails(out: &Output, needle: &str) {
     assert!(!stderr.to_lowercase().contains("backtrace"), "no backtrace, even with RUST_BACKTRACE: {stderr}");
 }
 
-#[test]
-fn the_command_line_reports_errors_plainly() {
-    let dir = tempfile::tempdir().unwrap();
-    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
-    let runs = p("runs");
-    std::fs::write(p("a.toml"), TASK).unwrap();
-    let task_file = p("a.toml");
-    let train = |extra: &[&str]| {
-        let mut args = vec!["train", "--task-file", &task_file, "--runs-dir", &runs, "--quiet", "--reproducible"];
+/// A temporary directory holding the test task as `a.toml`, for runs of `octo train` under
+/// its `runs/`.
+struct CliScratch {
+    dir: tempfile::TempDir,
+    runs: String,
+    task_file: String,
+}
+
+impl CliScratch {
+    fn new() -> CliScratch {
+        let dir = tempfile::tempdir().unwrap();
+        let path = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+        let (runs, task_file) = (path("runs"), path("a.toml"));
+        std::fs::write(&task_file, TASK).unwrap();
+        CliScratch { dir, runs, task_file }
+    }
+
+    fn path(&self, file: &str) -> String {
+        self.dir.path().join(file).to_str().unwrap().to_string()
+    }
+
+    /// `octo train` on `a.toml`, quiet and reproducible, with `extra` arguments.
+    fn train(&self, extra: &[&str]) -> Output {
+        let mut args =
+            vec!["train", "--task-file", &self.task_file, "--runs-dir", &self.runs, "--quiet", "--reproducible"];
         args.extend(extra);
         octo(&args)
-    };
+    }
+}
+
+#[test]
+fn the_command_line_reports_errors_plainly() {
+    let scratch = CliScratch::new();
+    let p = |f: &str| scratch.path(f);
+    let runs = scratch.runs.clone();
+    let train = |extra: &[&str]| scratch.train(extra);
 
     let started = std::time::Instant::now();
     assert_fails(&train(&["--episodes", "0"]), "episodes");
@@ -517,13 +545,11 @@ fn the_command_line_reports_errors_plainly() {
     // another task, in and out of its run directory.
     let out = train(&["--episodes", "1", "--test-states", "3", "--name", "a", "--timeout", "terminal"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(format!("{runs}/a/summary.json")).unwrap()).unwrap();
+    let summary = read_summary(format!("{runs}/a"));
     assert_eq!(summary["settings"]["timeout"], "terminal", "--timeout reaches the run's settings");
     let out = train(&["--episodes", "1", "--test-states", "3", "--name", "c", "--start-candidates", "1"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(format!("{runs}/c/summary.json")).unwrap()).unwrap();
+    let summary = read_summary(format!("{runs}/c"));
     assert_eq!(summary["settings"]["start_candidates"], 1, "--start-candidates reaches the run's settings");
     let model = format!("{runs}/a/model.gptd");
     let out = octo(&["eval", &model]);
@@ -753,17 +779,10 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
 /// expected, and a length scale that is not positive is refused before any work.
 #[test]
 fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
-    let dir = tempfile::tempdir().unwrap();
-    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
-    let runs = p("runs");
-    std::fs::write(p("a.toml"), TASK).unwrap();
-    let task_file = p("a.toml");
-    let train = |extra: &[&str]| {
-        let mut args = vec!["train", "--task-file", &task_file, "--runs-dir", &runs, "--quiet", "--reproducible"];
-        args.extend_from_slice(&["--episodes", "2", "--test-states", "3"]);
-        args.extend(extra);
-        octo(&args)
-    };
+    let scratch = CliScratch::new();
+    let p = |f: &str| scratch.path(f);
+    let (runs, task_file) = (scratch.runs.clone(), scratch.task_file.clone());
+    let train = |extra: &[&str]| scratch.train(&[&["--episodes", "2", "--test-states", "3"], extra].concat());
     for bad in ["0", "-1", "NaN", "inf"] {
         assert_fails(&train(&[&format!("--kernel-length-scale={bad}"), "--name", "bad"]), "length scale");
     }
@@ -774,8 +793,7 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
 
     let out = train(&["--kernel-length-scale", "0.5", "--name", "g"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(format!("{runs}/g/summary.json")).unwrap()).unwrap();
+    let summary = read_summary(format!("{runs}/g"));
     assert_eq!(summary["settings"]["kernel_length_scale"], 0.5);
     assert!(summary["final_dictionary_size"].as_u64().unwrap() > 0, "the run learned something: {summary}");
     let model = format!("{runs}/g/model.gptd");
@@ -790,8 +808,7 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
 
     let polynomial = train(&["--name", "p"]);
     assert!(polynomial.status.success(), "{}", String::from_utf8_lossy(&polynomial.stderr));
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(format!("{runs}/p/summary.json")).unwrap()).unwrap();
+    let summary = read_summary(format!("{runs}/p"));
     assert!(summary["settings"].get("kernel_length_scale").is_none(), "the default is not written: {summary}");
 
     // The firmware's learning stream is for the polynomial: a Gaussian run is refused before
