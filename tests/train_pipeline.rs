@@ -751,15 +751,17 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
     let out = reproduce(&["--reuse"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
-    assert!(report.contains("not trained by this command, so not in its total;"), "{report}");
-    assert!(report.contains(" s in sum: fixed-zero-g-opi-seed2."), "{report}");
+    assert!(report.contains("This command trained 1 run(s) in "), "{report}");
+    assert!(report.contains("took 1 finished run(s) as they were"), "{report}");
+    assert!(report.contains("settings): fixed-zero-g-opi-seed2. Their wall"), "{report}");
     assert_eq!(std::fs::read(seed2.join("summary.json")).unwrap(), trained, "the reused run is left as it was");
     require_complete(&runs.join("fixed-zero-g-opi-seed1")).unwrap();
 
     let out = reproduce(&["--reuse"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
-    assert!(report.contains(": fixed-zero-g-opi-seed1, fixed-zero-g-opi-seed2."), "{report}");
+    assert!(report.contains("This command trained no run in "), "{report}");
+    assert!(report.contains(": fixed-zero-g-opi-seed1, fixed-zero-g-opi-seed2. Their wall"), "{report}");
 
     let out = reproduce(&[]);
     assert!(
@@ -768,7 +770,8 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
         String::from_utf8_lossy(&out.stderr)
     );
     let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
-    assert!(!report.contains("not trained by this command"), "{report}");
+    assert!(!report.contains("as they were"), "{report}");
+    assert!(report.contains("Total wall time: "), "{report}");
 
     train("2", &["--episodes", "2", "--force"]);
     assert_fails(&reproduce(&["--reuse"]), "settings.episodes differ");

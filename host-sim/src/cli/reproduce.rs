@@ -207,6 +207,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         }
         plan.push((name, task, &PAPER[index], planned));
     }
+    let runs_in_plan: usize = plan.iter().map(|(_, _, _, jobs)| jobs.len()).sum();
     for (name, task, paper, jobs) in plan {
         let mut summaries = Vec::new();
         let mut curves = Vec::new();
@@ -302,14 +303,21 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         );
     }
     let _ = writeln!(report, "{sections}");
-    let _ = writeln!(report, "Total wall time: {:.0} s on this machine.", started.elapsed().as_secs_f64());
-    if !reused.is_empty() {
+    let elapsed_s = started.elapsed().as_secs_f64();
+    if reused.is_empty() {
+        let _ = writeln!(report, "Total wall time: {elapsed_s:.0} s on this machine.");
+    } else {
+        let trained = if reused.len() == runs_in_plan {
+            "trained no run".to_string()
+        } else {
+            format!("trained {} run(s)", runs_in_plan - reused.len())
+        };
         let _ = writeln!(
             report,
-            "\nRuns taken as they were (`--reuse`: finished, same task definition and settings), \
-             not trained by this command, so not in its total; their wall times (the table's) are \
-             those of their own runs, {:.0} s in sum: {}.",
-            reused_wall_s,
+            "This command {trained} in {elapsed_s:.0} s on this machine and took {} finished \
+             run(s) as they were (`--reuse`: same task definition and settings): {}. Their wall \
+             times (the table's) are those of their own runs, {reused_wall_s:.0} s in sum.",
+            reused.len(),
             reused.join(", ")
         );
     }
