@@ -751,8 +751,8 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
     let out = reproduce(&["--reuse"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
-    assert!(report.contains("This command trained 1 run(s) in "), "{report}");
-    assert!(report.contains("took 1 finished run(s) as they were"), "{report}");
+    assert!(report.contains("This command trained 1 run ("), "{report}");
+    assert!(report.contains("s on this machine) and took 1 finished run as it was"), "{report}");
     assert!(report.contains("settings): fixed-zero-g-opi-seed2. Their wall"), "{report}");
     assert_eq!(std::fs::read(seed2.join("summary.json")).unwrap(), trained, "the reused run is left as it was");
     require_complete(&runs.join("fixed-zero-g-opi-seed1")).unwrap();
@@ -760,7 +760,8 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
     let out = reproduce(&["--reuse"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
-    assert!(report.contains("This command trained no run in "), "{report}");
+    assert!(report.contains("This command trained no runs ("), "{report}");
+    assert!(report.contains("and took the 2 finished runs as they were"), "{report}");
     assert!(report.contains(": fixed-zero-g-opi-seed1, fixed-zero-g-opi-seed2. Their wall"), "{report}");
 
     let out = reproduce(&[]);
@@ -770,7 +771,7 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
         String::from_utf8_lossy(&out.stderr)
     );
     let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
-    assert!(!report.contains("as they were"), "{report}");
+    assert!(!report.contains("finished run"), "{report}");
     assert!(report.contains("Total wall time: "), "{report}");
 
     train("2", &["--episodes", "2", "--force"]);

@@ -307,17 +307,20 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     if reused.is_empty() {
         let _ = writeln!(report, "Total wall time: {elapsed_s:.0} s on this machine.");
     } else {
-        let trained = if reused.len() == runs_in_plan {
-            "trained no run".to_string()
-        } else {
-            format!("trained {} run(s)", runs_in_plan - reused.len())
+        let trained = match runs_in_plan - reused.len() {
+            0 => "trained no runs".to_string(),
+            1 => "trained 1 run".to_string(),
+            n => format!("trained {n} runs"),
+        };
+        let taken = match reused.len() {
+            1 => "1 finished run as it was".to_string(),
+            n => format!("the {n} finished runs as they were"),
         };
         let _ = writeln!(
             report,
-            "This command {trained} in {elapsed_s:.0} s on this machine and took {} finished \
-             run(s) as they were (`--reuse`: same task definition and settings): {}. Their wall \
-             times (the table's) are those of their own runs, {reused_wall_s:.0} s in sum.",
-            reused.len(),
+            "This command {trained} ({elapsed_s:.0} s on this machine) and took {taken} (`--reuse`: \
+             finished, same task definition and settings): {}. Their wall times (the table's) are \
+             those of their own runs, {reused_wall_s:.0} s in sum.",
             reused.join(", ")
         );
     }
