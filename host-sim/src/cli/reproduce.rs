@@ -175,8 +175,6 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     );
     let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|");
     let mut sections = String::new();
-    let mut reused = Vec::new();
-    let mut reused_wall_s = 0.0;
     // Every job is built and validated before the first one runs, so that a refused run
     // (a bad task, a run it may not replace) does not surface after hours of work.
     let mut plan = Vec::new();
@@ -208,17 +206,17 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         plan.push((name, task, &PAPER[index], planned));
     }
     let runs_in_plan: usize = plan.iter().map(|(_, _, _, jobs)| jobs.len()).sum();
+    let finished_runs =
+        || plan.iter().flat_map(|(_, _, _, jobs)| jobs).filter_map(|(job, run)| Some((job, run.as_ref()?)));
+    let reused: Vec<String> = finished_runs().map(|(job, _)| job.name.clone()).collect();
+    let reused_wall_s: f64 = finished_runs().map(|(_, (_, summary))| summary.wall_s).sum();
     for (name, task, paper, jobs) in plan {
         let mut summaries = Vec::new();
         let mut curves = Vec::new();
         for (job, finished) in jobs {
             let seed = job.settings.seed;
             let (dir, summary) = match finished {
-                Some(run) => {
-                    reused.push(job.name.clone());
-                    reused_wall_s += run.1.wall_s;
-                    run
-                }
+                Some(run) => run,
                 None => {
                     let mut bar = Bar::new(job.settings.episodes, &format!("{name} s{seed}"), args.quiet);
                     let result = execute(&job, &mut bar, cancel_flag());
