@@ -693,8 +693,8 @@ fn a_time_out_learned_as_terminal_anchors_the_values_of_a_miss() {
 }
 
 /// `octo reproduce --task-dir` on a tiny copy of the test task (one seed, one episode, three
-/// test states): the report names the regenerating command and each task's time-out
-/// treatment, and links the curves it wrote.
+/// test states): the report names the regenerating command, each task's time-out
+/// treatment and exploration bonus, and links the curves it wrote.
 #[test]
 fn reproduce_reports_a_task_directory() {
     let dir = tempfile::tempdir().unwrap();
@@ -703,7 +703,7 @@ fn reproduce_reports_a_task_directory() {
     let tiny = TASK
         .replace("count = 20", "count = 3")
         .replace("episodes = 12", "episodes = 1")
-        .replace("capacity = 500", "capacity = 500\ntimeout = \"terminal\"");
+        .replace("capacity = 500", "capacity = 500\ntimeout = \"terminal\"\nvariance_bonus = 0.5");
     std::fs::write(tasks.join("fixed-zero-g.toml"), tiny).unwrap();
     let out_dir = dir.path().join("report");
     let (tasks_arg, out_arg) = (tasks.to_str().unwrap(), out_dir.to_str().unwrap());
@@ -711,7 +711,13 @@ fn reproduce_reports_a_task_directory() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
     assert!(report.contains(&format!("--task-dir {tasks_arg} --out {out_arg}`")), "{report}");
-    assert!(report.contains("1 training episodes, evaluation every 4; time-outs learned as terminal."), "{report}");
+    assert!(
+        report.contains(
+            "1 training episodes, evaluation every 4; time-outs learned as terminal; \
+         exploration bonus β = 0.5 (r + V̂ + β·σ in training)."
+        ),
+        "{report}"
+    );
     assert!(report.contains("![fixed-zero-g learning curves](curve-fixed-zero-g.svg)"), "{report}");
     assert!(out_dir.join("curve-fixed-zero-g.svg").is_file());
     require_complete(&out_dir.join("runs/fixed-zero-g-opi-seed1")).unwrap();
@@ -825,4 +831,39 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
         "on-chip learning stream",
     );
     assert!(!Path::new(&out).exists(), "nothing written");
+}
+
+/// The exploration bonus r + V̂(x′) + β·σ(x′) changes what training explores, not how it is
+/// evaluated: with ε₀ = 0, one episode with a large β takes other actions than without one
+/// (at the first decision V̂ ≡ 0 everywhere, so without a bonus the choice is the first
+/// action on an exact tie, with one it is the most uncertain successor), and the greedy
+/// success of the untrained estimator (curve point 0) is the same. Bad values and GPSARSA
+/// are refused; 0 is not written into a run's settings, so older runs still compare equal.
+#[test]
+fn an_exploration_bonus_steers_training_toward_uncertain_successors() {
+    let (env, tests) = setup(3);
+    let episode = |bonus: f64| {
+        let mut settings = TrainSettings::from_task(env.task(), Method::Opi, 1);
+        settings.episodes = 1;
+        settings.epsilon0 = 0.0;
+        settings.variance_bonus = bonus;
+        train(&env, &tests, &settings, true, &mut (), &never()).unwrap()
+    };
+    let (plain, optimistic) = (episode(0.0), episode(100.0));
+    assert_ne!(plain.episodes[0].actions, optimistic.episodes[0].actions, "the bonus must change the actions taken");
+    assert_eq!(plain.curve[0], optimistic.curve[0], "the greedy policy evaluated takes no bonus");
+
+    let mut settings = TrainSettings::from_task(env.task(), Method::Opi, 1);
+    assert!(serde_json::to_value(&settings).unwrap().get("variance_bonus").is_none(), "0 is not written");
+    settings.variance_bonus = 0.5;
+    assert_eq!(serde_json::to_value(&settings).unwrap()["variance_bonus"], 0.5);
+    for bad in [-1.0, f64::NAN, f64::INFINITY] {
+        settings.variance_bonus = bad;
+        assert!(format!("{:#}", settings.validate().unwrap_err()).contains("variance bonus"), "β = {bad}");
+    }
+    let mut sarsa = TrainSettings::from_task(env.task(), Method::Sarsa, 1);
+    sarsa.variance_bonus = 0.5;
+    assert!(format!("{:#}", sarsa.validate().unwrap_err()).contains("not to sarsa"));
+    let task = TaskSpec::from_toml(&TASK.replace("capacity = 500", "capacity = 500\nvariance_bonus = 0.25")).unwrap();
+    assert_eq!(TrainSettings::from_task(&task, Method::Opi, 1).variance_bonus, 0.25);
 }

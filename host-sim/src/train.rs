@@ -19,9 +19,9 @@ use std::time::Instant;
 
 use anyhow::{Result, anyhow, bail};
 use gptd_core::{
-    ActionKernel, Admission, AnyKernel, EpsilonGreedy, FreezeOptions, Gaussian, GpSarsa, Learner, LearnerConfig,
-    LearnerStats, Next, NextPair, NoiseModel, Polynomial, QFunction, ScalarKind, ValueFunction, choose_by_q,
-    epsilon_schedule,
+    ActionKernel, Admission, AnyKernel, Choice, EpsilonGreedy, FreezeOptions, Gaussian, GpSarsa, Learner,
+    LearnerConfig, LearnerStats, Next, NextPair, NoiseModel, Polynomial, QFunction, ScalarKind, ValueFunction,
+    choose_by_q, epsilon_schedule,
 };
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -144,6 +144,17 @@ pub struct TrainSettings {
     /// How the last transition of an episode that runs out of time is learned.
     #[serde(default, skip_serializing_if = "TimeOut::is_bootstrap")]
     pub timeout: TimeOut,
+    /// β of the exploration bonus: training episodes of the lookahead methods score a
+    /// successor by r + V̂(x′) + β·σ(x′), σ the posterior standard deviation of the acting
+    /// estimator (0, the paper's rule, is not written out).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub variance_bonus: f64,
+}
+
+/// Whether a setting is 0 (and so left out of written settings, like a setting that
+/// did not exist yet).
+pub(crate) fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl TrainSettings {
@@ -170,6 +181,7 @@ impl TrainSettings {
             swap_min_episodes: 5,
             parallel_lookahead: true,
             timeout: t.timeout,
+            variance_bonus: t.variance_bonus,
         }
     }
 
@@ -202,6 +214,12 @@ impl TrainSettings {
         ActionKernel { cross: self.action_cross }.validate().map_err(|e| anyhow!("action kernel: {e}"))?;
         if !((0.0..=1.0).contains(&self.epsilon0) && self.n_half >= 0.0 && self.n_half.is_finite()) {
             bail!("ε₀ must be in [0, 1] and N½ finite and ≥ 0");
+        }
+        if !(self.variance_bonus >= 0.0 && self.variance_bonus.is_finite()) {
+            bail!("the variance bonus must be finite and ≥ 0, not {}", self.variance_bonus);
+        }
+        if self.method == Method::Sarsa && self.variance_bonus != 0.0 {
+            bail!("the variance bonus applies to the lookahead methods (opi, actor-critic), not to sarsa");
         }
         if !(1..=u16::MAX as usize).contains(&self.capacity) {
             bail!("capacity must be in 1..=65535");
@@ -314,6 +332,38 @@ impl ValueFunction<f64, STATE_DIM> for ByWeights<'_> {
     fn value(&mut self, x: &Features) -> Result<f64, Self::Error> {
         if self.0.is_empty() { Ok(0.0) } else { self.0.value_by_weights(x) }
     }
+}
+
+/// V̂(x) + β·σ(x): optimism where the estimator is uncertain, for exploring (never for the
+/// greedy policy that is evaluated and frozen).
+struct Optimistic<'a> {
+    learner: &'a mut StateLearner,
+    bonus: f64,
+}
+
+impl ValueFunction<f64, STATE_DIM> for Optimistic<'_> {
+    type Error = gptd_core::LearnError;
+    fn value(&mut self, x: &Features) -> Result<f64, Self::Error> {
+        let p = self.learner.posterior(x)?;
+        Ok(p.mean + self.bonus * p.variance.sqrt())
+    }
+}
+
+/// The values a lookahead episode scores successors by: the estimator's mean, plus the
+/// exploration bonus when one is set.
+fn choose_with(
+    look: &Lookahead,
+    learner: &mut StateLearner,
+    bonus: f64,
+    explore: EpsilonGreedy,
+    rng: &mut Xoshiro256PlusPlus,
+) -> Result<Choice<f64>> {
+    let choice = if bonus > 0.0 {
+        look.choose(&mut Optimistic { learner, bonus }, DISCOUNT, explore, rng)
+    } else {
+        look.choose(&mut ByWeights(learner), DISCOUNT, explore, rng)
+    };
+    choice.map_err(|e| anyhow!("{e}"))
 }
 
 struct QByWeights<'a>(&'a mut PairLearner);
@@ -549,6 +599,7 @@ struct EpisodeContext<'a> {
     starts: &'a mut StartStates,
     parallel: bool,
     timeout: TimeOut,
+    variance_bonus: f64,
 }
 
 /// Which values a lookahead episode acts on.
@@ -583,13 +634,11 @@ fn lookahead_episode(
     for decision in 1..=decisions {
         let look = Lookahead::simulate(env, &state, parallel, &mut ws)?;
         let choice = match &mut acting {
-            Acting::Own => look.choose(&mut ByWeights(learner), DISCOUNT, explore, rng).map_err(|e| anyhow!("{e}")),
+            Acting::Own => choose_with(&look, learner, cx.variance_bonus, explore, rng),
             Acting::Untrained => look
                 .choose(&mut Zero { actions: env.action_count() }, DISCOUNT, explore, rng)
                 .map_err(|e| anyhow!("{e}")),
-            Acting::Actor(actor) => {
-                look.choose(&mut ByWeights(actor), DISCOUNT, explore, rng).map_err(|e| anyhow!("{e}"))
-            }
+            Acting::Actor(actor) => choose_with(&look, actor, cx.variance_bonus, explore, rng),
         }
         .map_err(|e| e.context("action selection"))?;
         let t = look.into_transition(choice.action);
@@ -761,6 +810,7 @@ pub fn train_with(
             starts: &mut starts,
             parallel: settings.parallel_lookahead,
             timeout: settings.timeout,
+            variance_bonus: settings.variance_bonus,
         };
         let outcome = match &mut estimators {
             Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &start, epsilon)?,

@@ -273,7 +273,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let _ = writeln!(sections, "\n## {name}\n\n{}\n\n![{name} learning curves]({file})\n", task.description);
         let _ = writeln!(
             sections,
-            "Goal ({:.3}, {:.3}) radius {:.3} {}, contact: {:?}; {} actions; {} training episodes, evaluation every {}{}.\n",
+            "Goal ({:.3}, {:.3}) radius {:.3} {}, contact: {:?}; {} actions; {} training episodes, evaluation every {}{}{}.\n",
             task.goal.circle.x,
             task.goal.circle.y,
             task.goal.circle.radius,
@@ -285,6 +285,11 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             match task.training.timeout {
                 TimeOut::Bootstrap => "",
                 TimeOut::Terminal => "; time-outs learned as terminal",
+            },
+            if task.training.variance_bonus > 0.0 {
+                format!("; exploration bonus β = {} (r + V̂ + β·σ in training)", task.training.variance_bonus)
+            } else {
+                String::new()
             }
         );
         let first = &summaries[0];

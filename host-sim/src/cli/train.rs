@@ -70,6 +70,10 @@ pub struct TrainArgs {
     /// `bootstrap` continues from the last state, `terminal` ends there like the goal.
     #[arg(long, value_enum)]
     pub timeout: Option<TimeOut>,
+    /// Exploration bonus β: training episodes score a successor by r + V̂(x′) + β·σ(x′), σ the
+    /// posterior standard deviation (task default, usually 0, if omitted; not for sarsa).
+    #[arg(long)]
+    pub variance_bonus: Option<f64>,
     /// Directory holding run directories.
     #[arg(long, default_value = "runs")]
     pub runs_dir: PathBuf,
@@ -116,7 +120,8 @@ impl TrainArgs {
             capacity,
             start_candidates,
             noise,
-            timeout
+            timeout,
+            variance_bonus
         );
         if self.kernel_length_scale.is_some() {
             s.kernel_length_scale = self.kernel_length_scale;
