@@ -836,9 +836,10 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
 /// The exploration bonus r + V̂(x′) + β·σ(x′) changes what training explores, not how it is
 /// evaluated: with ε₀ = 0, one episode with a large β takes other actions than without one
 /// (at the first decision V̂ ≡ 0 everywhere, so without a bonus the choice is the first
-/// action on an exact tie, with one it is the most uncertain successor), and the greedy
-/// success of the untrained estimator (curve point 0) is the same. Bad values and GPSARSA
-/// are refused; 0 is not written into a run's settings, so older runs still compare equal.
+/// action on an exact tie, with one it is the most uncertain successor), and the run's last
+/// curve point is what its frozen, mean-only model scores on the test states. Bad values are
+/// refused; GPSARSA drops a task's bonus and refuses an explicit one; 0 is not written into a
+/// run's settings, so older runs still compare equal.
 #[test]
 fn an_exploration_bonus_steers_training_toward_uncertain_successors() {
     let (env, tests) = setup(3);
@@ -851,7 +852,14 @@ fn an_exploration_bonus_steers_training_toward_uncertain_successors() {
     };
     let (plain, optimistic) = (episode(0.0), episode(100.0));
     assert_ne!(plain.episodes[0].actions, optimistic.episodes[0].actions, "the bonus must change the actions taken");
-    assert_eq!(plain.curve[0], optimistic.curve[0], "the greedy policy evaluated takes no bonus");
+    let frozen = Controller::new(ModelRef::parse(&optimistic.model_f64).unwrap(), &env).unwrap();
+    let last = optimistic.curve.last().unwrap();
+    let fresh = evaluate(&env, &frozen, &tests).unwrap();
+    assert_eq!(
+        (last.success_rate, last.mean_time_to_goal_s),
+        (fresh.success_rate, fresh.mean_time_to_goal_s),
+        "the curve scores the frozen model's greedy policy, without the bonus"
+    );
 
     let mut settings = TrainSettings::from_task(env.task(), Method::Opi, 1);
     assert!(serde_json::to_value(&settings).unwrap().get("variance_bonus").is_none(), "0 is not written");
@@ -861,9 +869,11 @@ fn an_exploration_bonus_steers_training_toward_uncertain_successors() {
         settings.variance_bonus = bad;
         assert!(format!("{:#}", settings.validate().unwrap_err()).contains("variance bonus"), "β = {bad}");
     }
-    let mut sarsa = TrainSettings::from_task(env.task(), Method::Sarsa, 1);
-    sarsa.variance_bonus = 0.5;
-    assert!(format!("{:#}", sarsa.validate().unwrap_err()).contains("not to sarsa"));
     let task = TaskSpec::from_toml(&TASK.replace("capacity = 500", "capacity = 500\nvariance_bonus = 0.25")).unwrap();
     assert_eq!(TrainSettings::from_task(&task, Method::Opi, 1).variance_bonus, 0.25);
+    let mut sarsa = TrainSettings::from_task(&task, Method::Sarsa, 1);
+    assert_eq!(sarsa.variance_bonus, 0.0, "GPSARSA drops the task's bonus");
+    sarsa.validate().unwrap();
+    sarsa.variance_bonus = 0.5;
+    assert!(format!("{:#}", sarsa.validate().unwrap_err()).contains("not to sarsa"));
 }

@@ -285,8 +285,8 @@ pub struct TrainingSpec {
     /// How the learner treats the last transition of an episode that runs out of time.
     #[serde(default, skip_serializing_if = "TimeOut::is_bootstrap")]
     pub timeout: TimeOut,
-    /// β of the exploration bonus r + V̂(x′) + β·σ(x′) in training episodes (absent: 0, the
-    /// paper's ε-greedy rule alone).
+    /// β of the exploration bonus r + V̂(x′) + β·σ(x′) in the training episodes of the
+    /// lookahead methods (absent: 0, the paper's ε-greedy rule alone; GPSARSA ignores it).
     #[serde(default, skip_serializing_if = "crate::train::is_zero")]
     pub variance_bonus: f64,
 }

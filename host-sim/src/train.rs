@@ -145,8 +145,11 @@ pub struct TrainSettings {
     #[serde(default, skip_serializing_if = "TimeOut::is_bootstrap")]
     pub timeout: TimeOut,
     /// β of the exploration bonus: training episodes of the lookahead methods score a
-    /// successor by r + V̂(x′) + β·σ(x′), σ the posterior standard deviation of the acting
-    /// estimator (0, the paper's rule, is not written out).
+    /// non-terminal successor by r + V̂(x′) + β·σ(x′), σ(x′)² the posterior variance of the
+    /// acting estimator there (a terminal successor, whose value is known, scores r alone; so
+    /// a large β can make training prefer an uncertain state to the goal). Not applied while
+    /// actor-critic acts on V̂ ≡ 0 before its first swap; GPSARSA takes none (the task's
+    /// value is dropped for it). 0, the paper's rule, is not written out.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub variance_bonus: f64,
 }
@@ -181,7 +184,8 @@ impl TrainSettings {
             swap_min_episodes: 5,
             parallel_lookahead: true,
             timeout: t.timeout,
-            variance_bonus: t.variance_bonus,
+            // GPSARSA has no successors to score: the task's bonus is for the lookahead methods.
+            variance_bonus: if method == Method::Sarsa { 0.0 } else { t.variance_bonus },
         }
     }
 
@@ -612,8 +616,8 @@ enum Acting<'a> {
     Actor(&'a mut StateLearner),
 }
 
-/// One lookahead episode: ε-greedy on r + V̂(x′) with the values of `acting`; `learner`
-/// learns from the transitions taken.
+/// One lookahead episode: ε-greedy on r + V̂(x′) (plus the exploration bonus, if set) with
+/// the values of `acting`; `learner` learns from the transitions taken.
 fn lookahead_episode(
     cx: &mut EpisodeContext<'_>,
     mut acting: Acting<'_>,

@@ -70,8 +70,9 @@ pub struct TrainArgs {
     /// `bootstrap` continues from the last state, `terminal` ends there like the goal.
     #[arg(long, value_enum)]
     pub timeout: Option<TimeOut>,
-    /// Exploration bonus β: training episodes score a successor by r + V̂(x′) + β·σ(x′), σ the
-    /// posterior standard deviation (task default, usually 0, if omitted; not for sarsa).
+    /// Exploration bonus β: training episodes score a non-terminal successor by
+    /// r + V̂(x′) + β·σ(x′), σ(x′)² the posterior variance (task default if omitted; not for
+    /// sarsa, which ignores the task's).
     #[arg(long)]
     pub variance_bonus: Option<f64>,
     /// Directory holding run directories.
