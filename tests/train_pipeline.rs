@@ -17,7 +17,7 @@ use host_sim::eval::{Evaluator, TestSet, evaluate, random_policy, run_episode};
 use host_sim::pipeline::{TrainJob, execute};
 use host_sim::run::{INCOMPLETE_FILE, interrupted_runs, require_complete};
 use host_sim::task::{TaskSpec, TimeOut};
-use host_sim::train::{CurvePoint, Method, Progress, TrainOutcome, TrainSettings, train, train_with};
+use host_sim::train::{CurvePoint, Method, Noise, Progress, TrainOutcome, TrainSettings, train, train_with};
 
 /// A reaching task on the RL-Competition arm: the goal lies on the ventral side, so the
 /// untrained policy (V̂ ≡ 0 picks the first action, a dorsal bend, whenever no single step
@@ -692,6 +692,27 @@ fn a_time_out_learned_as_terminal_anchors_the_values_of_a_miss() {
     assert!(default.get("timeout").is_none(), "the default is not written: {default}");
 }
 
+/// A task file's `noise` sets the GPTD noise model of every method; without it each method
+/// keeps its own, and only a set one is written into the run's settings.
+#[test]
+fn a_task_file_sets_the_noise_model() {
+    let with = |line: &str| TaskSpec::from_toml(&TASK.replace("capacity = 500", &format!("capacity = 500\n{line}")));
+    let monte_carlo = with("noise = \"monte-carlo\"").unwrap();
+    for method in [Method::Opi, Method::ActorCritic, Method::Sarsa] {
+        assert_eq!(TrainSettings::from_task(&monte_carlo, method, 1).noise, Noise::MonteCarlo, "{method:?}");
+    }
+    let deterministic = with("noise = \"deterministic\"").unwrap();
+    assert_eq!(TrainSettings::from_task(&deterministic, Method::Sarsa, 1).noise, Noise::Deterministic);
+    let task = TaskSpec::from_toml(TASK).unwrap();
+    assert_eq!(TrainSettings::from_task(&task, Method::Opi, 1).noise, Noise::Deterministic);
+    assert_eq!(TrainSettings::from_task(&task, Method::Sarsa, 1).noise, Noise::MonteCarlo);
+    let round_trip = TaskSpec::from_toml(&toml::to_string(&monte_carlo).unwrap()).unwrap();
+    assert_eq!(round_trip.training.noise, Some(Noise::MonteCarlo));
+    assert!(!toml::to_string(&task).unwrap().contains("noise ="), "an absent noise model is not written");
+    let err = format!("{:#}", with("noise = \"white\"").unwrap_err());
+    assert!(err.contains("white"), "{err}");
+}
+
 /// `octo reproduce --task-dir` on a tiny copy of the test task (one seed, one episode, three
 /// test states): the report names the regenerating command, each task's time-out
 /// treatment and exploration bonus, and links the curves it wrote.
@@ -700,10 +721,10 @@ fn reproduce_reports_a_task_directory() {
     let dir = tempfile::tempdir().unwrap();
     let tasks = dir.path().join("tasks");
     std::fs::create_dir_all(&tasks).unwrap();
-    let tiny = TASK
-        .replace("count = 20", "count = 3")
-        .replace("episodes = 12", "episodes = 1")
-        .replace("capacity = 500", "capacity = 500\ntimeout = \"terminal\"\nvariance_bonus = 0.5");
+    let tiny = TASK.replace("count = 20", "count = 3").replace("episodes = 12", "episodes = 1").replace(
+        "capacity = 500",
+        "capacity = 500\ntimeout = \"terminal\"\nvariance_bonus = 0.5\nnoise = \"monte-carlo\"",
+    );
     std::fs::write(tasks.join("fixed-zero-g.toml"), tiny).unwrap();
     let out_dir = dir.path().join("report");
     let (tasks_arg, out_arg) = (tasks.to_str().unwrap(), out_dir.to_str().unwrap());
@@ -714,7 +735,7 @@ fn reproduce_reports_a_task_directory() {
     assert!(
         report.contains(
             "1 training episodes, evaluation every 4; time-outs learned as terminal; \
-         exploration bonus β = 0.5 (r + V̂ + β·σ in training)."
+         exploration bonus β = 0.5 (r + V̂ + β·σ in training); Monte-Carlo GPTD noise for every method."
         ),
         "{report}"
     );

@@ -289,6 +289,10 @@ pub struct TrainingSpec {
     /// lookahead methods (absent: 0, the paper's ε-greedy rule alone; GPSARSA ignores it).
     #[serde(default, skip_serializing_if = "crate::train::is_zero")]
     pub variance_bonus: f64,
+    /// The GPTD noise model of every method (absent: each method's own, deterministic for
+    /// the lookahead methods and Monte-Carlo for GPSARSA).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<crate::train::Noise>,
 }
 
 /// How a training episode that runs out of time ends for the learner.

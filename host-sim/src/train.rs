@@ -176,7 +176,7 @@ impl TrainSettings {
             noise_variance: t.noise_variance,
             ald_threshold: t.ald_threshold,
             capacity: t.capacity,
-            noise: if method == Method::Sarsa { Noise::MonteCarlo } else { Noise::Deterministic },
+            noise: t.noise.unwrap_or(if method == Method::Sarsa { Noise::MonteCarlo } else { Noise::Deterministic }),
             start_candidates: 10,
             action_cross: 0.0,
             swap_variance_ratio: 0.05,

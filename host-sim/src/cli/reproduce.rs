@@ -13,7 +13,7 @@ use crate::pipeline::{Summary, TrainJob, execute};
 use crate::plot::{Series, curve_svg};
 use crate::run::write_file;
 use crate::task::{BUILTIN_TASKS, TaskSpec, TimeOut};
-use crate::train::{Method, TrainSettings};
+use crate::train::{Method, Noise, TrainSettings};
 
 /// What the paper reports per task: success target, episodes to reach it, dictionary size.
 struct PaperResult {
@@ -273,7 +273,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let _ = writeln!(sections, "\n## {name}\n\n{}\n\n![{name} learning curves]({file})\n", task.description);
         let _ = writeln!(
             sections,
-            "Goal ({:.3}, {:.3}) radius {:.3} {}, contact: {:?}; {} actions; {} training episodes, evaluation every {}{}{}.\n",
+            "Goal ({:.3}, {:.3}) radius {:.3} {}, contact: {:?}; {} actions; {} training episodes, evaluation every {}{}{}{}.\n",
             task.goal.circle.x,
             task.goal.circle.y,
             task.goal.circle.radius,
@@ -290,6 +290,11 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                 format!("; exploration bonus β = {} (r + V̂ + β·σ in training)", task.training.variance_bonus)
             } else {
                 String::new()
+            },
+            match task.training.noise {
+                None => "",
+                Some(Noise::Deterministic) => "; deterministic GPTD noise for every method",
+                Some(Noise::MonteCarlo) => "; Monte-Carlo GPTD noise for every method",
             }
         );
         let first = &summaries[0];
