@@ -24,7 +24,8 @@ use host_sim::lookahead::Lookahead;
 use host_sim::task::TaskSpec;
 
 /// The arm "barely moves" when its kernel input changes by less than this (Euclidean, scaled
-/// units) over the last decision; moving episodes change it by about 1 to 4.
+/// units) over the last decision; the other misses of the paper-si task-1 runs move it by
+/// 0.6–3.8 over their last decision, on the median.
 const STILL: f64 = 0.1;
 
 /// Decisions at the end of an episode that decide how it ended.
