@@ -547,10 +547,22 @@ fn the_command_line_reports_errors_plainly() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let summary = read_summary(format!("{runs}/a"));
     assert_eq!(summary["settings"]["timeout"], "terminal", "--timeout reaches the run's settings");
-    let out = train(&["--episodes", "1", "--test-states", "3", "--name", "c", "--start-candidates", "1"]);
+    let out = train(&[
+        "--episodes",
+        "1",
+        "--test-states",
+        "3",
+        "--name",
+        "c",
+        "--start-candidates",
+        "1",
+        "--noise",
+        "monte-carlo",
+    ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let summary = read_summary(format!("{runs}/c"));
     assert_eq!(summary["settings"]["start_candidates"], 1, "--start-candidates reaches the run's settings");
+    assert_eq!(summary["settings"]["noise"], "monte-carlo", "--noise reaches the run's settings");
     let model = format!("{runs}/a/model.gptd");
     let out = octo(&["eval", &model]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

@@ -63,7 +63,7 @@ pub struct TrainArgs {
     /// variance starts the next (the paper: 10; 1 draws the start at random).
     #[arg(long)]
     pub start_candidates: Option<usize>,
-    /// GPTD noise model (default: deterministic for lookahead methods, monte-carlo for sarsa).
+    /// GPTD noise model (default: the task's `noise`, else deterministic for lookahead methods, monte-carlo for sarsa).
     #[arg(long, value_enum)]
     pub noise: Option<Noise>,
     /// How a training episode that runs out of time is learned (task default if omitted):
