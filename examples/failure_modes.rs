@@ -24,8 +24,8 @@ use host_sim::lookahead::Lookahead;
 use host_sim::task::TaskSpec;
 
 /// The arm "barely moves" when its kernel input changes by less than this (Euclidean, scaled
-/// units) over the last decision; the other misses of the paper-si task-1 runs move it by
-/// 0.6–3.8 over their last decision, on the median.
+/// units) over each of the last four decisions; the program prints how far the other misses
+/// moved over their last one, for comparison.
 const STILL: f64 = 0.1;
 
 /// Decisions at the end of an episode that decide how it ended.
@@ -37,6 +37,8 @@ struct Tally {
     failures: usize,
     fixed_points: usize,
     two_cycles: usize,
+    /// How far the other misses' kernel inputs moved over their last decision.
+    other_last_moves: Vec<f64>,
     predicted_at_failed_starts: f64,
     returned_by_failures: f64,
     predicted_at_successful_starts: f64,
@@ -57,11 +59,13 @@ fn main() -> Result<()> {
         bail!("usage: failure_modes RUN-DIR [RUN-DIR …] [--model FILE] [--trace N]");
     }
     for dir in &dirs {
-        let t = tally(dir, &model_file, trace).with_context(|| format!("run {}", dir.display()))?;
+        let mut t = tally(dir, &model_file, trace).with_context(|| format!("run {}", dir.display()))?;
+        t.other_last_moves.sort_by(f64::total_cmp);
+        let other_move = t.other_last_moves.get(t.other_last_moves.len() / 2).copied().unwrap_or(f64::NAN);
         let successes = t.episodes - t.failures;
         let mean = |sum: f64, n: usize| if n == 0 { f64::NAN } else { sum / n as f64 };
         println!(
-            "{}: {successes}/{} reach the goal; of the {} failures {} end at a fixed point, {} in a 2-cycle, {} otherwise; \
+            "{}: {successes}/{} reach the goal; of the {} failures {} end at a fixed point, {} in a 2-cycle, {} otherwise (their last decision moved the input by {other_move:.2} on the median); \
              V̂ at the start against the return: failures {:.2} against {:.2}, successes {:.2} against {:.2}",
             dir.display(),
             t.episodes,
@@ -146,6 +150,8 @@ fn tally(dir: &Path, model_file: &str, mut trace: usize) -> Result<Tally> {
                 t.fixed_points += 1;
             } else if tail[0] != tail[1] && tail[0] == tail[2] && tail[1] == tail[3] {
                 t.two_cycles += 1;
+            } else if let Some(&last) = moves.last() {
+                t.other_last_moves.push(last);
             }
         }
         if trace > 0 {
