@@ -727,7 +727,7 @@ fn a_task_file_sets_the_noise_model() {
 
 /// `octo reproduce --task-dir` on a tiny copy of the test task (one seed, one episode, three
 /// test states): the report names the regenerating command, each task's time-out
-/// treatment and exploration bonus, and links the curves it wrote.
+/// treatment, exploration bonus and noise model, and links the curves it wrote.
 #[test]
 fn reproduce_reports_a_task_directory() {
     let dir = tempfile::tempdir().unwrap();
