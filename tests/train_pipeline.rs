@@ -754,6 +754,26 @@ fn reproduce_reports_a_task_directory() {
     assert!(report.contains("![fixed-zero-g learning curves](curve-fixed-zero-g.svg)"), "{report}");
     assert!(out_dir.join("curve-fixed-zero-g.svg").is_file());
     require_complete(&out_dir.join("runs/fixed-zero-g-opi-seed1")).unwrap();
+
+    // GPSARSA drops a task's bonus, so its report must not claim one.
+    let sarsa_dir = dir.path().join("report-sarsa");
+    let sarsa_arg = sarsa_dir.to_str().unwrap();
+    let out = octo(&[
+        "reproduce",
+        "--seeds",
+        "1",
+        "--method",
+        "sarsa",
+        "--task-dir",
+        tasks_arg,
+        "--out",
+        sarsa_arg,
+        "--quiet",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report = std::fs::read_to_string(sarsa_dir.join("report.md")).unwrap();
+    assert!(!report.contains("exploration bonus"), "{report}");
+    assert!(report.contains("time-outs learned as terminal; Monte-Carlo GPTD noise for every method."), "{report}");
 }
 
 /// `octo reproduce --reuse` takes finished runs of the same task and settings as they are

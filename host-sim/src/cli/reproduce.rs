@@ -286,7 +286,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                 TimeOut::Bootstrap => "",
                 TimeOut::Terminal => "; time-outs learned as terminal",
             },
-            if task.training.variance_bonus > 0.0 {
+            if task.training.variance_bonus > 0.0 && args.method != Method::Sarsa {
                 format!("; exploration bonus β = {} (r + V̂ + β·σ in training)", task.training.variance_bonus)
             } else {
                 String::new()
