@@ -271,6 +271,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let file = format!("curve-{name}.svg");
         write_file(&args.out.join(&file), svg.as_bytes())?;
         let _ = writeln!(sections, "\n## {name}\n\n{}\n\n![{name} learning curves]({file})\n", task.description);
+        // The runs' own settings, where from_task already dropped the bonus for GPSARSA.
+        let first = &summaries[0];
         let _ = writeln!(
             sections,
             "Goal ({:.3}, {:.3}) radius {:.3} {}, contact: {:?}; {} actions; {} training episodes, evaluation every {}{}{}{}.\n",
@@ -286,8 +288,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                 TimeOut::Bootstrap => "",
                 TimeOut::Terminal => "; time-outs learned as terminal",
             },
-            if task.training.variance_bonus > 0.0 && args.method != Method::Sarsa {
-                format!("; exploration bonus β = {} (r + V̂ + β·σ in training)", task.training.variance_bonus)
+            if first.settings.variance_bonus > 0.0 {
+                format!("; exploration bonus β = {} (r + V̂ + β·σ in training)", first.settings.variance_bonus)
             } else {
                 String::new()
             },
@@ -297,7 +299,6 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                 Some(Noise::MonteCarlo) => "; Monte-Carlo GPTD noise for every method",
             }
         );
-        let first = &summaries[0];
         let _ = writeln!(
             sections,
             "Arm picture of seed 1's learned policy: [policy.svg](runs/{}-{}-seed1/policy.svg).",
