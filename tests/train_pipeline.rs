@@ -751,6 +751,14 @@ fn reproduce_reports_a_task_directory() {
         ),
         "{report}"
     );
+    // The learner's settings are the task file's, not a default's.
+    assert!(
+        report.contains(
+            "Learner: polynomial kernel, amplitude 1; noise variance σ² = 0.1; ALD threshold ν = 0.01; \
+             capacity 500; ε₀ = 0.3, N½ = 10."
+        ),
+        "{report}"
+    );
     assert!(report.contains("![fixed-zero-g learning curves](curve-fixed-zero-g.svg)"), "{report}");
     assert!(out_dir.join("curve-fixed-zero-g.svg").is_file());
     require_complete(&out_dir.join("runs/fixed-zero-g-opi-seed1")).unwrap();

@@ -299,6 +299,21 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                 Some(Noise::MonteCarlo) => "; Monte-Carlo GPTD noise for every method",
             }
         );
+        let learned = &first.settings;
+        let _ = writeln!(
+            sections,
+            "Learner: {} kernel, amplitude {}; noise variance σ² = {}; ALD threshold ν = {}; capacity {}; ε₀ = {}, N½ = {}.\n",
+            match learned.kernel_length_scale {
+                None => "polynomial".to_string(),
+                Some(l) => format!("Gaussian (ℓ = {l})"),
+            },
+            learned.kernel_amplitude,
+            learned.noise_variance,
+            learned.ald_threshold,
+            learned.capacity,
+            learned.epsilon0,
+            learned.n_half,
+        );
         let _ = writeln!(
             sections,
             "Arm picture of seed 1's learned policy: [policy.svg](runs/{}-{}-seed1/policy.svg).",
