@@ -12,7 +12,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            // An interruption by Ctrl-C exits as a shell expects of SIGINT.
+            // An interruption (Ctrl-C, SIGTERM, SIGHUP) exits as a shell expects of SIGINT.
             let interrupted = e.chain().any(|c| c.is::<Interrupted>() || c.is::<Cancelled>());
             ExitCode::from(if interrupted { INTERRUPTED_EXIT_CODE as u8 } else { 1 })
         }

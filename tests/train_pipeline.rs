@@ -345,6 +345,41 @@ fn assert_left_incomplete(root: &Path, name: &str) {
     assert!(require_complete(&partial[0]).is_err());
 }
 
+/// SIGTERM, as `kill` or a job scheduler sends it, stops `octo train` as Ctrl-C does: the
+/// run stays under its hidden name, marked incomplete, and the process exits with the
+/// interrupted status instead of dying with the signal.
+#[cfg(unix)]
+#[test]
+fn a_terminated_train_leaves_its_run_incomplete() {
+    use std::time::{Duration, Instant};
+    let scratch = CliScratch::new();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_octo"))
+        .args(["train", "--task-file", &scratch.task_file, "--runs-dir", &scratch.runs, "--quiet"])
+        .args(["--name", "cut", "--episodes", "1000000", "--eval-every", "1000000"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Signal only once training is under way: the hidden directory holds the test states.
+    let runs = Path::new(&scratch.runs);
+    let started = || {
+        std::fs::read_dir(runs)
+            .map(|mut d| d.any(|e| e.is_ok_and(|e| e.path().join("test-states.json").is_file())))
+            .unwrap_or(false)
+    };
+    let give_up = Instant::now() + Duration::from_secs(120);
+    while !started() {
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before it was signalled");
+        assert!(Instant::now() < give_up, "the run never started writing");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(host_sim::cli::train::INTERRUPTED_EXIT_CODE), "{stderr}");
+    assert!(stderr.contains("training interrupted after"), "{stderr}");
+    assert_left_incomplete(runs, "cut");
+}
+
 #[test]
 fn an_interrupted_run_never_looks_complete() {
     static CANCEL: AtomicBool = AtomicBool::new(false);

@@ -176,14 +176,17 @@ impl Progress for Bar {
     }
 }
 
-/// The exit status of a process stopped by Ctrl-C (128 + SIGINT), as shells report it.
+/// The exit status of a process stopped by Ctrl-C (128 + SIGINT, as shells report it), also
+/// used for SIGTERM and SIGHUP: one status says "interrupted, run left incomplete".
 pub const INTERRUPTED_EXIT_CODE: i32 = 130;
 
-/// The process-wide Ctrl-C flag: the first Ctrl-C asks the work to stop at the next check
-/// (before an episode, per test state of an evaluation, after training, before the run is
-/// moved into place), leaving the run directory marked incomplete; a second one exits at
-/// once with status 130 (the hidden partial directory then has no `INCOMPLETE` note, but its
-/// process is gone, which is how later runs recognise it).
+/// The process-wide interrupt flag: the first Ctrl-C, SIGTERM or SIGHUP (ctrlc's
+/// `termination` feature, so that `kill` or a job scheduler stops a run as cleanly as Ctrl-C
+/// does) asks the work to stop at the next check (before an episode, per test state of an
+/// evaluation, after training, before the run is moved into place), leaving the run
+/// directory marked incomplete; a second one exits at once with status 130 (the hidden
+/// partial directory then has no `INCOMPLETE` note, but its process is gone, which is how
+/// later runs recognise it).
 pub fn cancel_flag() -> &'static AtomicBool {
     static FLAG: AtomicBool = AtomicBool::new(false);
     static INSTALL: std::sync::Once = std::sync::Once::new();
@@ -195,7 +198,7 @@ pub fn cancel_flag() -> &'static AtomicBool {
                 eprintln!("\ninterrupted again: exiting now");
                 std::process::exit(INTERRUPTED_EXIT_CODE);
             }
-            eprintln!("\ninterrupted: stopping at the next check (Ctrl-C again to exit now)");
+            eprintln!("\ninterrupted: stopping at the next check (interrupt again to exit now)");
         });
     });
     &FLAG
