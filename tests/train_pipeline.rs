@@ -103,6 +103,11 @@ fn small_task(test_states: usize) -> TaskSpec {
     task
 }
 
+/// The test task with `line` added to its `[training]` table.
+fn task_with_training(line: &str) -> anyhow::Result<TaskSpec> {
+    TaskSpec::from_toml(&TASK.replace("capacity = 500", &format!("capacity = 500\n{line}")))
+}
+
 fn job(root: &Path, name: &str, episodes: usize, method: Method) -> TrainJob {
     let task = small_task(12);
     let mut settings = TrainSettings::from_task(&task, method, 7);
@@ -729,10 +734,9 @@ fn a_time_out_learned_as_terminal_anchors_the_values_of_a_miss() {
     assert!(terminal < -0.5 * decisions as f64, "terminal time-out: V̂(start) = {terminal}");
     assert!(bootstrap > terminal + 0.5, "bootstrap {bootstrap} vs terminal {terminal}");
 
-    let with = |line: &str| TaskSpec::from_toml(&TASK.replace("capacity = 500", &format!("capacity = 500\n{line}")));
-    assert_eq!(with("timeout = \"terminal\"").unwrap().training.timeout, TimeOut::Terminal);
-    assert!(format!("{:#}", with("timeout = \"never\"").unwrap_err()).contains("never"));
-    let settings = TrainSettings::from_task(&with("timeout = \"terminal\"").unwrap(), Method::Opi, 1);
+    assert_eq!(task_with_training("timeout = \"terminal\"").unwrap().training.timeout, TimeOut::Terminal);
+    assert!(format!("{:#}", task_with_training("timeout = \"never\"").unwrap_err()).contains("never"));
+    let settings = TrainSettings::from_task(&task_with_training("timeout = \"terminal\"").unwrap(), Method::Opi, 1);
     assert_eq!(settings.timeout, TimeOut::Terminal);
     assert_eq!(serde_json::to_value(&settings).unwrap()["timeout"], "terminal");
     let default = serde_json::to_value(TrainSettings::from_task(&task, Method::Opi, 1)).unwrap();
@@ -743,12 +747,11 @@ fn a_time_out_learned_as_terminal_anchors_the_values_of_a_miss() {
 /// keeps its own, and only a set one is written into the run's settings.
 #[test]
 fn a_task_file_sets_the_noise_model() {
-    let with = |line: &str| TaskSpec::from_toml(&TASK.replace("capacity = 500", &format!("capacity = 500\n{line}")));
-    let monte_carlo = with("noise = \"monte-carlo\"").unwrap();
+    let monte_carlo = task_with_training("noise = \"monte-carlo\"").unwrap();
     for method in [Method::Opi, Method::ActorCritic, Method::Sarsa] {
         assert_eq!(TrainSettings::from_task(&monte_carlo, method, 1).noise, Noise::MonteCarlo, "{method:?}");
     }
-    let deterministic = with("noise = \"deterministic\"").unwrap();
+    let deterministic = task_with_training("noise = \"deterministic\"").unwrap();
     assert_eq!(TrainSettings::from_task(&deterministic, Method::Sarsa, 1).noise, Noise::Deterministic);
     let task = TaskSpec::from_toml(TASK).unwrap();
     assert_eq!(TrainSettings::from_task(&task, Method::Opi, 1).noise, Noise::Deterministic);
@@ -756,7 +759,7 @@ fn a_task_file_sets_the_noise_model() {
     let round_trip = TaskSpec::from_toml(&toml::to_string(&monte_carlo).unwrap()).unwrap();
     assert_eq!(round_trip.training.noise, Some(Noise::MonteCarlo));
     assert!(!toml::to_string(&task).unwrap().contains("noise ="), "an absent noise model is not written");
-    let err = format!("{:#}", with("noise = \"white\"").unwrap_err());
+    let err = format!("{:#}", task_with_training("noise = \"white\"").unwrap_err());
     assert!(err.contains("white"), "{err}");
 }
 
@@ -965,7 +968,7 @@ fn an_exploration_bonus_steers_training_toward_uncertain_successors() {
         settings.variance_bonus = bad;
         assert!(format!("{:#}", settings.validate().unwrap_err()).contains("variance bonus"), "β = {bad}");
     }
-    let task = TaskSpec::from_toml(&TASK.replace("capacity = 500", "capacity = 500\nvariance_bonus = 0.25")).unwrap();
+    let task = task_with_training("variance_bonus = 0.25").unwrap();
     assert_eq!(TrainSettings::from_task(&task, Method::Opi, 1).variance_bonus, 0.25);
     let mut sarsa = TrainSettings::from_task(&task, Method::Sarsa, 1);
     assert_eq!(sarsa.variance_bonus, 0.0, "GPSARSA drops the task's bonus");
