@@ -820,6 +820,10 @@ fn reproduce_reports_a_task_directory() {
     let report = std::fs::read_to_string(sarsa_dir.join("report.md")).unwrap();
     assert!(!report.contains("exploration bonus"), "{report}");
     assert!(report.contains("time-outs learned as terminal; Monte-Carlo GPTD noise for every method."), "{report}");
+    assert!(
+        report.contains("Learner: polynomial state kernel times an action kernel of cross-correlation 0, amplitude 1;"),
+        "{report}"
+    );
 }
 
 /// `octo reproduce --reuse` takes finished runs of the same task and settings as they are

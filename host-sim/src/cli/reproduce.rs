@@ -300,13 +300,19 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             }
         );
         let learned = &first.settings;
+        let state_kernel = match learned.kernel_length_scale {
+            None => "polynomial".to_string(),
+            Some(l) => format!("Gaussian (ℓ = {l})"),
+        };
+        // GPSARSA's kernel is a product: the state part times the action kernel.
+        let kernel = if learned.method == Method::Sarsa {
+            format!("{state_kernel} state kernel times an action kernel of cross-correlation {}", learned.action_cross)
+        } else {
+            format!("{state_kernel} kernel")
+        };
         let _ = writeln!(
             sections,
-            "Learner: {} kernel, amplitude {}; noise variance σ² = {}; ALD threshold ν = {}; capacity {}; ε₀ = {}, N½ = {}.\n",
-            match learned.kernel_length_scale {
-                None => "polynomial".to_string(),
-                Some(l) => format!("Gaussian (ℓ = {l})"),
-            },
+            "Learner: {kernel}, amplitude {}; noise variance σ² = {}; ALD threshold ν = {}; capacity {}; ε₀ = {}, N½ = {}.\n",
             learned.kernel_amplitude,
             learned.noise_variance,
             learned.ald_threshold,
