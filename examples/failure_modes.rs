@@ -61,12 +61,14 @@ fn main() -> Result<()> {
     for dir in &dirs {
         let mut t = tally(dir, &model_file, trace).with_context(|| format!("run {}", dir.display()))?;
         t.other_last_moves.sort_by(f64::total_cmp);
-        let other_move = t.other_last_moves.get(t.other_last_moves.len() / 2).copied().unwrap_or(f64::NAN);
+        // An empty group has no median or mean: say so rather than print NaN.
+        let shown = |x: Option<f64>| x.map_or_else(|| "n/a".to_string(), |x| format!("{x:.2}"));
+        let other_move = shown(t.other_last_moves.get(t.other_last_moves.len() / 2).copied());
         let successes = t.episodes - t.failures;
-        let mean = |sum: f64, n: usize| if n == 0 { f64::NAN } else { sum / n as f64 };
+        let mean = |sum: f64, n: usize| shown((n > 0).then(|| sum / n as f64));
         println!(
-            "{}: {successes}/{} reach the goal; of the {} failures {} end at a fixed point, {} in a 2-cycle, {} otherwise (their last decision moved the input by {other_move:.2} on the median); \
-             V̂ at the start against the return: failures {:.2} against {:.2}, successes {:.2} against {:.2}",
+            "{}: {successes}/{} reach the goal; of the {} failures {} end at a fixed point, {} in a 2-cycle, {} otherwise (their last decision moved the input by {other_move} on the median); \
+             V̂ at the start against the return: failures {} against {}, successes {} against {}",
             dir.display(),
             t.episodes,
             t.failures,
