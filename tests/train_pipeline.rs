@@ -934,6 +934,12 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
         "on-chip learning stream",
     );
     assert!(!Path::new(&out).exists(), "nothing written");
+    let p_run = format!("{runs}/p");
+    assert_fails(
+        &octo(&["firmware-data", "--opi-run", &p_run, "--sarsa-run", &s, "--out", &out, "--stream-episodes", "0"]),
+        "--stream-episodes must be at least 1",
+    );
+    assert!(!Path::new(&out).exists(), "nothing written");
 }
 
 /// The exploration bonus r + V̂(x′) + β·σ(x′) changes what training explores, not how it is

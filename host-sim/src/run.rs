@@ -157,6 +157,17 @@ impl Drop for RunWriter {
 /// if missing), flushed, then renamed over the target, so a reader never sees a
 /// half-written file. The temporary file is removed if anything fails.
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = stage(path, bytes)?;
+    fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display())).inspect_err(
+        |_| {
+            let _ = fs::remove_file(&tmp);
+        },
+    )
+}
+
+/// Writes `bytes` beside `path` under a hidden temporary name and syncs it; returns that name
+/// (removed again if the write fails).
+fn stage(path: &Path, bytes: &[u8]) -> Result<PathBuf> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let name = path.file_name().with_context(|| format!("{} has no file name", path.display()))?;
@@ -164,13 +175,38 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     let result = (|| -> Result<()> {
         let mut f = fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
         f.write_all(bytes).with_context(|| format!("writing {}", tmp.display()))?;
-        f.sync_all().with_context(|| format!("syncing {}", tmp.display()))?;
-        fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+        f.sync_all().with_context(|| format!("syncing {}", tmp.display()))
     })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
+    match result {
+        Ok(()) => Ok(tmp),
+        Err(e) => {
+            let _ = fs::remove_file(&tmp);
+            Err(e)
+        }
     }
-    result
+}
+
+/// Writes a set of files that only make sense together (the firmware's embedded data): every
+/// file is written and synced under a temporary name first, and only when all of them are
+/// on disk are they renamed into place, so a failure to write leaves the previous set as it
+/// was.
+pub fn write_files(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
+    let mut staged = Vec::with_capacity(files.len());
+    for (path, bytes) in files {
+        match stage(path, bytes) {
+            Ok(tmp) => staged.push((tmp, path)),
+            Err(e) => {
+                for (tmp, _) in &staged {
+                    let _ = fs::remove_file(tmp);
+                }
+                return Err(e);
+            }
+        }
+    }
+    for (tmp, path) in &staged {
+        fs::rename(tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    }
+    Ok(())
 }
 
 /// Partial run directories left under `root` by interrupted or failed runs: those with an
@@ -213,6 +249,24 @@ mod tests {
 
     /// A PID above Linux's maximum (2²²), so never a live process.
     const DEAD_PID: u32 = 4_194_305;
+
+    #[test]
+    fn a_file_set_that_cannot_all_be_written_leaves_the_old_set() {
+        let root = tempfile::tempdir().unwrap();
+        let (a, b) = (root.path().join("a.bin"), root.path().join("b.bin"));
+        write_files(&[(a.clone(), b"old a".to_vec()), (b.clone(), b"old b".to_vec())]).unwrap();
+        // The third file's directory is a regular file, so it cannot be staged.
+        let blocked = root.path().join("a.bin").join("c.bin");
+        let err = write_files(&[(a.clone(), b"new a".to_vec()), (b.clone(), b"new b".to_vec()), (blocked, vec![])])
+            .unwrap_err();
+        assert!(format!("{err:#}").contains("a.bin"), "{err:#}");
+        assert_eq!(fs::read(&a).unwrap(), b"old a");
+        assert_eq!(fs::read(&b).unwrap(), b"old b");
+        let names: Vec<_> = fs::read_dir(root.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names.len(), 2, "no temporary file is left: {names:?}");
+        write_files(&[(a.clone(), b"new a".to_vec()), (b.clone(), b"new b".to_vec())]).unwrap();
+        assert_eq!(fs::read(&b).unwrap(), b"new b");
+    }
 
     #[test]
     fn a_run_in_progress_is_not_reported_as_interrupted() {

@@ -17,11 +17,11 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use crate::env::{Environment, Features, Outcome, STATE_DIM};
 use crate::eval::TestSet;
 use crate::firmware_data::{
-    Outcome as FirmwareOutcome, Record, StreamConfig, TestCase, host_expectations, reference_replay, write_decisions,
-    write_file, write_transitions,
+    Outcome as FirmwareOutcome, Record, StreamConfig, TestCase, encode_decisions, encode_transitions, host_expectations,
+    reference_replay,
 };
 use crate::lookahead::Lookahead;
-use crate::run::require_complete;
+use crate::run::{require_complete, write_files};
 use crate::task::TaskSpec;
 use crate::train::kernel;
 
@@ -142,6 +142,7 @@ fn record_stream(
 /// Runs `octo firmware-data`.
 pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     ensure!((32..=64).contains(&args.stream_capacity), "--stream-capacity must be 32 to 64");
+    ensure!(args.stream_episodes > 0, "--stream-episodes must be at least 1");
     for dir in [&args.opi_run, &args.sarsa_run] {
         require_complete(dir)?;
     }
@@ -172,9 +173,7 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     let cases = test_cases(&env, &tests)?;
     let discount = opi.header().discount as f32;
     let expectations = host_expectations(&mut opi, &mut sarsa, discount, &cases)?;
-    write_file(&args.out.join("model-opi.gptd"), &opi_f32)?;
-    write_file(&args.out.join("model-sarsa.gptd"), &sarsa_f32)?;
-    write_decisions(&args.out.join("decisions.bin"), discount, &cases, &expectations)?;
+    let decisions = encode_decisions(discount, &cases, &expectations)?;
 
     let (records, probes) = record_stream(&env, &tests, &mut opi, args.stream_episodes, args.seed)?;
     let training = &task.training;
@@ -189,7 +188,15 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
         capacity: args.stream_capacity,
     };
     let reference = reference_replay(&config, &records, &probes)?;
-    write_transitions(&args.out.join("transitions.bin"), &config, &records, &reference)?;
+    let transitions = encode_transitions(&config, &records, &reference)?;
+    // The four files are one set (the decisions are the models' on these test states): all or
+    // none of them replace what `--out` held.
+    write_files(&[
+        (args.out.join("model-opi.gptd"), opi_f32),
+        (args.out.join("model-sarsa.gptd"), sarsa_f32),
+        (args.out.join("decisions.bin"), decisions),
+        (args.out.join("transitions.bin"), transitions),
+    ])?;
     println!(
         "wrote {}: models m = {} (OPI) and {} (GPSARSA, {} actions); {} test states × {} actions; \
          stream of {} records (host dictionary {} of {})",
