@@ -570,7 +570,14 @@ fn the_command_line_reports_errors_plainly() {
     let started = std::time::Instant::now();
     assert_fails(&train(&["--episodes", "0"]), "episodes");
     assert_fails(&train(&["--test-states", "0"]), "test-states");
-    assert_fails(&train(&["--start-candidates", "0"]), "start_candidates must be positive");
+    assert_fails(&train(&["--start-candidates", "0"]), "start_candidates (`--start-candidates`) must be 1 to 10000");
+    // Bounded above too: each candidate costs a posterior variance, and a run is only
+    // interrupted between episodes.
+    assert_fails(&train(&["--start-candidates", "1000000000"]), "must be 1 to 10000, not 1000000000");
+    // Each setting is named, with its flag.
+    assert_fails(&train(&["--kernel-amplitude", "inf"]), "kernel amplitude (`kernel_amplitude`, `--kernel-amplitude`)");
+    assert_fails(&train(&["--noise-variance", "1e-300"]), "within f32's normal range");
+    assert_fails(&train(&["--epsilon0", "1.5"]), "ε₀ (`epsilon0`, `--epsilon0`) must be in [0, 1], not 1.5");
     let empty = p("no-tasks-here");
     std::fs::create_dir_all(&empty).unwrap();
     assert_fails(&octo(&["reproduce", "--task-dir", &empty, "--out", &p("report")]), "holds none of");

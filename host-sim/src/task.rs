@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::arm::contact::{arm_touches, tip_touches};
 use crate::arm::{Activations, ArmConfig, ArmModel, BaseMode, Circle, ContactPart, GravityModel, Preset};
+use crate::train::{Method, TrainSettings};
 
 /// The built-in tasks, in the paper's order.
 pub const BUILTIN_TASKS: [&str; 4] = ["fixed-zero-g", "fixed-gravity", "rotating-gravity", "rotating-obstacle"];
@@ -154,6 +155,21 @@ impl EpisodeSpec {
 
 /// The paper's decision interval in seconds.
 pub const PAPER_DECISION_SECONDS: f64 = 0.4;
+
+/// The most decisions an episode may have (the paper's have 10): every decision of every
+/// test episode is simulated at each evaluation, and a run is interrupted only between them.
+pub const MAX_DECISIONS: usize = 1_000;
+
+/// The most integrator substeps in one decision interval (the paper-si default is 160): one
+/// interval is simulated without a check for interruption.
+pub const MAX_SUBSTEPS_PER_DECISION: usize = 100_000;
+
+/// The most decisions of the random run that makes the test states (the tasks use 600).
+pub const MAX_TEST_RUN_DECISIONS: usize = 100_000;
+
+/// The largest reward magnitude: the frozen model stores values in f32, and returns of a
+/// thousand such rewards must stay far inside its range.
+pub const MAX_REWARD: f64 = 1e6;
 
 /// Activations of one compartment row: the same value everywhere, or one per compartment
 /// (base to tip).
@@ -353,48 +369,86 @@ impl TaskSpec {
         ensure!(!self.actions.is_empty(), "the action set is empty");
         ensure!(self.actions.len() <= u16::MAX as usize, "too many actions");
         let e = &self.episode;
-        ensure!(e.duration > 0.0 && e.decision_interval > 0.0, "episode times must be positive");
+        ensure!(
+            e.decision_interval > 0.0 && e.decision_interval.is_finite(),
+            "the decision interval must be finite and positive, not {}",
+            e.decision_interval
+        );
+        ensure!(
+            e.duration > 0.0 && e.duration.is_finite(),
+            "the episode duration must be finite and positive, not {}",
+            e.duration
+        );
         let ratio = e.duration / e.decision_interval;
         ensure!(
             (ratio - ratio.round()).abs() < 1e-9 && ratio >= 1.0,
             "episode duration must be a whole number of decisions"
         );
+        ensure!(
+            ratio.round() <= MAX_DECISIONS as f64,
+            "an episode may have at most {MAX_DECISIONS} decisions, this one has {}",
+            ratio.round()
+        );
         let g = &self.goal.circle;
         ensure!(
-            g.radius > 0.0 && g.x.is_finite() && g.y.is_finite(),
-            "the goal needs a finite centre and a positive radius"
+            g.radius > 0.0 && g.x.is_finite() && g.y.is_finite() && g.radius.is_finite(),
+            "the goal needs a finite centre and a finite, positive radius"
         );
         if let Some(o) = &self.obstacle {
             ensure!(
-                o.radius > 0.0 && o.x.is_finite() && o.y.is_finite(),
-                "the obstacle needs a finite centre and a positive radius"
+                o.radius > 0.0 && o.x.is_finite() && o.y.is_finite() && o.radius.is_finite(),
+                "the obstacle needs a finite centre and a finite, positive radius"
             );
+            // Touching both at once would make the contact order decide between success and
+            // failure.
+            let gap = (o.x - g.x).hypot(o.y - g.y) - (o.radius + g.radius);
+            ensure!(gap > 0.0, "the obstacle overlaps the goal circle (they must be apart)");
         }
         let r = &self.rewards;
-        for v in [r.step, r.goal, r.obstacle, r.failure, r.energy_penalty] {
-            ensure!(v.is_finite(), "rewards must be finite");
+        for (name, v) in [
+            ("step", r.step),
+            ("goal", r.goal),
+            ("obstacle", r.obstacle),
+            ("failure", r.failure),
+            ("energy_penalty", r.energy_penalty),
+        ] {
+            ensure!(
+                v.is_finite() && v.abs() <= MAX_REWARD,
+                "reward `{name}` must be finite and at most {MAX_REWARD:e} in magnitude, not {v}"
+            );
         }
         ensure!(r.energy_penalty >= 0.0, "the energy penalty must be non-negative");
         let f = &self.features;
-        ensure!(f.position_scale > 0.0 && f.velocity_scale > 0.0, "feature scales must be positive");
+        for (name, v) in [("position_scale", f.position_scale), ("velocity_scale", f.velocity_scale)] {
+            ensure!(
+                v >= f64::from(f32::MIN_POSITIVE) && v <= f64::from(f32::MAX),
+                "feature scale `{name}` must be positive and within f32's normal range (the frozen model \
+                 stores it as f32), not {v}"
+            );
+        }
         let t = &self.test_states;
-        ensure!(t.count >= 1 && t.run_decisions > t.warmup_decisions, "test-state run must be longer than its warm-up");
-        let tr = &self.training;
-        ensure!(tr.eval_every >= 1, "eval_every must be at least 1");
-        ensure!((0.0..=1.0).contains(&tr.epsilon0) && tr.n_half >= 0.0, "ε₀ in [0, 1], N½ ≥ 0");
+        ensure!(t.count >= 1, "the test set needs at least one state (`count`)");
+        ensure!(t.run_decisions > t.warmup_decisions, "test-state run must be longer than its warm-up");
         ensure!(
-            tr.kernel_amplitude > 0.0
-                && tr.kernel_length_scale.is_none_or(|l| l > 0.0)
-                && tr.noise_variance > 0.0
-                && tr.ald_threshold >= 0.0,
-            "kernel amplitude, length scale and noise variance positive, ν ≥ 0"
+            t.run_decisions <= MAX_TEST_RUN_DECISIONS,
+            "the test-state run may have at most {MAX_TEST_RUN_DECISIONS} decisions, not {}",
+            t.run_decisions
         );
-        ensure!((1..=u16::MAX as usize).contains(&tr.capacity), "capacity must be in 1..=65535");
+        TrainSettings::from_task(self, Method::Opi, 0).validate().context("[training]")?;
         ensure!(
             self.arm.surface_level.is_none() || self.arm.preset == Preset::RlCompetition,
             "surface_level applies to the rl-competition preset only"
         );
         let model = self.arm_model()?;
+        let config = self.arm_config();
+        let substeps = (config.decision_interval / config.dt).round();
+        ensure!(
+            substeps <= MAX_SUBSTEPS_PER_DECISION as f64,
+            "a decision interval of {} with a time step of {} takes {substeps} substeps; at most \
+             {MAX_SUBSTEPS_PER_DECISION} are allowed",
+            config.decision_interval,
+            config.dt
+        );
         for a in &self.actions {
             a.activations(model.compartments())?;
             // A fixed base ignores the base torque: such an action would silently do less than
@@ -479,6 +533,37 @@ mod tests {
         assert_ne!(bad_activation, good);
         let err = TaskSpec::from_toml(&bad_activation).unwrap_err();
         assert!(format!("{err:#}").contains("action"), "{err:#}");
+    }
+
+    /// Values that would hang a run, overflow the f32 model or make contact ambiguous are
+    /// refused up front, each by name (the reasons were once lumped together or found only
+    /// when freezing, after the whole training).
+    #[test]
+    fn out_of_range_task_values_are_rejected_by_name() {
+        let refused = |edit: &dyn Fn(&mut TaskSpec), needle: &str| {
+            let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+            edit(&mut t);
+            let err = format!("{:#}", t.validate().unwrap_err());
+            assert!(err.contains(needle), "expected `{needle}` in: {err}");
+        };
+        refused(&|t| t.episode.duration = 2.5e13, "at most 1000 decisions");
+        refused(&|t| t.episode.decision_interval = f64::NAN, "decision interval must be finite");
+        refused(&|t| t.arm.dt = Some(2.5e-5), "substeps; at most 100000");
+        refused(&|t| t.test_states.count = 0, "at least one state (`count`)");
+        refused(&|t| t.test_states.run_decisions = 10_000_000, "at most 100000 decisions");
+        refused(&|t| t.rewards.goal = 1e308, "reward `goal` must be finite and at most 1e6");
+        refused(&|t| t.features.position_scale = 1e-300, "feature scale `position_scale`");
+        refused(&|t| t.training.kernel_amplitude = 1e300, "`kernel_amplitude`");
+        refused(&|t| t.training.epsilon0 = -0.1, "`epsilon0`");
+        refused(
+            &|t| t.obstacle = Some(CircleSpec { x: t.goal.circle.x, y: t.goal.circle.y, radius: 0.5 }),
+            "obstacle overlaps the goal",
+        );
+        // Apart, even by a little, is fine.
+        let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let g = t.goal.circle.clone();
+        t.obstacle = Some(CircleSpec { x: g.x + 2.0 * g.radius + 0.01, y: g.y, radius: g.radius });
+        t.validate().unwrap();
     }
 
     /// The built-in task 1 with its goal and obstacle moved to the given circles.

@@ -17,7 +17,7 @@
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail, ensure};
 use gptd_core::{
     ActionKernel, Admission, AnyKernel, Choice, EpsilonGreedy, FreezeOptions, Gaussian, GpSarsa, Learner,
     LearnerConfig, LearnerStats, Next, NextPair, NoiseModel, Polynomial, QFunction, ScalarKind, ValueFunction,
@@ -154,6 +154,21 @@ pub struct TrainSettings {
     pub variance_bonus: f64,
 }
 
+/// The most dictionary states drawn for a start state: each draw costs a posterior variance,
+/// and the paper draws 10.
+pub const MAX_START_CANDIDATES: usize = 10_000;
+
+/// A setting the frozen model stores as f32 must be a positive, normal f32 (so that the
+/// firmware's copy neither overflows nor flushes to zero), checked before training rather
+/// than found when freezing.
+fn storable_positive(name: &str, value: f64) -> Result<()> {
+    ensure!(
+        value >= f64::from(f32::MIN_POSITIVE) && value <= f64::from(f32::MAX),
+        "{name} must be positive and within f32's normal range (the frozen model stores it as f32), not {value}"
+    );
+    Ok(())
+}
+
 /// Whether a setting is 0 (and so left out of written settings, like a setting that
 /// did not exist yet).
 pub(crate) fn is_zero(x: &f64) -> bool {
@@ -205,28 +220,47 @@ impl TrainSettings {
 
     /// Checks every setting; [`train`] calls it first, and the pipeline before any work.
     pub fn validate(&self) -> Result<()> {
-        if self.episodes == 0 || self.eval_every == 0 || self.start_candidates == 0 {
-            bail!("episodes, eval_every and start_candidates must be positive");
+        ensure!(self.episodes >= 1, "episodes (`--episodes`) must be at least 1");
+        ensure!(self.eval_every >= 1, "eval_every (`--eval-every`) must be at least 1");
+        ensure!(
+            (1..=MAX_START_CANDIDATES).contains(&self.start_candidates),
+            "start_candidates (`--start-candidates`) must be 1 to {MAX_START_CANDIDATES}, not {}",
+            self.start_candidates
+        );
+        ensure!(
+            (0.0..=1.0).contains(&self.epsilon0),
+            "ε₀ (`epsilon0`, `--epsilon0`) must be in [0, 1], not {}",
+            self.epsilon0
+        );
+        ensure!(
+            self.n_half >= 0.0 && self.n_half.is_finite(),
+            "N½ (`n_half`, `--n-half`) must be finite and ≥ 0, not {}",
+            self.n_half
+        );
+        storable_positive("the kernel amplitude (`kernel_amplitude`, `--kernel-amplitude`)", self.kernel_amplitude)?;
+        if let Some(l) = self.kernel_length_scale {
+            storable_positive("the kernel length scale (`kernel_length_scale`, `--kernel-length-scale`)", l)?;
         }
+        storable_positive("the noise variance σ² (`noise_variance`, `--noise-variance`)", self.noise_variance)?;
+        ensure!(
+            self.ald_threshold >= 0.0 && self.ald_threshold <= f64::from(f32::MAX),
+            "the ALD threshold ν (`ald_threshold`, `--ald-threshold`) must be ≥ 0 and finite in f32, not {}",
+            self.ald_threshold
+        );
         self.config().validate().map_err(|e| anyhow!("learner settings: {e}"))?;
-        if let Some(l) = self.kernel_length_scale
-            && !(l > 0.0 && l.is_finite())
-        {
-            bail!("the kernel length scale must be finite and positive, not {l}");
-        }
         gptd_core::Kernel::validate(&self.kernel()).map_err(|e| anyhow!("kernel settings: {e}"))?;
         ActionKernel { cross: self.action_cross }.validate().map_err(|e| anyhow!("action kernel: {e}"))?;
-        if !((0.0..=1.0).contains(&self.epsilon0) && self.n_half >= 0.0 && self.n_half.is_finite()) {
-            bail!("ε₀ must be in [0, 1] and N½ finite and ≥ 0");
-        }
         if !(self.variance_bonus >= 0.0 && self.variance_bonus.is_finite()) {
-            bail!("the variance bonus must be finite and ≥ 0, not {}", self.variance_bonus);
+            bail!(
+                "the variance bonus β (`variance_bonus`, `--variance-bonus`) must be finite and ≥ 0, not {}",
+                self.variance_bonus
+            );
         }
         if self.method == Method::Sarsa && self.variance_bonus != 0.0 {
             bail!("the variance bonus applies to the lookahead methods (opi, actor-critic), not to sarsa");
         }
         if !(1..=u16::MAX as usize).contains(&self.capacity) {
-            bail!("capacity must be in 1..=65535");
+            bail!("the capacity (`capacity`, `--capacity`) must be in 1..=65535, not {}", self.capacity);
         }
         if self.method == Method::ActorCritic {
             if !(self.swap_variance_ratio >= 0.0 && self.swap_variance_ratio.is_finite()) {

@@ -17,8 +17,8 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use crate::env::{Environment, Features, Outcome, STATE_DIM};
 use crate::eval::TestSet;
 use crate::firmware_data::{
-    Outcome as FirmwareOutcome, Record, StreamConfig, TestCase, encode_decisions, encode_transitions, host_expectations,
-    reference_replay,
+    Outcome as FirmwareOutcome, Record, StreamConfig, TestCase, encode_decisions, encode_transitions,
+    host_expectations, reference_replay,
 };
 use crate::lookahead::Lookahead;
 use crate::run::{require_complete, write_files};
