@@ -561,7 +561,7 @@ mod tests {
         );
         // Apart, even by a little, is fine.
         let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
-        let g = t.goal.circle.clone();
+        let g = t.goal.circle;
         t.obstacle = Some(CircleSpec { x: g.x + 2.0 * g.radius + 0.01, y: g.y, radius: g.radius });
         t.validate().unwrap();
     }
