@@ -622,6 +622,11 @@ fn the_command_line_reports_errors_plainly() {
     assert_fails(&octo(&["eval", &p("loose.gptd")]), "not in a run directory");
     let out = octo(&["eval", &p("loose.gptd"), "--task-file", &p("a.toml")]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("the task it was trained on is not recorded"),
+        "a loose model's evaluation says that its task is the user's word: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // The run's own task file, whose test-state count the run overrode: the task's own test
     // states are used instead of the run's.
     let out = octo(&["eval", &model, "--task-file", &p("a.toml")]);

@@ -15,7 +15,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Context, Result, bail, ensure};
 use gptd_core::Choice;
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -60,6 +60,7 @@ impl TestSet {
         let mut state = initial.clone();
         let mut since_restart = 0usize;
         let mut candidates = Vec::new();
+        let (mut failures, mut obstacle_hits, mut first_failure) = (0usize, 0usize, None);
         for _ in 0..spec.run_decisions {
             if cancel.load(Ordering::Relaxed) {
                 return Err(Cancelled.into());
@@ -70,7 +71,14 @@ impl TestSet {
                     state = next;
                     since_restart += 1;
                 }
-                Ok(Explored::HitObstacle) | Err(_) => {
+                Ok(Explored::HitObstacle) => {
+                    obstacle_hits += 1;
+                    state = initial.clone();
+                    since_restart = 0;
+                }
+                Err(e) => {
+                    failures += 1;
+                    first_failure.get_or_insert(e);
                     state = initial.clone();
                     since_restart = 0;
                 }
@@ -79,12 +87,24 @@ impl TestSet {
                 candidates.push(state.clone());
             }
         }
-        ensure!(
-            candidates.len() >= spec.count,
-            "the random run gave only {} usable states for {} test states; lengthen run_decisions",
-            candidates.len(),
-            spec.count
-        );
+        if candidates.len() < spec.count {
+            // Say why: a simulator that fails (unstable settings) or an obstacle in the way
+            // is not cured by a longer run.
+            let why = match &first_failure {
+                Some(e) => format!(
+                    "; {failures} of its {} steps failed in the simulator (first: {e}): check the arm settings",
+                    spec.run_decisions
+                ),
+                None if obstacle_hits > 0 => format!("; it touched the obstacle {obstacle_hits} times"),
+                None => String::new(),
+            };
+            bail!(
+                "the random run gave only {} usable states for {} test states{why}; lengthen run_decisions \
+                 if the arm is otherwise sound",
+                candidates.len(),
+                spec.count
+            );
+        }
         // A partial Fisher–Yates shuffle picks `count` distinct times uniformly.
         for i in 0..spec.count {
             let j = i + (rng.next_u64() % (candidates.len() - i) as u64) as usize;
@@ -537,6 +557,18 @@ impl<'a> Evaluator<'a> {
 mod tests {
     use super::*;
     use crate::task::TaskSpec;
+
+    /// When every step of the random run fails, the error names the simulator's failure, not
+    /// only the short run.
+    #[test]
+    fn a_random_run_that_cannot_simulate_says_why() {
+        let mut task = TaskSpec::from_toml(include_str!("../../tasks/paper-si/fixed-zero-g.toml")).unwrap();
+        task.arm.gravity = 1e9;
+        let env = Environment::new(task.clone()).unwrap();
+        let spec = TestStateSpec { count: 3, run_decisions: 20, warmup_decisions: 2, seed: 1 };
+        let err = format!("{:#}", TestSet::generate(&env, &spec).unwrap_err());
+        assert!(err.contains("20 of its 20 steps failed in the simulator (first: "), "{err}");
+    }
 
     fn env_with_obstacle() -> Environment {
         let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
