@@ -581,6 +581,18 @@ fn the_command_line_reports_errors_plainly() {
     let empty = p("no-tasks-here");
     std::fs::create_dir_all(&empty).unwrap();
     assert_fails(&octo(&["reproduce", "--task-dir", &empty, "--out", &p("report")]), "holds none of");
+    assert_fails(&octo(&["reproduce", "--task-dir", &p("nowhere"), "--out", &p("report")]), "no such directory");
+    assert_fails(
+        &octo(&["reproduce", "--tasks", "fixed-zero-g,fixed-zero-g", "--out", &p("report")]),
+        "names `fixed-zero-g` twice",
+    );
+    // A file whose task is not the paper's experiment of that name (here a fixed-base task
+    // given as the rotating-base task 3) would be reported against the wrong result.
+    std::fs::write(format!("{empty}/rotating-gravity.toml"), TASK).unwrap();
+    assert_fails(
+        &octo(&["reproduce", "--task-dir", &empty, "--out", &p("report")]),
+        "given for the paper's `rotating-gravity` is not that experiment",
+    );
     assert_fails(&octo(&["reproduce", "--tasks", "fixed-zero", "--out", &p("report")]), "unknown task `fixed-zero`");
     assert!(started.elapsed().as_secs_f64() < 5.0, "bad settings must fail at once");
     assert!(!Path::new(&runs).exists() || interrupted_runs(Path::new(&runs)).is_empty());

@@ -109,16 +109,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
     model
         .check_matches(&env, &trained_with, DISCOUNT)
         .with_context(|| format!("{} does not fit task `{}`", args.model.display(), env.task().name))?;
-    if run_dir.is_none() {
-        // A model file records its input scaling, kernel and discount but not its task, and
-        // state-value models not even an action count: tasks of one preset share all of that.
-        eprintln!(
-            "note: {} is not in a run directory, so the task it was trained on is not recorded; it fits task `{}` \
-             (input scaling, kernel, discount) and is evaluated on it",
-            args.model.display(),
-            env.task().name
-        );
-    }
+    let loose = run_dir.is_none();
     let controller = Controller::new(model, &env)?;
     let run_states = run_dir.map(|d| d.join("test-states.json")).filter(|p| p.exists());
     let tests = match (&args.test_states, run_states) {
@@ -140,6 +131,16 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
         (None, None) => TestSet::generate(&env, &env.task().test_states)?,
     };
     let e = Evaluator::new(&env, &tests).without_cache().with_cancel(cancel_flag()).evaluate(&controller)?;
+    if loose {
+        // A model file records its input scaling, kernel and discount but not its task, and
+        // state-value models not even an action count: tasks of one preset share all of that.
+        eprintln!(
+            "note: {} is not in a run directory, so the task it was trained on is not recorded; it fits task `{}` \
+             (input scaling, kernel, discount) and is evaluated on it",
+            args.model.display(),
+            env.task().name
+        );
+    }
     if args.verbose {
         for (i, ep) in e.episodes.iter().enumerate() {
             println!("state {i:3}: success {:5} time {:.2} s actions {:?}", ep.success, ep.time, ep.actions);

@@ -8,7 +8,7 @@ use anyhow::{Context, Result, ensure};
 use clap::Args;
 
 use super::train::{Bar, cancel_flag};
-use crate::arm::Preset;
+use crate::arm::{BaseMode, ContactPart, Preset};
 use crate::pipeline::{Summary, TrainJob, execute};
 use crate::plot::{Series, curve_svg};
 use crate::run::write_file;
@@ -119,9 +119,39 @@ fn episodes_to(s: &Summary, target: f64) -> Option<usize> {
     }
 }
 
+/// The report sets each task beside the paper's experiment of the same name, so a task file
+/// must have that experiment's defining features: a fixed base with contact anywhere for
+/// tasks 1 and 2, a rotating base with tip contact for 3 and 4, an obstacle in 4 only
+/// (gravity is left alone: the rl-competition "zero-g" arm keeps a little, with buoyancy).
+fn check_experiment(name: &str, task: &TaskSpec) -> Result<()> {
+    let rotating = name.starts_with("rotating");
+    let (base, contact, obstacle) = if rotating {
+        (BaseMode::Rotating, ContactPart::Tip, name == "rotating-obstacle")
+    } else {
+        (BaseMode::Fixed, ContactPart::Any, false)
+    };
+    ensure!(
+        task.arm.base == base && task.goal.contact == contact && task.obstacle.is_some() == obstacle,
+        "task `{}` given for the paper's `{name}` is not that experiment: it has a {:?} base, {:?} contact and {} \
+         obstacle, the paper's has a {base:?} base, {contact:?} contact and {} obstacle",
+        task.name,
+        task.arm.base,
+        task.goal.contact,
+        if task.obstacle.is_some() { "an" } else { "no" },
+        if obstacle { "an" } else { "no" }
+    );
+    Ok(())
+}
+
 /// Runs `octo reproduce`.
 pub fn run(args: &ReproduceArgs) -> Result<()> {
     ensure!(args.seeds >= 1, "--seeds must be at least 1");
+    if let Some(dir) = &args.task_dir {
+        ensure!(dir.is_dir(), "--task-dir {}: no such directory", dir.display());
+    }
+    for (i, name) in args.tasks.iter().enumerate() {
+        ensure!(!args.tasks[..i].contains(name), "--tasks names `{name}` twice");
+    }
     let tasks: Vec<String> = match (&args.task_dir, args.tasks.is_empty()) {
         (_, false) => args.tasks.clone(),
         (None, true) => BUILTIN_TASKS.iter().map(|s| s.to_string()).collect(),
@@ -184,6 +214,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             .position(|t| t == name)
             .with_context(|| format!("unknown task `{name}` (the paper's tasks: {})", BUILTIN_TASKS.join(", ")))?;
         let task = load(name)?;
+        check_experiment(name, &task)?;
         let jobs: Vec<TrainJob> = (1..=args.seeds)
             .map(|seed| TrainJob {
                 task: task.clone(),
