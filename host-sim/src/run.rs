@@ -22,9 +22,17 @@ pub const INCOMPLETE_FILE: &str = "INCOMPLETE";
 const PARTIAL_TAG: &str = ".partial-";
 const OLD_SUFFIX: &str = ".old";
 
-/// Checks that `name` can name a run directory (not empty, not hidden, no path separators).
+/// Checks that `name` can name a run directory (not empty, not hidden, no path separators,
+/// no control characters such as a newline, which would make listings and reports lie).
 pub fn check_name(name: &str) -> Result<()> {
-    ensure!(!name.is_empty() && !name.starts_with('.') && !name.contains(['/', '\\']), "invalid run name `{name}`");
+    ensure!(
+        !name.is_empty()
+            && !name.starts_with('.')
+            && !name.contains(['/', '\\'])
+            && !name.chars().any(char::is_control),
+        "invalid run name {name:?}: a run name is a plain file name (not empty, not starting with `.`, without \
+         `/`, `\\` or control characters)"
+    );
     Ok(())
 }
 
@@ -249,6 +257,15 @@ mod tests {
 
     /// A PID above Linux's maximum (2²²), so never a live process.
     const DEAD_PID: u32 = 4_194_305;
+
+    #[test]
+    fn run_names_are_plain_file_names() {
+        check_name("fixed-zero-g-opi-seed1").unwrap();
+        for bad in ["", ".hidden", "a/b", "a\\b", "a\nb", "tab\there", "..", "/abs"] {
+            let err = check_name(bad).unwrap_err().to_string();
+            assert!(err.contains("invalid run name"), "{bad:?}: {err}");
+        }
+    }
 
     #[test]
     fn a_file_set_that_cannot_all_be_written_leaves_the_old_set() {

@@ -440,6 +440,17 @@ impl TaskSpec {
             "surface_level applies to the rl-competition preset only"
         );
         let model = self.arm_model()?;
+        // Two actions alike would always tie (the first winning), and two of one name would be
+        // told apart nowhere in logs and pictures.
+        let mut expanded: Vec<(&str, Activations)> = Vec::with_capacity(self.actions.len());
+        for a in &self.actions {
+            let activations = a.activations(model.compartments())?;
+            for (name, other) in &expanded {
+                ensure!(*name != a.name, "two actions are named `{name}`");
+                ensure!(*other != activations, "actions `{name}` and `{}` activate the same muscles", a.name);
+            }
+            expanded.push((&a.name, activations));
+        }
         let config = self.arm_config();
         let substeps = (config.decision_interval / config.dt).round();
         ensure!(
@@ -450,7 +461,6 @@ impl TaskSpec {
             config.dt
         );
         for a in &self.actions {
-            a.activations(model.compartments())?;
             // A fixed base ignores the base torque: such an action would silently do less than
             // its table entry says.
             ensure!(
@@ -555,6 +565,15 @@ mod tests {
         refused(&|t| t.features.position_scale = 1e-300, "feature scale `position_scale`");
         refused(&|t| t.training.kernel_amplitude = 1e300, "`kernel_amplitude`");
         refused(&|t| t.training.epsilon0 = -0.1, "`epsilon0`");
+        refused(&|t| t.actions[1].name = t.actions[0].name.clone(), "two actions are named `dorsal-all`");
+        refused(
+            &|t| {
+                let mut twin = t.actions[0].clone();
+                twin.name = "twin".into();
+                t.actions.push(twin);
+            },
+            "actions `dorsal-all` and `twin` activate the same muscles",
+        );
         refused(
             &|t| t.obstacle = Some(CircleSpec { x: t.goal.circle.x, y: t.goal.circle.y, radius: 0.5 }),
             "obstacle overlaps the goal",
