@@ -32,6 +32,12 @@ fn flags_are_validated() {
     assert!(run(&a).unwrap_err().to_string().contains("outside [0, 1]"));
     let a = parse(&["--preset", "rl-competition", "--steps", "1", "--dt", "0.3", "--action", "zero"]).unwrap();
     assert!(format!("{:#}", run(&a).unwrap_err()).contains("integer number"));
+    // Base torque on a fixed base would be ignored: refused, as in task files.
+    let mut torque = vec!["0"; 32];
+    torque[0] = "1";
+    let list = torque.join(",");
+    let a = parse(&["--preset", "rl-competition", "--base", "fixed", "--steps", "1", "--activations", &list]).unwrap();
+    assert!(run(&a).unwrap_err().to_string().contains("but the base is fixed"));
 }
 
 #[test]

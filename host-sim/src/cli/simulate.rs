@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, bail, ensure};
 use clap::Args;
 use serde_json::json;
 
@@ -147,6 +147,14 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
         (None, Some(list)) => Activations::for_compartments(n, parse_floats(list, "--activations")?)?,
         (None, None) => bail!("give --action NAME or --activations LIST"),
     };
+    // A fixed base ignores the torque: the run would silently do less than was asked (task
+    // files refuse such actions for the same reason).
+    ensure!(
+        args.base == BaseMode::Rotating || (act.ccw() == 0.0 && act.cw() == 0.0),
+        "the activations drive the base torque (ccw {}, cw {}), but the base is fixed; use --base rotating",
+        act.ccw(),
+        act.cw()
+    );
     let mut circles = Vec::new();
     for c in &args.circle {
         let v = parse_floats(c, "--circle")?;
