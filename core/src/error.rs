@@ -87,6 +87,22 @@ impl From<ConfigError> for LearnError {
     }
 }
 
+/// The header field of a [`ModelError::InvalidShape`], with the value found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ShapeField {
+    /// The input dimension (must be at least 1).
+    Dimension(u32),
+    /// The dictionary size (must be 1 to 65535).
+    DictionaryLen(u32),
+    /// The action count (1 to 65535 for a state-action model, 0 for a state-value model).
+    ActionCount {
+        /// The count found.
+        found: u32,
+        /// Whether the flags say state-action.
+        state_action: bool,
+    },
+}
+
 /// Which part of a model file a [`ModelError`] refers to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Section {
@@ -165,8 +181,8 @@ pub enum ModelError {
     UnknownKernel(u8),
     /// Kernel parameters out of range.
     InvalidKernel,
-    /// An empty dictionary, or an action count inconsistent with the model kind.
-    InvalidShape,
+    /// A header field that gives the model an impossible shape.
+    InvalidShape(ShapeField),
     /// Declared sizes overflow the address space.
     TooLarge,
     /// The stored CRC-32 does not match the contents.
@@ -207,8 +223,17 @@ impl fmt::Display for ModelError {
             ModelError::ReservedBytes => f.write_str("reserved header bytes are not zero"),
             ModelError::UnknownKernel(c) => write!(f, "unknown kernel code {c}"),
             ModelError::InvalidKernel => f.write_str("kernel parameters are out of range"),
-            ModelError::InvalidShape => {
-                f.write_str("invalid model shape (empty dictionary or inconsistent action count)")
+            ModelError::InvalidShape(ShapeField::Dimension(d)) => {
+                write!(f, "invalid model shape: input dimension {d} (must be at least 1)")
+            }
+            ModelError::InvalidShape(ShapeField::DictionaryLen(m)) => {
+                write!(f, "invalid model shape: dictionary size {m} (must be 1 to 65535)")
+            }
+            ModelError::InvalidShape(ShapeField::ActionCount { found, state_action: true }) => {
+                write!(f, "invalid model shape: action count {found} (a state-action model needs 1 to 65535)")
+            }
+            ModelError::InvalidShape(ShapeField::ActionCount { found, state_action: false }) => {
+                write!(f, "invalid model shape: action count {found} (a state-value model records 0)")
             }
             ModelError::TooLarge => f.write_str("declared model size overflows"),
             ModelError::BadChecksum { stored, computed } => {

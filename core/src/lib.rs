@@ -16,7 +16,7 @@ pub mod sarsa;
 pub mod scalar;
 pub mod storage;
 
-pub use error::{ConfigError, FreezeError, LearnError, ModelError, PolicyError, PredictError, Section};
+pub use error::{ConfigError, FreezeError, LearnError, ModelError, PolicyError, PredictError, Section, ShapeField};
 pub use frozen::{FreezeOptions, FrozenModel, ModelHeader};
 pub use kernel::{ActionKernel, AnyKernel, Gaussian, InputScaling, Kernel, Polynomial};
 pub use learner::{Admission, Learner, LearnerConfig, LearnerStats, Next, NoiseModel, Posterior};

@@ -7,7 +7,7 @@ use common::{VecStorage, random_episodes, uniform_points};
 use gptd_core::frozen::format::{HEADER_LEN, ModelHeader};
 use gptd_core::{
     ActionKernel, FreezeError, FreezeOptions, FrozenModel, Gaussian, GpSarsa, Kernel, Learner, LearnerConfig,
-    ModelError, Next, NextPair, NoiseModel, Polynomial, PredictError, ScalarKind, Section, Storage,
+    ModelError, Next, NextPair, NoiseModel, Polynomial, PredictError, ScalarKind, Section, ShapeField, Storage,
 };
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -324,7 +324,14 @@ fn malformed_files_give_typed_errors() {
     assert_eq!(parse(&bad), Err(ModelError::InvalidKernel));
     let mut bad = good.clone();
     bad[16..20].copy_from_slice(&0u32.to_le_bytes());
-    assert_eq!(parse(&bad), Err(ModelError::InvalidShape));
+    assert_eq!(parse(&bad), Err(ModelError::InvalidShape(ShapeField::DictionaryLen(0))));
+    assert!(ModelError::InvalidShape(ShapeField::DictionaryLen(0)).to_string().contains("dictionary size 0"));
+    let mut bad = good.clone();
+    bad[12..16].copy_from_slice(&0u32.to_le_bytes());
+    assert_eq!(parse(&bad), Err(ModelError::InvalidShape(ShapeField::Dimension(0))));
+    let mut bad = good.clone();
+    bad[20..24].copy_from_slice(&3u32.to_le_bytes());
+    assert!(matches!(parse(&bad), Err(ModelError::InvalidShape(ShapeField::ActionCount { found: 3, .. }))));
     let mut bad = good.clone();
     bad[16..20].copy_from_slice(&60000u32.to_le_bytes());
     assert!(matches!(parse(&bad), Err(ModelError::Truncated { .. })));

@@ -46,7 +46,7 @@
 //! Predictions: V̂(x) = Σ_i α_i k(x̃_i, s(x)) (times k_a(a, tag_i) for Q-values), and
 //! P(x) = max(δ, 0) + aᵀS̃a with l = L⁻¹k̃, δ = k(x,x) − lᵀl, a = L⁻ᵀl.
 
-use crate::error::ModelError;
+use crate::error::{ModelError, ShapeField};
 use crate::kernel::{AnyKernel, Gaussian, Kernel, Polynomial};
 use crate::learner::NoiseModel;
 use crate::linalg::checked_packed_len;
@@ -170,12 +170,16 @@ impl ModelHeader {
         let dictionary_len = u32_at(16);
         let action_count = u32_at(20);
         let state_action = flags & FLAG_STATE_ACTION != 0;
-        let shape_ok = dimension >= 1
-            && dictionary_len >= 1
-            && dictionary_len <= u32::from(u16::MAX)
-            && (if state_action { (1..=u32::from(u16::MAX)).contains(&action_count) } else { action_count == 0 });
-        if !shape_ok {
-            return Err(ModelError::InvalidShape);
+        if dimension == 0 {
+            return Err(ModelError::InvalidShape(ShapeField::Dimension(dimension)));
+        }
+        if !(1..=u32::from(u16::MAX)).contains(&dictionary_len) {
+            return Err(ModelError::InvalidShape(ShapeField::DictionaryLen(dictionary_len)));
+        }
+        let actions_ok =
+            if state_action { (1..=u32::from(u16::MAX)).contains(&action_count) } else { action_count == 0 };
+        if !actions_ok {
+            return Err(ModelError::InvalidShape(ShapeField::ActionCount { found: action_count, state_action }));
         }
         let degree = u32_at(28);
         let param = f64_at(32);
