@@ -90,14 +90,16 @@ impl TestSet {
         if candidates.len() < spec.count {
             // Say why: a simulator that fails (unstable settings) or an obstacle in the way
             // is not cured by a longer run.
-            let why = match &first_failure {
-                Some(e) => format!(
-                    "; {failures} of its {} steps failed in the simulator (first: {e}): check the arm settings",
+            let mut why = String::new();
+            if let Some(e) = &first_failure {
+                why += &format!(
+                    "; {failures} of its {} steps failed in the simulator (first: {e:#}): check the arm settings",
                     spec.run_decisions
-                ),
-                None if obstacle_hits > 0 => format!("; it touched the obstacle {obstacle_hits} times"),
-                None => String::new(),
-            };
+                );
+            }
+            if obstacle_hits > 0 {
+                why += &format!("; it touched the obstacle {obstacle_hits} times");
+            }
             bail!(
                 "the random run gave only {} usable states for {} test states{why}; lengthen run_decisions \
                  if the arm is otherwise sound",
@@ -222,7 +224,7 @@ pub struct Cancelled;
 
 /// Runs one greedy episode of at most the task's episode length from `start` (no cache).
 pub fn run_episode(env: &Environment, controller: &Controller<'_>, start: &ArmState) -> Result<EpisodeResult> {
-    episode(env, controller, start, None)
+    episode(env, controller, start, None, None)
 }
 
 /// How one uniformly random episode from every test state ended: goals and obstacle hits.
@@ -369,12 +371,13 @@ struct CacheCursor<'n> {
 }
 
 /// One greedy episode from `start`; with a cursor, successors come from (and go into) the
-/// cache tree it points into.
+/// cache tree it points into. A raised `cancel` stops it at the next decision.
 fn episode(
     env: &Environment,
     controller: &Controller<'_>,
     start: &ArmState,
     cursor: Option<CacheCursor<'_>>,
+    cancel: Option<&AtomicBool>,
 ) -> Result<EpisodeResult> {
     let mut ws = env.workspace();
     let episode = env.task().episode;
@@ -391,6 +394,9 @@ fn episode(
     let (generation, simulated) = cursor.as_ref().map_or((0, None), |c| (c.generation, Some(c.simulated)));
     let mut node = cursor.map(|c| c.node);
     for _ in 0..episode.max_decisions() {
+        if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return Err(Cancelled.into());
+        }
         let (choice, transition) = match (node.as_deref_mut(), simulated) {
             (Some(n), Some(simulated)) => {
                 n.last_used = generation;
@@ -487,7 +493,8 @@ impl<'a> Evaluator<'a> {
         self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
     }
 
-    fn check_cancel(&self) -> Result<()> {
+    /// [`Cancelled`] once the cancel flag is raised.
+    pub fn check_cancel(&self) -> Result<()> {
         if self.cancelled() { Err(Cancelled.into()) } else { Ok(()) }
     }
 
@@ -508,9 +515,9 @@ impl<'a> Evaluator<'a> {
                 match self.tree(i) {
                     Some(mut root) => {
                         let cursor = CacheCursor { node: &mut root, generation, simulated: &self.simulated };
-                        episode(self.env, controller, start, Some(cursor))
+                        episode(self.env, controller, start, Some(cursor), self.cancel)
                     }
-                    None => episode(self.env, controller, start, None),
+                    None => episode(self.env, controller, start, None, self.cancel),
                 }
             })
             .collect::<Result<_>>()?;
@@ -557,6 +564,20 @@ impl<'a> Evaluator<'a> {
 mod tests {
     use super::*;
     use crate::task::TaskSpec;
+
+    /// A raised cancel flag stops a greedy episode at its next decision, not after all of
+    /// them.
+    #[test]
+    fn a_raised_cancel_flag_stops_an_evaluation_episode() {
+        let task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let env = Environment::new(task).unwrap();
+        let controller = Controller::untrained(&env, false);
+        let start = env.model().initial_state();
+        let err = episode(&env, &controller, &start, None, Some(&AtomicBool::new(true))).unwrap_err();
+        assert!(err.is::<Cancelled>(), "{err:#}");
+        let ran = episode(&env, &controller, &start, None, Some(&AtomicBool::new(false))).unwrap();
+        assert!(!ran.actions.is_empty());
+    }
 
     /// When every step of the random run fails, the error names the simulator's failure, not
     /// only the short run.

@@ -638,6 +638,8 @@ struct EpisodeContext<'a> {
     parallel: bool,
     timeout: TimeOut,
     variance_bonus: f64,
+    /// Checked at every decision, so that Ctrl-C never waits for a whole long episode.
+    evaluator: &'a Evaluator<'a>,
 }
 
 /// Which values a lookahead episode acts on.
@@ -670,6 +672,7 @@ fn lookahead_episode(
     let mut out = EpisodeOutcome { success: false, actions: Vec::new(), total_reward: 0.0, failure: false };
     let decisions = env.task().episode.max_decisions();
     for decision in 1..=decisions {
+        cx.evaluator.check_cancel()?;
         let look = Lookahead::simulate(env, &state, parallel, &mut ws)?;
         let choice = match &mut acting {
             Acting::Own => choose_with(&look, learner, cx.variance_bonus, explore, rng),
@@ -731,6 +734,7 @@ fn sarsa_episode(
     let mut out = EpisodeOutcome { success: false, actions: Vec::new(), total_reward: 0.0, failure: false };
     let decisions = env.task().episode.max_decisions();
     for decision in 1..=decisions {
+        cx.evaluator.check_cancel()?;
         let t = env.step(&state, action, &mut ws)?;
         out.actions.push(action);
         out.total_reward += t.reward;
@@ -806,8 +810,8 @@ pub fn train(
 ///
 /// Deterministic: the same task, settings and seed give the same curve (except `wall_s`,
 /// which is 0 when `reproducible`), whatever the number of threads. When the evaluator's
-/// cancel flag is raised, training stops with [`Interrupted`] before the next episode,
-/// during an evaluation (checked per test state) or after the last episode.
+/// cancel flag is raised, training stops with [`Interrupted`] at the next decision of a
+/// training or evaluation episode, or after the last episode.
 pub fn train_with(
     evaluator: &Evaluator<'_>,
     settings: &TrainSettings,
@@ -849,15 +853,17 @@ pub fn train_with(
             parallel: settings.parallel_lookahead,
             timeout: settings.timeout,
             variance_bonus: settings.variance_bonus,
+            evaluator,
         };
         let outcome = match &mut estimators {
-            Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &start, epsilon)?,
+            Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &start, epsilon),
             Estimators::ActorCritic { actor, critic, .. } => {
                 let acting = actor.as_deref_mut().map_or(Acting::Untrained, Acting::Actor);
-                lookahead_episode(&mut cx, acting, critic, &start, epsilon)?
+                lookahead_episode(&mut cx, acting, critic, &start, epsilon)
             }
-            Estimators::Sarsa(q) => sarsa_episode(&mut cx, q, &start, epsilon)?,
-        };
+            Estimators::Sarsa(q) => sarsa_episode(&mut cx, q, &start, epsilon),
+        }
+        .map_err(|e| interrupted(e, episode))?;
         successes += u64::from(outcome.success);
         failures += usize::from(outcome.failure);
         if let Estimators::ActorCritic { actor, critic, phase_episodes, .. } = &mut estimators {
@@ -959,4 +965,47 @@ fn greedy_decisions(evaluator: &Evaluator<'_>, estimators: &mut Estimators) -> R
         out.push(look.choose(learner, DISCOUNT, greedy, &mut rng).map(margin).map_err(|e| anyhow!("{e}"))?);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::task::TestStateSpec;
+
+    /// A raised cancel flag stops a training episode at its next decision (it once waited
+    /// for the whole episode, which a long task turns into minutes).
+    #[test]
+    fn a_raised_cancel_flag_stops_a_training_episode_at_its_next_decision() {
+        let task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let env = Environment::new(task.clone()).unwrap();
+        let spec = TestStateSpec { count: 1, run_decisions: 20, warmup_decisions: 2, seed: 1 };
+        let tests = TestSet::generate(&env, &spec).unwrap();
+        for (method, raised) in [(Method::Opi, true), (Method::Sarsa, true), (Method::Opi, false)] {
+            let cancel = AtomicBool::new(raised);
+            let evaluator = Evaluator::new(&env, &tests).with_cancel(&cancel);
+            let settings = TrainSettings::from_task(&task, method, 1);
+            let mut estimators = Estimators::new(&settings, &env).unwrap();
+            let initial = env.model().initial_state();
+            let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+            let mut cx = EpisodeContext {
+                env: &env,
+                rng: &mut rng,
+                starts: &mut starts,
+                parallel: false,
+                timeout: settings.timeout,
+                variance_bonus: settings.variance_bonus,
+                evaluator: &evaluator,
+            };
+            let outcome = match &mut estimators {
+                Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &initial, 0.2),
+                Estimators::Sarsa(q) => sarsa_episode(&mut cx, q, &initial, 0.2),
+                Estimators::ActorCritic { .. } => unreachable!(),
+            };
+            match outcome {
+                Err(e) => assert!(raised && e.is::<Cancelled>(), "{method:?}: {e:#}"),
+                Ok(o) => assert!(!raised && !o.actions.is_empty(), "{method:?}: the episode ran although cancelled"),
+            }
+        }
+    }
 }
