@@ -845,7 +845,8 @@ fn reproduce_reports_a_task_directory() {
     assert!(!report.contains("exploration bonus"), "{report}");
     assert!(report.contains("time-outs learned as terminal; Monte-Carlo GPTD noise for every method."), "{report}");
     assert!(
-        report.contains("Learner: polynomial state kernel times an action kernel of cross-correlation 0, amplitude 1;"),
+        report
+            .contains("Learner: polynomial state kernel (amplitude 1) times an action kernel of cross-correlation 0;"),
         "{report}"
     );
 }

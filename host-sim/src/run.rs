@@ -196,9 +196,14 @@ fn stage(path: &Path, bytes: &[u8]) -> Result<PathBuf> {
 
 /// Writes a set of files that only make sense together (the firmware's embedded data): every
 /// file is written and synced under a temporary name first, and only when all of them are
-/// on disk are they renamed into place, so a failure to write leaves the previous set as it
-/// was.
+/// on disk are they renamed into place. A failure to write any of them (or a target that is
+/// a directory) leaves the previous set as it was; a rename that fails after others
+/// succeeded (which the checks before make unlikely) is reported with the files it had
+/// already replaced.
 pub fn write_files(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
+    for (path, _) in files {
+        ensure!(!path.is_dir(), "{} is a directory, not a file to replace", path.display());
+    }
     let mut staged = Vec::with_capacity(files.len());
     for (path, bytes) in files {
         match stage(path, bytes) {
@@ -211,8 +216,19 @@ pub fn write_files(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
             }
         }
     }
-    for (tmp, path) in &staged {
-        fs::rename(tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    for (i, (tmp, path)) in staged.iter().enumerate() {
+        if let Err(e) = fs::rename(tmp, path) {
+            for (left, _) in &staged[i..] {
+                let _ = fs::remove_file(left);
+            }
+            let replaced: Vec<String> = staged[..i].iter().map(|(_, p)| p.display().to_string()).collect();
+            bail!(
+                "renaming {} to {}: {e}; already replaced: {}",
+                tmp.display(),
+                path.display(),
+                if replaced.is_empty() { "none".to_string() } else { replaced.join(", ") }
+            );
+        }
     }
     Ok(())
 }
@@ -281,6 +297,12 @@ mod tests {
         assert_eq!(fs::read(&b).unwrap(), b"old b");
         let names: Vec<_> = fs::read_dir(root.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names.len(), 2, "no temporary file is left: {names:?}");
+        // A target that is a directory is refused before anything is replaced.
+        let dir_target = root.path().join("sub");
+        fs::create_dir(&dir_target).unwrap();
+        let err = write_files(&[(a.clone(), b"new a".to_vec()), (dir_target, vec![])]).unwrap_err();
+        assert!(err.to_string().contains("is a directory"), "{err:#}");
+        assert_eq!(fs::read(&a).unwrap(), b"old a");
         write_files(&[(a.clone(), b"new a".to_vec()), (b.clone(), b"new b".to_vec())]).unwrap();
         assert_eq!(fs::read(&b).unwrap(), b"new b");
     }

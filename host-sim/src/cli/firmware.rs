@@ -189,8 +189,8 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     };
     let reference = reference_replay(&config, &records, &probes)?;
     let transitions = encode_transitions(&config, &records, &reference)?;
-    // The four files are one set (the decisions are the models' on these test states): all or
-    // none of them replace what `--out` held.
+    // The four files are one set (the decisions are the models' on these test states): all
+    // are computed and staged before any replaces what `--out` held.
     write_files(&[
         (args.out.join("model-opi.gptd"), opi_f32),
         (args.out.join("model-sarsa.gptd"), sarsa_f32),

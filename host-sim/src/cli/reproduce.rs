@@ -337,19 +337,17 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         };
         // GPSARSA's kernel is a product: the state part times the action kernel.
         let kernel = if learned.method == Method::Sarsa {
-            format!("{state_kernel} state kernel times an action kernel of cross-correlation {}", learned.action_cross)
+            format!(
+                "{state_kernel} state kernel (amplitude {}) times an action kernel of cross-correlation {}",
+                learned.kernel_amplitude, learned.action_cross
+            )
         } else {
-            format!("{state_kernel} kernel")
+            format!("{state_kernel} kernel, amplitude {}", learned.kernel_amplitude)
         };
         let _ = writeln!(
             sections,
-            "Learner: {kernel}, amplitude {}; noise variance σ² = {}; ALD threshold ν = {}; capacity {}; ε₀ = {}, N½ = {}.\n",
-            learned.kernel_amplitude,
-            learned.noise_variance,
-            learned.ald_threshold,
-            learned.capacity,
-            learned.epsilon0,
-            learned.n_half,
+            "Learner: {kernel}; noise variance σ² = {}; ALD threshold ν = {}; capacity {}; ε₀ = {}, N½ = {}.\n",
+            learned.noise_variance, learned.ald_threshold, learned.capacity, learned.epsilon0, learned.n_half,
         );
         let _ = writeln!(
             sections,
