@@ -157,7 +157,7 @@ impl EpisodeSpec {
 pub const PAPER_DECISION_SECONDS: f64 = 0.4;
 
 /// The most decisions an episode may have (the paper's have 10): every decision of every
-/// test episode is simulated at each evaluation, and a run is interrupted only between them.
+/// test episode is simulated, with each action's successor, at each evaluation.
 pub const MAX_DECISIONS: usize = 1_000;
 
 /// The most integrator substeps in one decision interval (the paper-si default is 160): one
