@@ -66,22 +66,25 @@ impl TestSet {
                 return Err(Cancelled.into());
             }
             let action = (rng.next_u32() as usize) % env.action_count();
-            match env.explore_step(&state, action, &mut ws) {
+            let restart = match env.explore_step(&state, action, &mut ws) {
                 Ok(Explored::Moved(next)) => {
                     state = next;
                     since_restart += 1;
+                    false
                 }
                 Ok(Explored::HitObstacle) => {
                     obstacle_hits += 1;
-                    state = initial.clone();
-                    since_restart = 0;
+                    true
                 }
                 Err(e) => {
                     failures += 1;
                     first_failure.get_or_insert(e);
-                    state = initial.clone();
-                    since_restart = 0;
+                    true
                 }
+            };
+            if restart {
+                state = initial.clone();
+                since_restart = 0;
             }
             if since_restart > spec.warmup_decisions && !env.in_contact(&state) {
                 candidates.push(state.clone());

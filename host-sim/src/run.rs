@@ -204,23 +204,24 @@ pub fn write_files(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
     for (path, _) in files {
         ensure!(!path.is_dir(), "{} is a directory, not a file to replace", path.display());
     }
+    let discard = |staged: &[(PathBuf, &PathBuf)]| {
+        for (tmp, _) in staged {
+            let _ = fs::remove_file(tmp);
+        }
+    };
     let mut staged = Vec::with_capacity(files.len());
     for (path, bytes) in files {
         match stage(path, bytes) {
             Ok(tmp) => staged.push((tmp, path)),
             Err(e) => {
-                for (tmp, _) in &staged {
-                    let _ = fs::remove_file(tmp);
-                }
+                discard(&staged);
                 return Err(e);
             }
         }
     }
     for (i, (tmp, path)) in staged.iter().enumerate() {
         if let Err(e) = fs::rename(tmp, path) {
-            for (left, _) in &staged[i..] {
-                let _ = fs::remove_file(left);
-            }
+            discard(&staged[i..]);
             let replaced: Vec<String> = staged[..i].iter().map(|(_, p)| p.display().to_string()).collect();
             bail!(
                 "renaming {} to {}: {e}; already replaced: {}",

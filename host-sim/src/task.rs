@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::arm::contact::{arm_touches, tip_touches};
 use crate::arm::{Activations, ArmConfig, ArmModel, BaseMode, Circle, ContactPart, GravityModel, Preset};
-use crate::train::{Method, TrainSettings};
+use crate::train::{Method, TrainSettings, storable_positive};
 
 /// The built-in tasks, in the paper's order.
 pub const BUILTIN_TASKS: [&str; 4] = ["fixed-zero-g", "fixed-gravity", "rotating-gravity", "rotating-obstacle"];
@@ -420,11 +420,7 @@ impl TaskSpec {
         ensure!(r.energy_penalty >= 0.0, "the energy penalty must be non-negative");
         let f = &self.features;
         for (name, v) in [("position_scale", f.position_scale), ("velocity_scale", f.velocity_scale)] {
-            ensure!(
-                v >= f64::from(f32::MIN_POSITIVE) && v <= f64::from(f32::MAX),
-                "feature scale `{name}` must be positive and within f32's normal range (the frozen model \
-                 stores it as f32), not {v}"
-            );
+            storable_positive(&format!("feature scale `{name}`"), v)?;
         }
         let t = &self.test_states;
         ensure!(t.count >= 1, "the test set needs at least one state (`count`)");
@@ -440,27 +436,17 @@ impl TaskSpec {
             "surface_level applies to the rl-competition preset only"
         );
         let model = self.arm_model()?;
-        // Two actions alike would always tie (the first winning), and two of one name would be
-        // told apart nowhere in logs and pictures.
+        ensure!(
+            model.substeps_per_decision() <= MAX_SUBSTEPS_PER_DECISION,
+            "a decision interval of {} with a time step of {} takes {} substeps; at most \
+             {MAX_SUBSTEPS_PER_DECISION} are allowed",
+            model.decision_interval(),
+            model.dt(),
+            model.substeps_per_decision()
+        );
         let mut expanded: Vec<(&str, Activations)> = Vec::with_capacity(self.actions.len());
         for a in &self.actions {
             let activations = a.activations(model.compartments())?;
-            for (name, other) in &expanded {
-                ensure!(*name != a.name, "two actions are named `{name}`");
-                ensure!(*other != activations, "actions `{name}` and `{}` activate the same muscles", a.name);
-            }
-            expanded.push((&a.name, activations));
-        }
-        let config = self.arm_config();
-        let substeps = (config.decision_interval / config.dt).round();
-        ensure!(
-            substeps <= MAX_SUBSTEPS_PER_DECISION as f64,
-            "a decision interval of {} with a time step of {} takes {substeps} substeps; at most \
-             {MAX_SUBSTEPS_PER_DECISION} are allowed",
-            config.decision_interval,
-            config.dt
-        );
-        for a in &self.actions {
             // A fixed base ignores the base torque: such an action would silently do less than
             // its table entry says.
             ensure!(
@@ -468,6 +454,13 @@ impl TaskSpec {
                 "action `{}` activates the base torque (ccw/cw), but the base is fixed",
                 a.name
             );
+            // Two actions alike would always tie (the first winning), and two of one name would
+            // be told apart nowhere in logs and pictures.
+            for (name, other) in &expanded {
+                ensure!(*name != a.name, "two actions are named `{name}`");
+                ensure!(*other != activations, "actions `{name}` and `{}` activate the same muscles", a.name);
+            }
+            expanded.push((&a.name, activations));
         }
         // An episode from the initial configuration must not end before its first decision.
         let initial = model.initial_state();

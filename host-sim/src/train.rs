@@ -161,7 +161,7 @@ pub const MAX_START_CANDIDATES: usize = 10_000;
 /// A setting the frozen model stores as f32 must be a positive, normal f32 (so that the
 /// firmware's copy neither overflows nor flushes to zero), checked before training rather
 /// than found when freezing.
-fn storable_positive(name: &str, value: f64) -> Result<()> {
+pub(crate) fn storable_positive(name: &str, value: f64) -> Result<()> {
     ensure!(
         value >= f64::from(f32::MIN_POSITIVE) && value <= f64::from(f32::MAX),
         "{name} must be positive and within f32's normal range (the frozen model stores it as f32), not {value}"
