@@ -82,7 +82,7 @@ fn frozen_f32(c: &mut Criterion) {
     for m in SIZES {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(200 + m as u64);
         let l = full_learner::<f64>(m, &mut rng);
-        let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
+        let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true, task_fingerprint: None };
         let mut bytes = vec![0u8; l.frozen_len(options).unwrap()];
         l.freeze_into(options, &mut bytes, &mut vec![0.0; m]).unwrap();
         let model = FrozenModel::<f32, D>::parse(&bytes).unwrap();

@@ -127,6 +127,17 @@ fn never() -> AtomicBool {
     AtomicBool::new(false)
 }
 
+/// The same model file without its task fingerprint (flag bit 3 and the 8 bytes after the
+/// 64-byte header removed, checksum recomputed), as a freezer that records none writes it.
+fn without_task_fingerprint(model: &[u8]) -> Vec<u8> {
+    assert_ne!(model[11] & 8, 0, "the model records a task fingerprint");
+    let mut out = [&model[..64], &model[72..model.len() - 4]].concat();
+    out[11] &= !8;
+    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
 fn read_summary(dir: impl AsRef<Path>) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(dir.as_ref().join("summary.json")).unwrap()).unwrap()
 }
@@ -632,10 +643,23 @@ fn the_command_line_reports_errors_plainly() {
     std::fs::copy(&model, p("loose.gptd")).unwrap();
     assert_fails(&octo(&["eval", &p("loose.gptd"), "--task-file", &p("b.toml")]), "input scaling");
     assert_fails(&octo(&["eval", &p("loose.gptd")]), "not in a run directory");
+    // The model records its task's fingerprint: a task of the same arm and input scaling
+    // but another goal is refused out of the run directory too.
+    std::fs::write(p("goal.toml"), TASK.replace("x = 6.0", "x = 6.5")).unwrap();
+    assert_fails(&octo(&["eval", &p("loose.gptd"), "--task-file", &p("goal.toml")]), "trained on another task");
     let out = octo(&["eval", &p("loose.gptd"), "--task-file", &p("a.toml")]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("note:"), "{}", String::from_utf8_lossy(&out.stderr));
+    let shown = String::from_utf8_lossy(&octo(&["inspect", &p("loose.gptd")]).stdout).to_string();
+    assert!(shown.lines().any(|l| l.trim().starts_with("task fingerprint") && l.trim().len() == 34), "{shown}");
+    // A model that records no fingerprint (frozen by other code) is evaluated on the task
+    // given, with a note that its task is the user's word.
+    std::fs::write(p("unmarked.gptd"), without_task_fingerprint(&std::fs::read(&model).unwrap())).unwrap();
+    assert!(String::from_utf8_lossy(&octo(&["inspect", &p("unmarked.gptd")]).stdout).contains("none recorded"));
+    let out = octo(&["eval", &p("unmarked.gptd"), "--task-file", &p("goal.toml")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("the task it was trained on is not recorded"),
+        String::from_utf8_lossy(&out.stderr).contains("records no task fingerprint"),
         "a loose model's evaluation says that its task is the user's word: {}",
         String::from_utf8_lossy(&out.stderr)
     );

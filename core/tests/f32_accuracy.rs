@@ -129,7 +129,7 @@ fn compare(noise: NoiseModel, sigma2: f64, nu_rel: f64) {
     }
 
     // A model frozen from the f32 learner (weights solved in f64) evaluated in f32.
-    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true, task_fingerprint: None };
     let mut bytes = vec![0u8; l32.frozen_len(options).unwrap()];
     let mut scratch = vec![0.0f64; l32.len()];
     l32.freeze_into(options, &mut bytes, &mut scratch).unwrap();

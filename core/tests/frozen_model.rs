@@ -4,7 +4,7 @@
 mod common;
 
 use common::{VecStorage, random_episodes, uniform_points};
-use gptd_core::frozen::format::{HEADER_LEN, ModelHeader};
+use gptd_core::frozen::format::{HEADER_LEN, ModelHeader, TASK_FINGERPRINT_LEN};
 use gptd_core::{
     ActionKernel, FreezeError, FreezeOptions, FrozenModel, Gaussian, GpSarsa, Kernel, Learner, LearnerConfig,
     ModelError, Next, NextPair, NoiseModel, Polynomial, PredictError, ScalarKind, Section, ShapeField, Storage,
@@ -60,7 +60,7 @@ fn freeze<K: Kernel<f64>, S: Storage<f64, D>>(
     scalar: ScalarKind,
     include_variance: bool,
 ) -> Vec<u8> {
-    let options = FreezeOptions { scalar, include_variance };
+    let options = FreezeOptions { scalar, include_variance, task_fingerprint: None };
     let mut out = vec![0u8; l.frozen_len(options).unwrap()];
     let mut scratch = vec![0.0; l.len()];
     let n = l.freeze_into(options, &mut out, &mut scratch).unwrap();
@@ -86,7 +86,7 @@ fn sarsa_model() -> Vec<u8> {
             };
         }
     }
-    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true, task_fingerprint: None };
     let mut out = vec![0u8; q.frozen_len(options).unwrap()];
     q.freeze_into(options, &mut out, &mut [0.0; 30]).unwrap();
     // The frozen Q-values agree with the learner's.
@@ -225,7 +225,7 @@ fn freezing_validates_what_it_writes() {
     l.observe(-1e-50, Next::Terminal).unwrap();
     let f64_model = freeze(&l, ScalarKind::F64, true);
     assert!(FrozenModel::<f64, D>::parse(&f64_model).is_ok());
-    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: false };
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: false, task_fingerprint: None };
     let mut out = vec![0u8; l.frozen_len(options).unwrap()];
     assert_eq!(l.freeze_into(options, &mut out, &mut [0.0; 8]), Err(FreezeError::Invalid(ModelError::InvalidKernel)));
     assert!(!FreezeError::Invalid(ModelError::InvalidKernel).to_string().is_empty());
@@ -254,10 +254,55 @@ fn frozen_f32_mean_only_model_is_close_and_small() {
     assert_eq!(model.value(&[f32::NAN, 0.0, 0.0, 0.0]), Err(gptd_core::PredictError::NonFiniteInput));
 }
 
+fn freeze_with_fingerprint(l: &L64, fingerprint: u64) -> Vec<u8> {
+    let options =
+        FreezeOptions { scalar: ScalarKind::F32, include_variance: true, task_fingerprint: Some(fingerprint) };
+    let mut out = vec![0u8; l.frozen_len(options).unwrap()];
+    let n = l.freeze_into(options, &mut out, &mut vec![0.0; l.len()]).unwrap();
+    assert_eq!(n, out.len());
+    out
+}
+
+#[test]
+fn a_task_fingerprint_is_stored_after_the_header_and_changes_nothing_else() {
+    let l = trained();
+    let plain = freeze(&l, ScalarKind::F32, true);
+    let marked = freeze_with_fingerprint(&l, 0xfedc_ba98_7654_3210);
+    assert_eq!(marked.len(), plain.len() + TASK_FINGERPRINT_LEN);
+    let (h, layout) = gptd_core::frozen::validate(&marked).unwrap();
+    assert_eq!(h.task_fingerprint, Some(0xfedc_ba98_7654_3210));
+    assert_eq!(ModelHeader::parse(&plain).unwrap().task_fingerprint, None);
+    assert_eq!(layout.scaling, HEADER_LEN + TASK_FINGERPRINT_LEN);
+    assert_eq!(marked[11] & !8, plain[11], "flag bit 3 is the only header difference");
+    assert_eq!(&marked[12..HEADER_LEN], &plain[12..HEADER_LEN]);
+    assert_eq!(&marked[HEADER_LEN + 8..marked.len() - 4], &plain[HEADER_LEN..plain.len() - 4]);
+    let (a, b) = (FrozenModel::<f32, D>::parse(&marked).unwrap(), FrozenModel::<f32, D>::parse(&plain).unwrap());
+    let mut scratch = [0.0f32; 64];
+    for x in uniform_points::<D>(4, 20, 1.2) {
+        let x = x.map(|v| v as f32);
+        assert_eq!(a.value(&x).unwrap().to_bits(), b.value(&x).unwrap().to_bits());
+        assert_eq!(a.variance(&x, &mut scratch).unwrap().to_bits(), b.variance(&x, &mut scratch).unwrap().to_bits());
+    }
+    // Announced but cut off: the header parser asks for the fingerprint's bytes.
+    assert_eq!(
+        ModelHeader::parse(&marked[..HEADER_LEN + 3]),
+        Err(ModelError::Truncated { needed: HEADER_LEN + TASK_FINGERPRINT_LEN, found: HEADER_LEN + 3 })
+    );
+    // Setting or clearing the flag alone shifts every section: the file is 8 bytes short or long.
+    let mut flipped = plain.clone();
+    flipped[11] |= 8;
+    reseal(&mut flipped);
+    assert!(matches!(FrozenModel::<f32, D>::parse(&flipped), Err(ModelError::Truncated { .. })));
+    let mut cleared = marked.clone();
+    cleared[11] &= !8;
+    reseal(&mut cleared);
+    assert!(matches!(FrozenModel::<f32, D>::parse(&cleared), Err(ModelError::TrailingBytes { .. })));
+}
+
 #[test]
 fn freezing_reports_small_buffers_and_empty_learners() {
     let l = trained();
-    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true };
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true, task_fingerprint: None };
     let needed = l.frozen_len(options).unwrap();
     assert_eq!(Ok(needed), ModelHeader::parse(&freeze(&l, ScalarKind::F32, true)).unwrap().layout().map(|l| l.total));
     assert_eq!(
@@ -376,6 +421,7 @@ fn parser_fuzz_never_panics() {
         freeze(&l, ScalarKind::F64, true),
         sarsa_model(),
         freeze(&trained_gaussian(NoiseModel::MonteCarlo), ScalarKind::F32, true),
+        freeze_with_fingerprint(&l, 0x0123_4567_89ab_cdef),
     ];
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(0x5eed);
     let mut kinds = std::collections::HashSet::new();

@@ -247,7 +247,7 @@ fn trained_sarsa() -> GpSarsa<f64, Gaussian<f64>, VecStorage<f64, DS>, DS> {
 fn learners_and_frozen_models_drive_the_policies() {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(8);
     let mut q = trained_sarsa();
-    let options = FreezeOptions { scalar: ScalarKind::F64, include_variance: false };
+    let options = FreezeOptions { scalar: ScalarKind::F64, include_variance: false, task_fingerprint: None };
     let mut bytes = vec![0u8; q.frozen_len(options).unwrap()];
     q.freeze_into(options, &mut bytes, &mut [0.0; 64]).unwrap();
     let mut frozen = FrozenModel::<f64, DS>::parse(&bytes).unwrap();

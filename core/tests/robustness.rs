@@ -233,7 +233,7 @@ fn inconsistent_storage_is_an_error_never_a_panic() {
     assert_eq!(l.dictionary_point(0), None);
     assert_eq!(l.dictionary_mean(2), None);
     assert_eq!(l.cholesky_entry(1, 1), None);
-    let options = FreezeOptions { scalar: ScalarKind::F64, include_variance: true };
+    let options = FreezeOptions { scalar: ScalarKind::F64, include_variance: true, task_fingerprint: None };
     let mut out = vec![0u8; 4096];
     assert_eq!(l.freeze_into(options, &mut out, &mut [0.0; 8]), Err(FreezeError::Storage));
     // Restored views: the learner is intact and carries on.
@@ -497,7 +497,7 @@ fn sizes_and_indices_never_overflow() {
     l.start_episode(&[0.1, 0.2]).unwrap();
     l.observe(-1.0, Next::State(&[0.8, -0.1])).unwrap();
     l.observe(10.0, Next::Terminal).unwrap();
-    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: false };
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: false, task_fingerprint: None };
     let mut bytes = vec![0u8; l.frozen_len(options).unwrap()];
     l.freeze_into(options, &mut bytes, &mut [0.0; 8]).unwrap();
     let model = FrozenModel::<f32, D>::parse(&bytes).unwrap();

@@ -46,10 +46,12 @@ impl<'a> ModelRef<'a> {
     }
 
     /// Checks that the model was trained for `env`'s kernel inputs with the given kernel and
-    /// discount. The input scaling is a property of the task (base centre, position and
-    /// velocity scales of its preset), so a model trained on another task is caught here even
-    /// when its dimension matches; the comparison is exact in the model's scalar type, since
-    /// freezing stores the task's scaling rounded to that type.
+    /// discount, and on `env`'s task if it records a task fingerprint. The input scaling is a
+    /// property of the task (base centre, position and velocity scales of its preset), so a
+    /// model without a fingerprint trained on a task of another preset is caught here too;
+    /// the comparison is exact in the model's scalar type, since freezing stores the task's
+    /// scaling rounded to that type. The fingerprint is checked last, after the checks that
+    /// can say what differs.
     pub fn check_matches(&self, env: &Environment, kernel: &AnyKernel<f64>, discount: f64) -> Result<()> {
         let h = self.header();
         let task = &env.task().name;
@@ -89,6 +91,14 @@ impl<'a> ModelRef<'a> {
                 "the model has {} actions, task `{task}` has {}",
                 h.action_count,
                 env.action_count()
+            );
+        }
+        if let Some(recorded) = h.task_fingerprint {
+            ensure!(
+                recorded == env.task_fingerprint(),
+                "the model was trained on another task than `{task}`: it records task fingerprint {recorded:016x}, \
+                 task `{task}` has {:016x} (its arm, goal, obstacle, rewards, timing, actions or input scaling differ)",
+                env.task_fingerprint()
             );
         }
         Ok(())

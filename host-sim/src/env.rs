@@ -76,6 +76,7 @@ pub struct Environment {
     circles: Vec<Circle>,
     options: StepOptions,
     scaling: InputScaling<f64, STATE_DIM>,
+    fingerprint: u64,
 }
 
 impl Environment {
@@ -105,12 +106,18 @@ impl Environment {
         });
         let scale = std::array::from_fn(|i| if i % 4 < 2 { ps } else { vs });
         let scaling = InputScaling::new(offset, scale).map_err(|e| anyhow::anyhow!("feature scaling: {e}"))?;
-        Ok(Environment { task, model, actions, circles, options: StepOptions { stop_at }, scaling })
+        let fingerprint = task.fingerprint()?;
+        Ok(Environment { task, model, actions, circles, options: StepOptions { stop_at }, scaling, fingerprint })
     }
 
     /// The task.
     pub fn task(&self) -> &TaskSpec {
         &self.task
+    }
+
+    /// The task's fingerprint ([`TaskSpec::fingerprint`]), which frozen models record.
+    pub fn task_fingerprint(&self) -> u64 {
+        self.fingerprint
     }
 
     /// The simulator.

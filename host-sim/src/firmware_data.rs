@@ -660,7 +660,7 @@ pub fn freeze_state_value_as<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: u
     scalar: ScalarKind,
     include_variance: bool,
 ) -> Result<Vec<u8>> {
-    let options = FreezeOptions { scalar, include_variance };
+    let options = FreezeOptions { scalar, include_variance, task_fingerprint: None };
     let mut bytes = vec![0u8; learner.frozen_len(options).map_err(|e| anyhow::anyhow!("freezing: {e}"))?];
     let mut scratch = vec![0.0f64; learner.len()];
     let n = learner.freeze_into(options, &mut bytes, &mut scratch).map_err(|e| anyhow::anyhow!("freezing: {e}"))?;
@@ -673,7 +673,7 @@ pub fn freeze_state_action<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usi
     learner: &GpSarsa<T, K, S, D>,
     include_variance: bool,
 ) -> Result<Vec<u8>> {
-    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance };
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance, task_fingerprint: None };
     let mut bytes = vec![0u8; learner.frozen_len(options).map_err(|e| anyhow::anyhow!("freezing: {e}"))?];
     let mut scratch = vec![0.0f64; learner.learner().len()];
     let n = learner.freeze_into(options, &mut bytes, &mut scratch).map_err(|e| anyhow::anyhow!("freezing: {e}"))?;

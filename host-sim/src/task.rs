@@ -341,6 +341,23 @@ impl TimeOut {
     }
 }
 
+/// The part of a task that poses its control problem: everything but the name, the
+/// description, the test-state protocol and the training defaults. Tasks with equal
+/// problems train interchangeable controllers; a frozen model records a fingerprint of it.
+#[derive(Debug, PartialEq, Serialize)]
+pub struct Problem<'a> {
+    arm: &'a ArmSpec,
+    goal: &'a GoalSpec,
+    obstacle: &'a Option<CircleSpec>,
+    rewards: &'a RewardSpec,
+    episode: &'a EpisodeSpec,
+    actions: &'a [ActionSpec],
+    features: &'a FeatureSpec,
+}
+
+/// CRC-64/XZ, the checksum of a task's problem that frozen models record.
+const FINGERPRINT_CRC: crc::Crc<u64> = crc::Crc::<u64>::new(&crc::CRC_64_XZ);
+
 impl TaskSpec {
     /// A built-in task by name.
     pub fn builtin(name: &str) -> Result<TaskSpec> {
@@ -349,6 +366,27 @@ impl TaskSpec {
         };
         let task = Self::from_toml(source).with_context(|| format!("built-in task `{name}`"))?;
         Ok(task)
+    }
+
+    /// The control problem this task poses (see [`Problem`]).
+    pub fn problem(&self) -> Problem<'_> {
+        Problem {
+            arm: &self.arm,
+            goal: &self.goal,
+            obstacle: &self.obstacle,
+            rewards: &self.rewards,
+            episode: &self.episode,
+            actions: &self.actions,
+            features: &self.features,
+        }
+    }
+
+    /// The fingerprint frozen models record: CRC-64/XZ of the problem's JSON (fields in
+    /// declaration order, reals in shortest round-trip form, so it is the same on every
+    /// machine). It covers the problem as this version of the program reads task files.
+    pub fn fingerprint(&self) -> Result<u64> {
+        let json = serde_json::to_vec(&self.problem()).context("encoding the task for its fingerprint")?;
+        Ok(FINGERPRINT_CRC.checksum(&json))
     }
 
     /// Loads and validates a task file.

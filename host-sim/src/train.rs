@@ -467,8 +467,8 @@ impl Policy<'_> {
         }
     }
 
-    fn freeze(&self, scalar: ScalarKind) -> Result<Vec<u8>> {
-        let options = FreezeOptions { scalar, include_variance: false };
+    fn freeze(&self, scalar: ScalarKind, task_fingerprint: u64) -> Result<Vec<u8>> {
+        let options = FreezeOptions { scalar, include_variance: false, task_fingerprint: Some(task_fingerprint) };
         let mut scratch = vec![0.0; self.len()];
         let (out, written) = match self {
             Policy::Untrained { .. } => bail!("nothing was learned: the dictionary is empty"),
@@ -494,7 +494,7 @@ impl Policy<'_> {
         match self {
             Policy::Untrained { state_action } => evaluator.evaluate(&Controller::untrained(env, *state_action)),
             _ => {
-                let bytes = self.freeze(ScalarKind::F64)?;
+                let bytes = self.freeze(ScalarKind::F64, env.task_fingerprint())?;
                 evaluator.evaluate(&Controller::new(ModelRef::parse(&bytes)?, env)?)
             }
         }
@@ -926,8 +926,8 @@ pub fn train_with(
         curve,
         episodes,
         final_evaluation: last_eval,
-        model_f64: policy.freeze(ScalarKind::F64)?,
-        model_f32: policy.freeze(ScalarKind::F32)?,
+        model_f64: policy.freeze(ScalarKind::F64, env.task_fingerprint())?,
+        model_f32: policy.freeze(ScalarKind::F32, env.task_fingerprint())?,
         stats: policy.stats(),
         simulation_failures: failures,
         swaps,

@@ -24,7 +24,7 @@
 //! | 0 | 8 | magic `b"GPTDMODL"` |
 //! | 8 | 2 | format version, `u16` = 1 |
 //! | 10 | 1 | scalar type: 4 = `f32`, 8 = `f64` (the size of one value, written *b* below) |
-//! | 11 | 1 | flags: bit 0 variance factors present, bit 1 state-action (GPSARSA) model, bit 2 trained with MC-GPTD noise (informational); other bits 0 |
+//! | 11 | 1 | flags: bit 0 variance factors present, bit 1 state-action (GPSARSA) model, bit 2 trained with MC-GPTD noise (informational), bit 3 task fingerprint present; other bits 0 |
 //! | 12 | 4 | input dimension d, `u32` ≥ 1 |
 //! | 16 | 4 | dictionary size m, `u32`, 1 ≤ m ≤ 65535 |
 //! | 20 | 4 | action count, `u32`: 1..=65535 for a state-action model, 0 otherwise |
@@ -35,13 +35,19 @@
 //! | 40 | 8 | `f64`: kernel amplitude a |
 //! | 48 | 8 | `f64`: action-kernel cross-correlation ρ (state-action models; 0 otherwise) |
 //! | 56 | 8 | `f64`: discount γ the model was trained with (informational) |
-//! | 64 | 2·d·b | input scaling: d offsets, then d scales (scaled = (x − offset)·scale) |
+//! | 64 | 8 | task fingerprint, `u64` (flag bit 3 only; absent otherwise, and the sections below start 8 bytes earlier) |
+//! | 64 or 72 | 2·d·b | input scaling: d offsets, then d scales (scaled = (x − offset)·scale) |
 //! | … | m·d·b | dictionary, row by row, in scaled coordinates |
 //! | … | 4·m | action tag of each dictionary point, `u32` (state-action models only) |
 //! | … | m·b | weights α = K̃⁻¹μ̃ (computed in `f64` at freeze time) |
 //! | … | m(m+1)/2·b | Cholesky factor L of K̃, packed lower triangle by rows (variance flag only) |
 //! | … | m(m+1)/2·b | posterior covariance S̃ of the dictionary values, packed likewise (variance flag only) |
 //! | … | 4 | CRC-32 (ISO-HDLC, as in zlib) of all preceding bytes, `u32` |
+//!
+//! The task fingerprint is an opaque identifier of the task the model was trained on (for
+//! `octo`, a CRC-64 of the task's control problem: arm, goal, obstacle, rewards, timing,
+//! actions and input scaling). This crate stores and returns it and never interprets it; a
+//! host or firmware compares it with the fingerprint of the task it means to run.
 //!
 //! Predictions: V̂(x) = Σ_i α_i k(x̃_i, s(x)) (times k_a(a, tag_i) for Q-values), and
 //! P(x) = max(δ, 0) + aᵀS̃a with l = L⁻¹k̃, δ = k(x,x) − lᵀl, a = L⁻ᵀl.
@@ -58,13 +64,16 @@ pub const MAGIC: [u8; 8] = *b"GPTDMODL";
 pub const VERSION: u16 = 1;
 /// Size of the fixed header in bytes.
 pub const HEADER_LEN: usize = 64;
+/// Size of the optional task fingerprint that follows the fixed header (flag bit 3).
+pub const TASK_FINGERPRINT_LEN: usize = 8;
 /// Size of the trailing checksum in bytes.
 pub const CHECKSUM_LEN: usize = 4;
 
 const FLAG_VARIANCE: u8 = 1;
 const FLAG_STATE_ACTION: u8 = 2;
 const FLAG_MONTE_CARLO: u8 = 4;
-const KNOWN_FLAGS: u8 = FLAG_VARIANCE | FLAG_STATE_ACTION | FLAG_MONTE_CARLO;
+const FLAG_TASK_FINGERPRINT: u8 = 8;
+const KNOWN_FLAGS: u8 = FLAG_VARIANCE | FLAG_STATE_ACTION | FLAG_MONTE_CARLO | FLAG_TASK_FINGERPRINT;
 const KERNEL_POLYNOMIAL: u8 = 1;
 const KERNEL_GAUSSIAN: u8 = 2;
 
@@ -96,6 +105,8 @@ pub struct ModelHeader {
     pub action_cross: f64,
     /// Discount factor used in training.
     pub discount: f64,
+    /// The task fingerprint, if the model records one.
+    pub task_fingerprint: Option<u64>,
 }
 
 /// Byte offsets of the sections of a model file.
@@ -128,7 +139,7 @@ impl ModelHeader {
         let m = usize::try_from(self.dictionary_len).map_err(|_| ModelError::TooLarge)?;
         let mul = |a: usize, c: usize| a.checked_mul(c).ok_or(ModelError::TooLarge);
         let add = |a: usize, c: usize| a.checked_add(c).ok_or(ModelError::TooLarge);
-        let scaling = HEADER_LEN;
+        let scaling = self.encoded_len();
         let dictionary = add(scaling, mul(mul(2, d)?, b)?)?;
         let actions = add(dictionary, mul(mul(m, d)?, b)?)?;
         let weights = if self.state_action { add(actions, mul(4, m)?)? } else { actions };
@@ -145,7 +156,13 @@ impl ModelHeader {
         Ok(Layout { scaling, dictionary, actions, weights, cholesky, covariance, checksum, total })
     }
 
-    /// Decodes and range-checks the header at the start of `bytes` (no section is read).
+    /// Length of the header with its optional task fingerprint: where the scaling starts.
+    pub fn encoded_len(&self) -> usize {
+        HEADER_LEN + if self.task_fingerprint.is_some() { TASK_FINGERPRINT_LEN } else { 0 }
+    }
+
+    /// Decodes and range-checks the header at the start of `bytes`, with the task
+    /// fingerprint after it if the flags announce one (no other section is read).
     pub fn parse(bytes: &[u8]) -> Result<Self, ModelError> {
         let h = bytes.get(..HEADER_LEN).ok_or(ModelError::Truncated { needed: HEADER_LEN, found: bytes.len() })?;
         if h[..8] != MAGIC {
@@ -204,6 +221,15 @@ impl ModelHeader {
         if !(discount.is_finite() && (0.0..=1.0).contains(&discount)) {
             return Err(ModelError::OutOfRange(crate::error::Section::Header));
         }
+        let task_fingerprint = if flags & FLAG_TASK_FINGERPRINT != 0 {
+            let needed = HEADER_LEN + TASK_FINGERPRINT_LEN;
+            let raw = bytes.get(HEADER_LEN..needed).ok_or(ModelError::Truncated { needed, found: bytes.len() })?;
+            let mut word = [0; TASK_FINGERPRINT_LEN];
+            word.copy_from_slice(raw);
+            Some(u64::from_le_bytes(word))
+        } else {
+            None
+        };
         Ok(ModelHeader {
             version,
             scalar,
@@ -216,12 +242,14 @@ impl ModelHeader {
             kernel,
             action_cross,
             discount,
+            task_fingerprint,
         })
     }
 
-    /// Encodes the header into `out[..HEADER_LEN]`; false if `out` is too short.
+    /// Encodes the header and its task fingerprint into `out[..self.encoded_len()]`; false if `out`
+    /// is too short.
     pub(crate) fn write(&self, out: &mut [u8]) -> bool {
-        let Some(h) = out.get_mut(..HEADER_LEN) else {
+        let Some(h) = out.get_mut(..self.encoded_len()) else {
             return false;
         };
         h.fill(0);
@@ -237,6 +265,10 @@ impl ModelHeader {
         }
         if self.noise == NoiseModel::MonteCarlo {
             flags |= FLAG_MONTE_CARLO;
+        }
+        if let Some(fingerprint) = self.task_fingerprint {
+            flags |= FLAG_TASK_FINGERPRINT;
+            h[HEADER_LEN..].copy_from_slice(&fingerprint.to_le_bytes());
         }
         h[11] = flags;
         h[12..16].copy_from_slice(&self.dimension.to_le_bytes());

@@ -1,7 +1,7 @@
 //! Freezing a trained learner into the model format.
 
 use crate::error::FreezeError;
-use crate::frozen::format::{CRC, HEADER_LEN, ModelHeader, VERSION};
+use crate::frozen::format::{CRC, ModelHeader, VERSION};
 use crate::frozen::model::validate;
 use crate::kernel::{AnyKernel, Gaussian, Kernel, Polynomial};
 use crate::learner::Learner;
@@ -17,6 +17,9 @@ pub struct FreezeOptions {
     pub scalar: ScalarKind,
     /// Also store L and S̃ (m(m+1) values) so that the model can give posterior variances.
     pub include_variance: bool,
+    /// An identifier of the task the learner was trained on, stored after the header (see
+    /// the format's task fingerprint); `None` writes none.
+    pub task_fingerprint: Option<u64>,
 }
 
 fn widen_kernel<T: Real>(kernel: AnyKernel<T>) -> AnyKernel<f64> {
@@ -74,6 +77,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
             kernel: widen_kernel(self.kernel().to_any()),
             action_cross: self.action_kernel().map_or(0.0, |a| a.cross.to_f64()),
             discount: self.config().discount.to_f64(),
+            task_fingerprint: options.task_fingerprint,
         })
     }
 
@@ -132,7 +136,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
 
         let out = &mut out[..layout.total];
         header.write(out);
-        let mut w = Writer { out, at: HEADER_LEN, kind: options.scalar };
+        let mut w = Writer { out, at: layout.scaling, kind: options.scalar };
         let scaling = self.scaling();
         for v in scaling.offset.iter().chain(&scaling.scale) {
             w.real(v.to_f64())?;

@@ -19,9 +19,10 @@ use crate::train::{DISCOUNT, kernel};
 pub struct EvalArgs {
     /// The model file (for example runs/<name>/model.gptd).
     pub model: PathBuf,
-    /// Built-in task (default: the task.toml of the run directory holding the model; a task
-    /// given for a model in a run directory must pose the same problem as the run's task:
-    /// only its name, description, test-state protocol and training defaults may differ).
+    /// Built-in task (default: the task.toml of the run directory holding the model). A task
+    /// given must pose the problem the model was trained on, as its run's task.toml and the
+    /// task fingerprint in the model record it: only its name, description, test-state
+    /// protocol and training defaults may differ.
     #[arg(long, conflicts_with = "task_file")]
     pub task: Option<String>,
     /// Task file instead of a built-in task.
@@ -41,18 +42,6 @@ pub struct EvalArgs {
 fn run_dir_of(model: &Path) -> Option<PathBuf> {
     let dir = model.parent().map(|d| if d.as_os_str().is_empty() { Path::new(".") } else { d })?;
     ["summary.json", "test-states.json", "task.toml"].iter().any(|f| dir.join(f).exists()).then(|| dir.to_path_buf())
-}
-
-/// True if two task definitions pose the same control problem: everything but the name,
-/// the description, the test-state protocol and the training defaults (a run's actual
-/// training settings are in its summary) is equal.
-fn same_problem(a: &TaskSpec, b: &TaskSpec) -> bool {
-    let mut a = a.clone();
-    a.name.clone_from(&b.name);
-    a.description.clone_from(&b.description);
-    a.test_states = b.test_states;
-    a.training = b.training;
-    a == *b
 }
 
 /// The kernel a run was trained with, from its summary.
@@ -91,7 +80,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
     };
     if let (Some(dir), Some(trained_on)) = (&run_dir, &run_task) {
         ensure!(
-            same_problem(trained_on, &task),
+            trained_on.problem() == task.problem(),
             "{} was trained on the task in {} (`{}`), which differs from the given task `{}`; \
              omit --task/--task-file to evaluate it on its own task",
             args.model.display(),
@@ -109,7 +98,10 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
     model
         .check_matches(&env, &trained_with, DISCOUNT)
         .with_context(|| format!("{} does not fit task `{}`", args.model.display(), env.task().name))?;
-    let loose = run_dir.is_none();
+    // A model file records its input scaling, kernel and discount, and since the task
+    // fingerprint its task; without one (older files, or a model frozen by other code), a
+    // loose file's task is unknown: tasks of one preset share everything else it records.
+    let task_unknown = run_dir.is_none() && model.header().task_fingerprint.is_none();
     let controller = Controller::new(model, &env)?;
     let run_states = run_dir.map(|d| d.join("test-states.json")).filter(|p| p.exists());
     let tests = match (&args.test_states, run_states) {
@@ -131,12 +123,10 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
         (None, None) => TestSet::generate(&env, &env.task().test_states)?,
     };
     let e = Evaluator::new(&env, &tests).without_cache().with_cancel(cancel_flag()).evaluate(&controller)?;
-    if loose {
-        // A model file records its input scaling, kernel and discount but not its task, and
-        // state-value models not even an action count: tasks of one preset share all of that.
+    if task_unknown {
         eprintln!(
-            "note: {} is not in a run directory, so the task it was trained on is not recorded; it fits task `{}` \
-             (input scaling, kernel, discount) and is evaluated on it",
+            "note: {} is not in a run directory and records no task fingerprint, so the task it was trained on \
+             is not known; it fits task `{}` (input scaling, kernel, discount) and is evaluated on it",
             args.model.display(),
             env.task().name
         );
@@ -194,6 +184,10 @@ pub fn run_inspect(args: &InspectArgs) -> Result<()> {
     println!("  noise model       {:?}", header.noise);
     println!("  discount          {}", header.discount);
     println!("  variance factors  {}", if header.has_variance { "yes" } else { "no (mean only)" });
+    match header.task_fingerprint {
+        Some(f) => println!("  task fingerprint  {f:016x}"),
+        None => println!("  task fingerprint  none recorded"),
+    }
     println!("  size              {} bytes (checksum at {})", layout.total, layout.checksum);
     Ok(())
 }

@@ -52,7 +52,7 @@ fn features_f32(x: &Features) -> [f32; STATE_DIM] {
     x.map(|v| v as f32)
 }
 
-fn read_model(dir: &Path, file: &str, state_action: bool) -> Result<Vec<u8>> {
+fn read_model(dir: &Path, file: &str, state_action: bool, env: &Environment) -> Result<Vec<u8>> {
     let path = dir.join(file);
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
     let header = ModelHeader::parse(&bytes).with_context(|| format!("{} is not a model", path.display()))?;
@@ -62,6 +62,11 @@ fn read_model(dir: &Path, file: &str, state_action: bool) -> Result<Vec<u8>> {
         path.display(),
         if header.state_action { "state-action" } else { "state-value" },
         if state_action { "state-action (GPSARSA)" } else { "state-value" }
+    );
+    ensure!(
+        header.task_fingerprint.is_none_or(|f| f == env.task_fingerprint()),
+        "{} was trained on another task than its run's task.toml (task fingerprints differ)",
+        path.display()
     );
     Ok(bytes)
 }
@@ -152,10 +157,10 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     let env = Environment::new(task.clone())?;
     let tests = TestSet::load(&args.opi_run.join("test-states.json"), &env)?;
 
-    let opi_f32 = read_model(&args.opi_run, "model.gptd", false)?;
-    let opi_f64 = read_model(&args.opi_run, "model-f64.gptd", false)?;
-    let sarsa_f32 = read_model(&args.sarsa_run, "model.gptd", true)?;
-    let sarsa_f64 = read_model(&args.sarsa_run, "model-f64.gptd", true)?;
+    let opi_f32 = read_model(&args.opi_run, "model.gptd", false, &env)?;
+    let opi_f64 = read_model(&args.opi_run, "model-f64.gptd", false, &env)?;
+    let sarsa_f32 = read_model(&args.sarsa_run, "model.gptd", true, &env)?;
+    let sarsa_f64 = read_model(&args.sarsa_run, "model-f64.gptd", true, &env)?;
     let mut opi = FrozenModel::<f64, STATE_DIM>::parse(&opi_f64).context("OPI f64 model")?;
     let mut sarsa = FrozenModel::<f64, STATE_DIM>::parse(&sarsa_f64).context("GPSARSA f64 model")?;
     // The on-chip learning stream below is built from the task's training settings with the
