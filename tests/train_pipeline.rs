@@ -646,12 +646,23 @@ fn the_command_line_reports_errors_plainly() {
     // The model records its task's fingerprint: a task of the same arm and input scaling
     // but another goal is refused out of the run directory too.
     std::fs::write(p("goal.toml"), TASK.replace("x = 6.0", "x = 6.5")).unwrap();
-    assert_fails(&octo(&["eval", &p("loose.gptd"), "--task-file", &p("goal.toml")]), "trained on another task");
+    assert_fails(&octo(&["eval", &p("loose.gptd"), "--task-file", &p("goal.toml")]), "trained on another problem");
     let out = octo(&["eval", &p("loose.gptd"), "--task-file", &p("a.toml")]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(!String::from_utf8_lossy(&out.stderr).contains("note:"), "{}", String::from_utf8_lossy(&out.stderr));
     let shown = String::from_utf8_lossy(&octo(&["inspect", &p("loose.gptd")]).stdout).to_string();
-    assert!(shown.lines().any(|l| l.trim().starts_with("task fingerprint") && l.trim().len() == 34), "{shown}");
+    let a_task = TaskSpec::load(Path::new(&p("a.toml"))).unwrap();
+    let recorded = format!("task fingerprint  {:016x}", a_task.fingerprint().unwrap());
+    assert!(shown.contains(&recorded), "inspect prints the task's fingerprint ({recorded}): {shown}");
+    // Another name, description, test-state protocol or training default is the same problem.
+    let renamed = TASK
+        .replace("name = \"test-reach\"", "name = \"renamed\"")
+        .replace("description = \"Test task", "description = \"Renamed task")
+        .replace("capacity = 500", "capacity = 400");
+    assert_ne!(renamed, TASK);
+    std::fs::write(p("renamed.toml"), renamed).unwrap();
+    let out = octo(&["eval", &p("loose.gptd"), "--task-file", &p("renamed.toml")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     // A model that records no fingerprint (frozen by other code) is evaluated on the task
     // given, with a note that its task is the user's word.
     std::fs::write(p("unmarked.gptd"), without_task_fingerprint(&std::fs::read(&model).unwrap())).unwrap();
@@ -678,6 +689,10 @@ fn the_command_line_reports_errors_plainly() {
         &format!("{runs}/a/test-states.json"),
     ]);
     assert_fails(&out, "protocol");
+    // A run directory whose task.toml no longer poses the model's problem: the model's own
+    // record refuses it.
+    std::fs::write(format!("{runs}/c/task.toml"), TASK.replace("x = 6.0", "x = 6.5")).unwrap();
+    assert_fails(&octo(&["eval", &format!("{runs}/c/model.gptd")]), "trained on another problem");
     // A damaged test-state file in the run directory is an error, not silently replaced.
     std::fs::write(format!("{runs}/a/test-states.json"), b"{\"task\": \"test-reach\", \"spec\"").unwrap();
     assert_fails(&octo(&["eval", &model]), "parsing test states");
@@ -989,6 +1004,19 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
         "--stream-episodes must be at least 1",
     );
     assert!(!Path::new(&out).exists(), "nothing written");
+    // Both runs' task files edited alike: they agree with each other but not with what the
+    // models record.
+    for run in [&p_run, &s] {
+        let path = format!("{run}/task.toml");
+        let mut task = TaskSpec::load(Path::new(&path)).unwrap();
+        task.goal.circle.x += 0.5;
+        std::fs::write(&path, toml::to_string(&task).unwrap()).unwrap();
+    }
+    assert_fails(
+        &octo(&["firmware-data", "--opi-run", &p_run, "--sarsa-run", &s, "--out", &out]),
+        "trained on another task than its run's task.toml",
+    );
+    assert!(!Path::new(&out).exists(), "nothing written");
 }
 
 /// The exploration bonus r + V̂(x′) + β·σ(x′) changes what training explores, not how it is
@@ -1034,4 +1062,52 @@ fn an_exploration_bonus_steers_training_toward_uncertain_successors() {
     sarsa.validate().unwrap();
     sarsa.variance_bonus = 0.5;
     assert!(format!("{:#}", sarsa.validate().unwrap_err()).contains("not to sarsa"));
+}
+
+/// A task's fingerprint is pinned: it is what every frozen model records, so a change to the
+/// task format, to serde_json's output or to the CRC would refuse every model made before
+/// it. The shipped firmware models record the built-in `fixed-zero-g`'s. Equal problems
+/// have equal fingerprints (−0 is 0; the name, description, test-state protocol and
+/// training defaults are not part of the problem), and a moved goal changes it.
+#[test]
+fn task_fingerprints_are_pinned_and_cover_the_problem_only() {
+    let pinned = [
+        ("fixed-zero-g", 0x1192_7b80_6795_800f_u64),
+        ("fixed-gravity", 0x8570_8178_0d54_fd79),
+        ("rotating-gravity", 0x9e1a_f43b_1325_1692),
+        ("rotating-obstacle", 0x8fcd_f46a_a6c2_aa4f),
+    ];
+    for (name, fingerprint) in pinned {
+        let found = TaskSpec::builtin(name).unwrap().fingerprint().unwrap();
+        assert_eq!(found, fingerprint, "task `{name}`: {found:016x}");
+    }
+    let firmware_data = Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware/data");
+    for file in ["model-opi.gptd", "model-sarsa.gptd"] {
+        let bytes = std::fs::read(firmware_data.join(file)).unwrap();
+        let header = gptd_core::ModelHeader::parse(&bytes).unwrap();
+        assert_eq!(header.task_fingerprint, Some(pinned[0].1), "{file}");
+    }
+    let base = small_task(3);
+    let fingerprint = |edit: &dyn Fn(&mut TaskSpec)| {
+        let mut task = base.clone();
+        edit(&mut task);
+        task.fingerprint().unwrap()
+    };
+    let same = fingerprint(&|_| {});
+    assert_eq!(fingerprint(&|t| t.rewards.energy_penalty = -0.0), same, "-0 is 0");
+    assert_eq!(
+        fingerprint(&|t| {
+            t.name = "renamed".into();
+            t.description = "another description".into();
+            t.test_states.count += 7;
+            t.test_states.seed += 1;
+            t.training.episodes += 3;
+            t.training.noise_variance *= 2.0;
+        }),
+        same,
+        "name, description, test states and training defaults are not the problem"
+    );
+    assert_ne!(fingerprint(&|t| t.goal.circle.x += 0.5), same);
+    assert_ne!(fingerprint(&|t| t.features.velocity_scale *= 2.0), same);
+    assert_ne!(fingerprint(&|t| t.episode.duration *= 2.0), same);
 }

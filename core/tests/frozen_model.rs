@@ -273,6 +273,8 @@ fn a_task_fingerprint_is_stored_after_the_header_and_changes_nothing_else() {
     assert_eq!(h.task_fingerprint, Some(0xfedc_ba98_7654_3210));
     assert_eq!(ModelHeader::parse(&plain).unwrap().task_fingerprint, None);
     assert_eq!(layout.scaling, HEADER_LEN + TASK_FINGERPRINT_LEN);
+    assert_eq!(marked[64..72], 0xfedc_ba98_7654_3210_u64.to_le_bytes(), "little-endian after the header");
+    assert_eq!(marked[..11], plain[..11]);
     assert_eq!(marked[11] & !8, plain[11], "flag bit 3 is the only header difference");
     assert_eq!(&marked[12..HEADER_LEN], &plain[12..HEADER_LEN]);
     assert_eq!(&marked[HEADER_LEN + 8..marked.len() - 4], &plain[HEADER_LEN..plain.len() - 4]);

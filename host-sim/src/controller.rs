@@ -96,8 +96,8 @@ impl<'a> ModelRef<'a> {
         if let Some(recorded) = h.task_fingerprint {
             ensure!(
                 recorded == env.task_fingerprint(),
-                "the model was trained on another task than `{task}`: it records task fingerprint {recorded:016x}, \
-                 task `{task}` has {:016x} (its arm, goal, obstacle, rewards, timing, actions or input scaling differ)",
+                "it records task fingerprint {recorded:016x}, the given task's is {:016x}: it was trained on another \
+                 problem (arm, goal, obstacle, rewards, timing, actions or input scaling, as written, differ)",
                 env.task_fingerprint()
             );
         }

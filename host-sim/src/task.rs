@@ -370,22 +370,40 @@ impl TaskSpec {
 
     /// The control problem this task poses (see [`Problem`]).
     pub fn problem(&self) -> Problem<'_> {
-        Problem {
-            arm: &self.arm,
-            goal: &self.goal,
-            obstacle: &self.obstacle,
-            rewards: &self.rewards,
-            episode: &self.episode,
-            actions: &self.actions,
-            features: &self.features,
-        }
+        // Destructured, so that a field added to the task must be placed here or there.
+        let TaskSpec {
+            name: _,
+            description: _,
+            test_states: _,
+            training: _,
+            arm,
+            goal,
+            obstacle,
+            rewards,
+            episode,
+            actions,
+            features,
+        } = self;
+        Problem { arm, goal, obstacle, rewards, episode, actions, features }
     }
 
-    /// The fingerprint frozen models record: CRC-64/XZ of the problem's JSON (fields in
-    /// declaration order, reals in shortest round-trip form, so it is the same on every
-    /// machine). It covers the problem as this version of the program reads task files.
+    /// The fingerprint frozen models record: CRC-64/XZ of the problem as JSON (keys sorted,
+    /// reals in shortest round-trip form, −0 written as 0 since it equals 0, so it is the
+    /// same on every machine and equal problems have equal fingerprints). It covers the
+    /// problem as written and as this version of the program reads task files: an action
+    /// renamed, a pattern spelled per compartment or a new task key changes it.
     pub fn fingerprint(&self) -> Result<u64> {
-        let json = serde_json::to_vec(&self.problem()).context("encoding the task for its fingerprint")?;
+        fn positive_zeros(v: &mut serde_json::Value) {
+            match v {
+                serde_json::Value::Number(n) if n.as_f64() == Some(0.0) => *v = serde_json::Value::from(0.0),
+                serde_json::Value::Array(items) => items.iter_mut().for_each(positive_zeros),
+                serde_json::Value::Object(fields) => fields.values_mut().for_each(positive_zeros),
+                _ => {}
+            }
+        }
+        let mut value = serde_json::to_value(self.problem()).context("encoding the task for its fingerprint")?;
+        positive_zeros(&mut value);
+        let json = serde_json::to_vec(&value).context("encoding the task for its fingerprint")?;
         Ok(FINGERPRINT_CRC.checksum(&json))
     }
 

@@ -1,7 +1,8 @@
 //! The frozen-model file format, version 1.
 //!
-//! All integers and reals are little-endian. The file is a 64-byte header, then sections
-//! whose sizes follow from the header, then a CRC-32 of everything before it.
+//! All integers and reals are little-endian. The file is a 64-byte header, an optional
+//! 8-byte task fingerprint (flag bit 3), then sections whose sizes follow from the header,
+//! then a CRC-32 of everything before it.
 //!
 //! A file is exactly as long as its header declares ([`Layout::total`]): shorter is
 //! [`ModelError::Truncated`], longer is [`ModelError::TrailingBytes`]. A model stored in a flash

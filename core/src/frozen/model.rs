@@ -130,7 +130,8 @@ fn check_values<T: Real>(bytes: &[u8], header: &ModelHeader, layout: &Layout) ->
 impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
     /// Validates `bytes` completely and wraps them.
     ///
-    /// Checks, in order: header (magic, version, scalar code, flags, shape, kernel), that the
+    /// Checks, in order: header (magic, version, scalar code, flags, shape, kernel, and the
+    /// task fingerprint's 8 bytes if flag bit 3 announces them), that the
     /// scalar type is `T` and the dimension is `D`, the exact length, the CRC-32, then every
     /// stored value: all finite, scales non-zero, action tags below the action count, Cholesky
     /// pivots positive and at least [`MIN_RELATIVE_PIVOT`] times the largest, covariance

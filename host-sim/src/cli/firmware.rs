@@ -65,8 +65,11 @@ fn read_model(dir: &Path, file: &str, state_action: bool, env: &Environment) -> 
     );
     ensure!(
         header.task_fingerprint.is_none_or(|f| f == env.task_fingerprint()),
-        "{} was trained on another task than its run's task.toml (task fingerprints differ)",
-        path.display()
+        "{} was trained on another task than its run's task.toml: it records task fingerprint {:016x}, the \
+         task.toml's is {:016x}",
+        path.display(),
+        header.task_fingerprint.unwrap_or_default(),
+        env.task_fingerprint()
     );
     Ok(bytes)
 }
