@@ -225,6 +225,12 @@ impl Evaluation {
 #[error("evaluation cancelled")]
 pub struct Cancelled;
 
+/// [`Cancelled`] if `cancel` is given and raised: the one check of evaluation, its episodes
+/// and training episodes.
+pub(crate) fn check_cancel(cancel: Option<&AtomicBool>) -> Result<()> {
+    if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) { Err(Cancelled.into()) } else { Ok(()) }
+}
+
 /// Runs one greedy episode of at most the task's episode length from `start` (no cache).
 pub fn run_episode(env: &Environment, controller: &Controller<'_>, start: &ArmState) -> Result<EpisodeResult> {
     episode(env, controller, start, None, None)
@@ -397,9 +403,7 @@ fn episode(
     let (generation, simulated) = cursor.as_ref().map_or((0, None), |c| (c.generation, Some(c.simulated)));
     let mut node = cursor.map(|c| c.node);
     for _ in 0..episode.max_decisions() {
-        if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
-            return Err(Cancelled.into());
-        }
+        check_cancel(cancel)?;
         let (choice, transition) = match (node.as_deref_mut(), simulated) {
             (Some(n), Some(simulated)) => {
                 n.last_used = generation;
@@ -439,7 +443,7 @@ fn episode(
 
 /// Evaluations on one test set: parallel over test states, with a successor cache shared by
 /// all evaluations (on by default) and an optional cancel flag, checked before each test
-/// state's episode.
+/// state's episode and at each of its decisions.
 pub struct Evaluator<'a> {
     env: &'a Environment,
     tests: &'a TestSet,
@@ -493,12 +497,12 @@ impl<'a> Evaluator<'a> {
 
     /// True once the cancel flag is raised.
     pub fn cancelled(&self) -> bool {
-        self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
+        check_cancel(self.cancel).is_err()
     }
 
-    /// [`Cancelled`] once the cancel flag is raised.
-    pub fn check_cancel(&self) -> Result<()> {
-        if self.cancelled() { Err(Cancelled.into()) } else { Ok(()) }
+    /// The cancel flag, for work done beside the evaluations (training episodes).
+    pub(crate) fn cancel_flag(&self) -> Option<&'a AtomicBool> {
+        self.cancel
     }
 
     fn tree(&self, i: usize) -> Option<std::sync::MutexGuard<'_, Node>> {
@@ -513,7 +517,7 @@ impl<'a> Evaluator<'a> {
         let episodes: Vec<EpisodeResult> = (0..self.tests.states.len())
             .into_par_iter()
             .map(|i| {
-                self.check_cancel()?;
+                check_cancel(self.cancel)?;
                 let start = &self.tests.states[i];
                 match self.tree(i) {
                     Some(mut root) => {
@@ -548,7 +552,7 @@ impl<'a> Evaluator<'a> {
         (0..self.tests.states.len())
             .into_par_iter()
             .map(|i| {
-                self.check_cancel()?;
+                check_cancel(self.cancel)?;
                 let look = if needs_lookahead { Some(self.root_lookahead(i)?) } else { None };
                 let x = self.env.features(&self.tests.states[i]);
                 controllers

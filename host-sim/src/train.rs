@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 use crate::arm::ArmState;
 use crate::controller::{Controller, ModelRef, Zero};
 use crate::env::{Environment, Features, Outcome, STATE_DIM};
-use crate::eval::{Cancelled, Evaluation, Evaluator, TestSet};
+use crate::eval::{Cancelled, Evaluation, Evaluator, TestSet, check_cancel};
 use crate::learner_storage::HeapStorage;
 use crate::lookahead::Lookahead;
 use crate::task::{TaskSpec, TimeOut};
@@ -639,7 +639,7 @@ struct EpisodeContext<'a> {
     timeout: TimeOut,
     variance_bonus: f64,
     /// Checked at every decision, so that Ctrl-C never waits for a whole long episode.
-    evaluator: &'a Evaluator<'a>,
+    cancel: Option<&'a AtomicBool>,
 }
 
 /// Which values a lookahead episode acts on.
@@ -672,7 +672,7 @@ fn lookahead_episode(
     let mut out = EpisodeOutcome { success: false, actions: Vec::new(), total_reward: 0.0, failure: false };
     let decisions = env.task().episode.max_decisions();
     for decision in 1..=decisions {
-        cx.evaluator.check_cancel()?;
+        check_cancel(cx.cancel)?;
         let look = Lookahead::simulate(env, &state, parallel, &mut ws)?;
         let choice = match &mut acting {
             Acting::Own => choose_with(&look, learner, cx.variance_bonus, explore, rng),
@@ -734,7 +734,7 @@ fn sarsa_episode(
     let mut out = EpisodeOutcome { success: false, actions: Vec::new(), total_reward: 0.0, failure: false };
     let decisions = env.task().episode.max_decisions();
     for decision in 1..=decisions {
-        cx.evaluator.check_cancel()?;
+        check_cancel(cx.cancel)?;
         let t = env.step(&state, action, &mut ws)?;
         out.actions.push(action);
         out.total_reward += t.reward;
@@ -853,7 +853,7 @@ pub fn train_with(
             parallel: settings.parallel_lookahead,
             timeout: settings.timeout,
             variance_bonus: settings.variance_bonus,
-            evaluator,
+            cancel: evaluator.cancel_flag(),
         };
         let outcome = match &mut estimators {
             Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &start, epsilon),
@@ -970,7 +970,6 @@ fn greedy_decisions(evaluator: &Evaluator<'_>, estimators: &mut Estimators) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::task::TestStateSpec;
 
     /// A raised cancel flag stops a training episode at its next decision (it once waited
     /// for the whole episode, which a long task turns into minutes).
@@ -978,11 +977,8 @@ mod tests {
     fn a_raised_cancel_flag_stops_a_training_episode_at_its_next_decision() {
         let task = TaskSpec::builtin("fixed-zero-g").unwrap();
         let env = Environment::new(task.clone()).unwrap();
-        let spec = TestStateSpec { count: 1, run_decisions: 20, warmup_decisions: 2, seed: 1 };
-        let tests = TestSet::generate(&env, &spec).unwrap();
         for (method, raised) in [(Method::Opi, true), (Method::Sarsa, true), (Method::Opi, false)] {
             let cancel = AtomicBool::new(raised);
-            let evaluator = Evaluator::new(&env, &tests).with_cancel(&cancel);
             let settings = TrainSettings::from_task(&task, method, 1);
             let mut estimators = Estimators::new(&settings, &env).unwrap();
             let initial = env.model().initial_state();
@@ -995,7 +991,7 @@ mod tests {
                 parallel: false,
                 timeout: settings.timeout,
                 variance_bonus: settings.variance_bonus,
-                evaluator: &evaluator,
+                cancel: Some(&cancel),
             };
             let outcome = match &mut estimators {
                 Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &initial, 0.2),

@@ -182,8 +182,8 @@ pub const INTERRUPTED_EXIT_CODE: i32 = 130;
 
 /// The process-wide interrupt flag: the first Ctrl-C, SIGTERM or SIGHUP (ctrlc's
 /// `termination` feature, so that `kill` or a job scheduler stops a run as cleanly as Ctrl-C
-/// does) asks the work to stop at the next check (before an episode, per test state of an
-/// evaluation, after training, before the run is moved into place), leaving the run
+/// does) asks the work to stop at the next check (at every decision of a training or test
+/// episode, after training, before the run is moved into place), leaving the run
 /// directory marked incomplete; a second one exits at once with status 130 (the hidden
 /// partial directory then has no `INCOMPLETE` note, but its process is gone, which is how
 /// later runs recognise it).
