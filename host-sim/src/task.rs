@@ -322,7 +322,8 @@ pub struct TrainingSpec {
 /// terminal; with deterministic GPTD, OPI's V̂ there is −6.5 and −7.5, a smaller effect).
 /// Learning the time-out as terminal anchors the last state at its reward, and also keeps
 /// that state out of the dictionary and of the start states. Which one a task uses is
-/// chosen on held-out seeds (the README gives the measurements).
+/// chosen on held-out seeds (`docs/rl-competition-analysis.md` and
+/// `docs/paper-si-settings.md` give the measurements).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum TimeOut {
