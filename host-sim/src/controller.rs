@@ -93,15 +93,7 @@ impl<'a> ModelRef<'a> {
                 env.action_count()
             );
         }
-        if let Some(recorded) = h.task_fingerprint {
-            ensure!(
-                recorded == env.task_fingerprint(),
-                "it records task fingerprint {recorded:016x}, the given task's is {:016x}: it was trained on another \
-                 problem (arm, goal, obstacle, rewards, timing, actions or input scaling, as written, differ)",
-                env.task_fingerprint()
-            );
-        }
-        Ok(())
+        env.check_task_fingerprint(h.task_fingerprint)
     }
 }
 

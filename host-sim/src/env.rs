@@ -120,6 +120,19 @@ impl Environment {
         self.fingerprint
     }
 
+    /// Refuses a model's recorded task fingerprint (if it has one) that is not this task's.
+    pub fn check_task_fingerprint(&self, recorded: Option<u64>) -> Result<()> {
+        if let Some(recorded) = recorded {
+            ensure!(
+                recorded == self.fingerprint,
+                "it records task fingerprint {recorded:016x}, the given task's is {:016x}: it was trained on another \
+                 problem (arm, goal, obstacle, rewards, timing, actions or input scaling, as written, differ)",
+                self.fingerprint
+            );
+        }
+        Ok(())
+    }
+
     /// The simulator.
     pub fn model(&self) -> &ArmModel {
         &self.model

@@ -63,14 +63,8 @@ fn read_model(dir: &Path, file: &str, state_action: bool, env: &Environment) -> 
         if header.state_action { "state-action" } else { "state-value" },
         if state_action { "state-action (GPSARSA)" } else { "state-value" }
     );
-    ensure!(
-        header.task_fingerprint.is_none_or(|f| f == env.task_fingerprint()),
-        "{} was trained on another task than its run's task.toml: it records task fingerprint {:016x}, the \
-         task.toml's is {:016x}",
-        path.display(),
-        header.task_fingerprint.unwrap_or_default(),
-        env.task_fingerprint()
-    );
+    env.check_task_fingerprint(header.task_fingerprint)
+        .with_context(|| format!("{} was trained on another task than its run's task.toml", path.display()))?;
     Ok(bytes)
 }
 
