@@ -228,7 +228,11 @@ pub struct Cancelled;
 /// [`Cancelled`] if `cancel` is given and raised: the one check of evaluation, its episodes
 /// and training episodes.
 pub(crate) fn check_cancel(cancel: Option<&AtomicBool>) -> Result<()> {
-    if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) { Err(Cancelled.into()) } else { Ok(()) }
+    if raised(cancel) { Err(Cancelled.into()) } else { Ok(()) }
+}
+
+fn raised(cancel: Option<&AtomicBool>) -> bool {
+    cancel.is_some_and(|c| c.load(Ordering::Relaxed))
 }
 
 /// Runs one greedy episode of at most the task's episode length from `start` (no cache).
@@ -497,7 +501,7 @@ impl<'a> Evaluator<'a> {
 
     /// True once the cancel flag is raised.
     pub fn cancelled(&self) -> bool {
-        check_cancel(self.cancel).is_err()
+        raised(self.cancel)
     }
 
     /// The cancel flag, for work done beside the evaluations (training episodes).
