@@ -61,13 +61,13 @@ impl<'a, T: Real, const D: usize> BuffersMut<'a, T, D> {
         covariance: &'a mut [T],
         vectors: [&'a mut [T]; VECTOR_COUNT],
     ) -> Option<Self> {
-        let packed = packed_for(capacity)?;
-        let ok = dictionary.len() == capacity
-            && tags.len() == capacity
-            && cholesky.len() == packed
-            && covariance.len() == packed
-            && vectors.iter().all(|v| v.len() == capacity);
-        if !ok {
+        let fit = lengths_fit(
+            capacity,
+            [dictionary.len(), tags.len()],
+            [cholesky.len(), covariance.len()],
+            vectors.each_ref().map(|v| v.len()),
+        );
+        if !fit {
             return None;
         }
         let [mean, gain, previous, weights, row, kvec, coeffs, product] = vectors;
@@ -98,13 +98,13 @@ impl<'a, T: Real, const D: usize> Buffers<'a, T, D> {
         covariance: &'a [T],
         vectors: [&'a [T]; VECTOR_COUNT],
     ) -> Option<Self> {
-        let packed = packed_for(capacity)?;
-        let ok = dictionary.len() == capacity
-            && tags.len() == capacity
-            && cholesky.len() == packed
-            && covariance.len() == packed
-            && vectors.iter().all(|v| v.len() == capacity);
-        if !ok {
+        let fit = lengths_fit(
+            capacity,
+            [dictionary.len(), tags.len()],
+            [cholesky.len(), covariance.len()],
+            vectors.each_ref().map(|v| v.len()),
+        );
+        if !fit {
             return None;
         }
         let [mean, _gain, _previous, weights, ..] = vectors;
@@ -122,6 +122,15 @@ impl<T: Real, const D: usize> BuffersMut<'_, T, D> {
     pub fn capacity(&self) -> usize {
         self.tags.len()
     }
+}
+
+/// True if every buffer length matches a valid `capacity`: the per-entry buffers and the
+/// vectors `capacity` entries, the packed triangles `capacity·(capacity+1)/2`.
+fn lengths_fit(capacity: usize, per_entry: [usize; 2], triangles: [usize; 2], vectors: [usize; VECTOR_COUNT]) -> bool {
+    let Some(packed) = packed_for(capacity) else {
+        return false;
+    };
+    per_entry.iter().chain(&vectors).all(|&len| len == capacity) && triangles.iter().all(|&len| len == packed)
 }
 
 /// The packed length for a valid capacity (1 ≤ capacity ≤ 65535), tested in this order so
@@ -213,26 +222,58 @@ impl<T: Real, const D: usize, const M: usize, const P: usize> Default for ArrayS
 
 impl<T: Real, const D: usize, const M: usize, const P: usize> Storage<T, D> for ArrayStorage<T, D, M, P> {
     fn buffers(&self) -> Option<Buffers<'_, T, D>> {
-        let [v0, v1, v2, v3, v4, v5, v6, v7] = &self.vectors;
-        Buffers::new(
-            M,
-            &self.dictionary,
-            &self.tags,
-            &self.cholesky,
-            &self.covariance,
-            [v0, v1, v2, v3, v4, v5, v6, v7],
-        )
+        let vectors = self.vectors.each_ref().map(|v| &v[..]);
+        Buffers::new(M, &self.dictionary, &self.tags, &self.cholesky, &self.covariance, vectors)
     }
 
     fn buffers_mut(&mut self) -> Option<BuffersMut<'_, T, D>> {
-        let [v0, v1, v2, v3, v4, v5, v6, v7] = &mut self.vectors;
-        BuffersMut::new(
-            M,
-            &mut self.dictionary,
-            &mut self.tags,
-            &mut self.cholesky,
-            &mut self.covariance,
-            [v0, v1, v2, v3, v4, v5, v6, v7],
-        )
+        let vectors = self.vectors.each_mut().map(|v| &mut v[..]);
+        BuffersMut::new(M, &mut self.dictionary, &mut self.tags, &mut self.cholesky, &mut self.covariance, vectors)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Buffers for capacity 3 (packed 6), with one length changed by `grow[i]` entries:
+    /// 0 dictionary, 1 tags, 2 Cholesky factor, 3 covariance, 4.. the vectors.
+    fn views_fit(capacity: usize, grow: [usize; 4 + VECTOR_COUNT]) -> (bool, bool) {
+        let packed = capacity * (capacity + 1) / 2;
+        let mut dictionary = std::vec![[0.0f64; 2]; capacity + grow[0]];
+        let mut tags = std::vec![0u16; capacity + grow[1]];
+        let mut cholesky = std::vec![0.0f64; packed + grow[2]];
+        let mut covariance = std::vec![0.0f64; packed + grow[3]];
+        let mut vectors: std::vec::Vec<std::vec::Vec<f64>> =
+            (0..VECTOR_COUNT).map(|i| std::vec![0.0; capacity + grow[4 + i]]).collect();
+        let read = {
+            let v: std::vec::Vec<&[f64]> = vectors.iter().map(|v| &v[..]).collect();
+            let v: [&[f64]; VECTOR_COUNT] = v.try_into().unwrap();
+            Buffers::<f64, 2>::new(capacity, &dictionary, &tags, &cholesky, &covariance, v).is_some()
+        };
+        let v: std::vec::Vec<&mut [f64]> = vectors.iter_mut().map(|v| &mut v[..]).collect();
+        let v: [&mut [f64]; VECTOR_COUNT] = v.try_into().unwrap();
+        let write = BuffersMut::<f64, 2>::new(capacity, &mut dictionary, &mut tags, &mut cholesky, &mut covariance, v)
+            .is_some();
+        (read, write)
+    }
+
+    #[test]
+    fn every_buffer_length_is_checked_against_the_capacity() {
+        assert_eq!(views_fit(3, [0; 4 + VECTOR_COUNT]), (true, true));
+        for i in 0..4 + VECTOR_COUNT {
+            let mut grow = [0; 4 + VECTOR_COUNT];
+            grow[i] = 1;
+            assert_eq!(views_fit(3, grow), (false, false), "buffer {i} one entry too long");
+        }
+        // Capacity 0 is refused even though every (empty) buffer matches it.
+        assert_eq!(views_fit(0, [0; 4 + VECTOR_COUNT]), (false, false));
+    }
+
+    #[test]
+    fn capacity_is_bounded_by_the_u16_tags() {
+        assert!(packed_for(usize::from(u16::MAX)).is_some());
+        assert!(packed_for(usize::from(u16::MAX) + 1).is_none());
+        assert!(packed_for(usize::MAX).is_none());
     }
 }

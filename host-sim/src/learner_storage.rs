@@ -31,19 +31,19 @@ impl<T: Real, const D: usize> HeapStorage<T, D> {
 
 impl<T: Real, const D: usize> Storage<T, D> for HeapStorage<T, D> {
     fn buffers(&self) -> Option<Buffers<'_, T, D>> {
-        let vectors = std::array::from_fn(|i| &*self.vectors[i]);
+        let vectors = self.vectors.each_ref().map(|v| &v[..]);
         Buffers::new(self.capacity, &self.dictionary, &self.tags, &self.cholesky, &self.covariance, vectors)
     }
 
     fn buffers_mut(&mut self) -> Option<BuffersMut<'_, T, D>> {
-        let [a, b, c, d, e, f, g, h] = &mut self.vectors;
+        let vectors = self.vectors.each_mut().map(|v| &mut v[..]);
         BuffersMut::new(
             self.capacity,
             &mut self.dictionary,
             &mut self.tags,
             &mut self.cholesky,
             &mut self.covariance,
-            [a, b, c, d, e, f, g, h],
+            vectors,
         )
     }
 }

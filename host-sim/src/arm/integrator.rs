@@ -183,19 +183,21 @@ impl ArmModel {
         }
     }
 
+    /// Writes the two base nodes: from the base's angle and rate if it rotates (returning
+    /// true), else the pinned ones.
+    #[inline]
+    fn place_base_nodes(&self, angle: f64, rate: f64, pinned: &[[f64; 4]; 2], nodes: &mut [[f64; 4]]) -> bool {
+        let rotating = self.base.mode == BaseMode::Rotating;
+        let base = if rotating { self.base_nodes(angle, rate) } else { *pinned };
+        nodes[..2].copy_from_slice(&base);
+        rotating
+    }
+
     /// Writes node states for the RK4 vector `y` into `nodes`.
     #[inline]
     fn nodes_from_y(&self, y: &[f64], pinned: &[[f64; 4]; 2], nodes: &mut [[f64; 4]]) -> usize {
-        let o = if self.base.mode == BaseMode::Rotating {
-            let b = self.base_nodes(y[0], y[1]);
-            nodes[0] = b[0];
-            nodes[1] = b[1];
-            2
-        } else {
-            nodes[0] = pinned[0];
-            nodes[1] = pinned[1];
-            0
-        };
+        // A rotating base's angle and rate lead the vector.
+        let o = if self.place_base_nodes(y[0], y[1], pinned, nodes) { 2 } else { 0 };
         for (k, n) in nodes.iter_mut().enumerate().skip(2) {
             let s = &y[o + 4 * (k - 2)..o + 4 * (k - 2) + 4];
             *n = [s[0], s[1], s[2], s[3]];
@@ -206,16 +208,8 @@ impl ArmModel {
     /// Writes node states for ROS2's (q, u) into `nodes`.
     #[inline]
     pub(crate) fn nodes_from_qu(&self, q: &[f64], u: &[f64], pinned: &[[f64; 4]; 2], nodes: &mut [[f64; 4]]) {
-        let o = if self.base.mode == BaseMode::Rotating {
-            let b = self.base_nodes(q[0], u[0]);
-            nodes[0] = b[0];
-            nodes[1] = b[1];
-            1
-        } else {
-            nodes[0] = pinned[0];
-            nodes[1] = pinned[1];
-            0
-        };
+        // A rotating base's angle leads q and its rate leads u.
+        let o = if self.place_base_nodes(q[0], u[0], pinned, nodes) { 1 } else { 0 };
         for (k, n) in nodes.iter_mut().enumerate().skip(2) {
             let i = o + 2 * (k - 2);
             *n = [q[i], q[i + 1], u[i], u[i + 1]];
