@@ -1,8 +1,10 @@
 //! How do a trained controller's failing greedy episodes end? Runs the frozen model of a run
 //! directory from each of the run's test states and sorts the episodes that miss the goal by
 //! their last four decisions: a *fixed point* (one action repeated while the arm barely
-//! moves), a *2-cycle* (two actions alternating), or anything else; and compares what the
-//! model predicts at their start states with what those episodes returned.
+//! moves), a *2-cycle* (two actions alternating; the program prints how near the arm comes
+//! back, every second decision, to where it was, so that a cycle of actions can be told from
+//! a cycle of states), or anything else; and compares what the model predicts at their start
+//! states with what those episodes returned.
 //!
 //! ```text
 //! cargo run --release --example failure_modes -- RUN-DIR [RUN-DIR …] [--model FILE] [--trace N]
@@ -39,6 +41,9 @@ struct Tally {
     two_cycles: usize,
     /// How far the other misses' kernel inputs moved over their last decision.
     other_last_moves: Vec<f64>,
+    /// For each 2-cycle, the largest distance between kernel inputs two decisions apart over
+    /// its last four decisions (0 for a cycle the state repeats exactly).
+    cycle_returns: Vec<f64>,
     predicted_at_failed_starts: f64,
     returned_by_failures: f64,
     predicted_at_successful_starts: f64,
@@ -61,13 +66,16 @@ fn main() -> Result<()> {
     for dir in &dirs {
         let mut t = tally(dir, &model_file, trace).with_context(|| format!("run {}", dir.display()))?;
         t.other_last_moves.sort_by(f64::total_cmp);
+        t.cycle_returns.sort_by(f64::total_cmp);
         // An empty group has no median or mean: say so rather than print NaN.
         let shown = |x: Option<f64>| x.map_or_else(|| "n/a".to_string(), |x| format!("{x:.2}"));
-        let other_move = shown(t.other_last_moves.get(t.other_last_moves.len() / 2).copied());
+        let median = |v: &[f64]| shown(v.get(v.len() / 2).copied());
+        let other_move = median(&t.other_last_moves);
+        let cycle_return = median(&t.cycle_returns);
         let successes = t.episodes - t.failures;
         let mean = |sum: f64, n: usize| shown((n > 0).then(|| sum / n as f64));
         println!(
-            "{}: {successes}/{} reach the goal; of the {} failures {} end at a fixed point, {} in a 2-cycle, {} otherwise (their last decision moved the input by {other_move} on the median); \
+            "{}: {successes}/{} reach the goal; of the {} failures {} end at a fixed point, {} in a 2-cycle (returning within {cycle_return} of the input two decisions before, on the median), {} otherwise (their last decision moved the input by {other_move} on the median); \
              V̂ at the start against the return: failures {} against {}, successes {} against {}",
             dir.display(),
             t.episodes,
@@ -104,6 +112,7 @@ fn tally(dir: &Path, model_file: &str, mut trace: usize) -> Result<Tally> {
         let predicted = model.value(&env.features(start))?;
         let mut state = start.clone();
         let (mut actions, mut moves, mut lines) = (Vec::new(), Vec::new(), Vec::new());
+        let mut inputs = vec![env.features(start)];
         let (mut returned, mut reached) = (0.0, false);
         for _ in 0..env.task().episode.max_decisions() {
             let look = Lookahead::simulate(&env, &state, false, &mut ws)?;
@@ -127,7 +136,9 @@ fn tally(dir: &Path, model_file: &str, mut trace: usize) -> Result<Tally> {
             actions.push(choice.action);
             match step.outcome {
                 Outcome::Running => {
-                    moves.push(distance(&env.features(&state), &env.features(&step.state)));
+                    let input = env.features(&step.state);
+                    moves.push(distance(inputs.last().context("the start's input")?, &input));
+                    inputs.push(input);
                     state = step.state;
                 }
                 Outcome::Goal { .. } => {
@@ -152,6 +163,8 @@ fn tally(dir: &Path, model_file: &str, mut trace: usize) -> Result<Tally> {
                 t.fixed_points += 1;
             } else if tail[0] != tail[1] && tail[0] == tail[2] && tail[1] == tail[3] {
                 t.two_cycles += 1;
+                let last = &inputs[inputs.len() - TAIL - 1..];
+                t.cycle_returns.push(last.windows(3).map(|w| distance(&w[0], &w[2])).fold(0.0, f64::max));
             } else if let Some(&last) = moves.last() {
                 t.other_last_moves.push(last);
             }
