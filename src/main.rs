@@ -8,6 +8,7 @@ use host_sim::eval::Cancelled;
 use host_sim::train::Interrupted;
 
 fn main() -> ExitCode {
+    restore_default_sigpipe();
     match host_sim::cli::run() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -18,3 +19,19 @@ fn main() -> ExitCode {
         }
     }
 }
+
+/// Rust starts with SIGPIPE ignored, so a write to a closed pipe (`octo inspect FILE | head`)
+/// fails and `println!` panics; with the default disposition the process ends quietly, as
+/// other Unix tools do. A run being written when that happens is left as a `.…partial`
+/// directory, like any other interruption.
+#[cfg(unix)]
+fn restore_default_sigpipe() {
+    // SAFETY: called first in `main`, before any other thread exists, with a disposition
+    // valid for SIGPIPE; nothing in this process installed a SIGPIPE handler to lose.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+#[cfg(not(unix))]
+fn restore_default_sigpipe() {}
