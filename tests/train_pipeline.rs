@@ -589,6 +589,22 @@ fn the_command_line_reports_errors_plainly() {
     assert_fails(&train(&["--kernel-amplitude", "inf"]), "kernel amplitude (`kernel_amplitude`, `--kernel-amplitude`)");
     assert_fails(&train(&["--noise-variance", "1e-300"]), "within f32's normal range");
     assert_fails(&train(&["--epsilon0", "1.5"]), "ε₀ (`epsilon0`, `--epsilon0`) must be in [0, 1], not 1.5");
+    // Another method's flag is refused rather than ignored; in range it is the method's own.
+    assert_fails(&train(&["--action-cross", "0.5"]), "--action-cross is GPSARSA's");
+    assert_fails(&train(&["--method", "sarsa", "--action-cross", "1"]), "must be in [0, 1), not 1");
+    assert_fails(&train(&["--swap-max-episodes", "9"]), "the --swap-* flags are the actor-critic's");
+    assert_fails(
+        &train(&["--method", "actor-critic", "--swap-min-episodes", "30"]),
+        "1 ≤ swap_min_episodes (30, `--swap-min-episodes`) ≤ swap_max_episodes (25",
+    );
+    assert_fails(
+        &train(&["--method", "actor-critic", "--swap-variance-ratio", "nan"]),
+        "must be finite and ≥ 0, not NaN",
+    );
+    let sarsa = train(&["--method", "sarsa", "--action-cross", "0.25", "--episodes", "1", "--test-states", "2"]);
+    assert!(sarsa.status.success(), "{}", String::from_utf8_lossy(&sarsa.stderr));
+    let settings = &read_summary(Path::new(&runs).join("test-reach-sarsa-seed1"))["settings"];
+    assert_eq!(settings["action_cross"], 0.25);
     let empty = p("no-tasks-here");
     std::fs::create_dir_all(&empty).unwrap();
     assert_fails(&octo(&["reproduce", "--task-dir", &empty, "--out", &p("report")]), "holds none of");

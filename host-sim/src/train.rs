@@ -249,7 +249,11 @@ impl TrainSettings {
         );
         self.config().validate().map_err(|e| anyhow!("learner settings: {e}"))?;
         gptd_core::Kernel::validate(&self.kernel()).map_err(|e| anyhow!("kernel settings: {e}"))?;
-        ActionKernel { cross: self.action_cross }.validate().map_err(|e| anyhow!("action kernel: {e}"))?;
+        ensure!(
+            ActionKernel { cross: self.action_cross }.validate().is_ok(),
+            "the action-kernel cross-correlation ρ (`--action-cross`) must be in [0, 1), not {}",
+            self.action_cross
+        );
         if !(self.variance_bonus >= 0.0 && self.variance_bonus.is_finite()) {
             bail!(
                 "the variance bonus β (`variance_bonus`, `--variance-bonus`) must be finite and ≥ 0, not {}",
@@ -264,11 +268,14 @@ impl TrainSettings {
         }
         if self.method == Method::ActorCritic {
             if !(self.swap_variance_ratio >= 0.0 && self.swap_variance_ratio.is_finite()) {
-                bail!("the swap variance ratio must be finite and ≥ 0");
+                bail!(
+                    "the swap variance ratio (`--swap-variance-ratio`) must be finite and ≥ 0, not {}",
+                    self.swap_variance_ratio
+                );
             }
             if !(1..=self.swap_max_episodes).contains(&self.swap_min_episodes) {
                 bail!(
-                    "actor-critic needs 1 ≤ swap_min_episodes ({}) ≤ swap_max_episodes ({})",
+                    "actor-critic needs 1 ≤ swap_min_episodes ({}, `--swap-min-episodes`) ≤ swap_max_episodes ({}, `--swap-max-episodes`)",
                     self.swap_min_episodes,
                     self.swap_max_episodes
                 );

@@ -37,30 +37,33 @@ pub struct TrainArgs {
     /// Number of test states (task default, 100, if omitted).
     #[arg(long)]
     pub test_states: Option<usize>,
-    /// ε₀ of the exploration schedule.
+    /// ε₀ of the exploration schedule (task default if omitted).
     #[arg(long)]
     pub epsilon0: Option<f64>,
-    /// N½ of the exploration schedule (successes that halve ε; 0 keeps ε = ε₀).
+    /// N½ of the exploration schedule (successes that halve ε; 0 keeps ε = ε₀; task default
+    /// if omitted).
     #[arg(long)]
     pub n_half: Option<f64>,
-    /// Kernel amplitude a of a·(xᵀy + 1)³ (or of the Gaussian, with --kernel-length-scale).
+    /// Kernel amplitude a of a·(xᵀy + 1)³ (or of the Gaussian, with --kernel-length-scale;
+    /// task default if omitted).
     #[arg(long)]
     pub kernel_amplitude: Option<f64>,
     /// A Gaussian kernel a·exp(−‖x − y‖²/2ℓ²) of this length scale ℓ (scaled input units)
     /// instead of the paper's polynomial (task default if omitted).
     #[arg(long)]
     pub kernel_length_scale: Option<f64>,
-    /// Noise variance σ².
+    /// Noise variance σ² (task default if omitted).
     #[arg(long)]
     pub noise_variance: Option<f64>,
-    /// ALD threshold ν (absolute, in the kernel's units).
+    /// ALD threshold ν (absolute, in the kernel's units; task default if omitted).
     #[arg(long)]
     pub ald_threshold: Option<f64>,
-    /// Dictionary capacity M.
+    /// Dictionary capacity M (task default if omitted).
     #[arg(long)]
     pub capacity: Option<usize>,
     /// Dictionary states drawn after each episode; the one with the largest posterior
-    /// variance starts the next (the paper: 10; 1 draws the start at random).
+    /// variance starts the next (the paper: 10; 1 draws the start at random; task default if
+    /// omitted).
     #[arg(long)]
     pub start_candidates: Option<usize>,
     /// GPTD noise model (default: the task's `noise`, else deterministic for lookahead methods, monte-carlo for sarsa).
@@ -75,6 +78,20 @@ pub struct TrainArgs {
     /// sarsa, which ignores the task's).
     #[arg(long)]
     pub variance_bonus: Option<f64>,
+    /// GPSARSA's action-kernel cross-correlation ρ in [0, 1) between different actions
+    /// (default 0: actions share nothing).
+    #[arg(long)]
+    pub action_cross: Option<f64>,
+    /// Actor-critic: swap roles once the critic's mean posterior variance over the states it
+    /// met falls below this fraction of their prior variance (default 0.05)…
+    #[arg(long)]
+    pub swap_variance_ratio: Option<f64>,
+    /// …but not before the critic has learned from this many episodes (default 5)…
+    #[arg(long)]
+    pub swap_min_episodes: Option<usize>,
+    /// …and at the latest after this many episodes in one phase (default 25).
+    #[arg(long)]
+    pub swap_max_episodes: Option<usize>,
     /// Directory holding run directories.
     #[arg(long, default_value = "runs")]
     pub runs_dir: PathBuf,
@@ -106,6 +123,15 @@ impl TrainArgs {
             }
             task.test_states.count = n;
         }
+        // A flag of another method's would be ignored without a word: refused instead.
+        if self.method != Method::Sarsa && self.action_cross.is_some() {
+            bail!("--action-cross is GPSARSA's (`--method sarsa`), not {}'s", self.method.name());
+        }
+        let swap_flag_given =
+            self.swap_variance_ratio.is_some() || self.swap_min_episodes.is_some() || self.swap_max_episodes.is_some();
+        if self.method != Method::ActorCritic && swap_flag_given {
+            bail!("the --swap-* flags are the actor-critic's (`--method actor-critic`), not {}'s", self.method.name());
+        }
         let mut s = TrainSettings::from_task(&task, self.method, self.seed);
         macro_rules! set {
             ($($field:ident),*) => { $( if let Some(v) = self.$field { s.$field = v; } )* };
@@ -122,7 +148,11 @@ impl TrainArgs {
             start_candidates,
             noise,
             timeout,
-            variance_bonus
+            variance_bonus,
+            action_cross,
+            swap_variance_ratio,
+            swap_min_episodes,
+            swap_max_episodes
         );
         if self.kernel_length_scale.is_some() {
             s.kernel_length_scale = self.kernel_length_scale;
@@ -229,7 +259,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     };
     println!("task {} · method {} · seed {} · {} episodes {wall}", s.task, s.method, s.seed, s.episodes);
     println!(
-        "success: final {} · best {} · reached 90% at {} · 99% at {} · 100% at {} (episodes)",
+        "success: final {} · best {} · episodes to 90/99/100%: {} / {} / {}",
         pct(s.final_success_rate),
         pct(s.best_success_rate),
         eps(s.episodes_to_90),
