@@ -41,6 +41,8 @@ pub fn curve_svg(title: &str, series: &[Series<'_>], max_time: f64) -> Result<St
             .configure_mesh()
             .x_desc("training episodes")
             .y_desc("success rate (%), solid")
+            .x_label_formatter(&|episode| format!("{episode:.0}"))
+            .y_label_formatter(&|percent| format!("{percent:.0}"))
             .light_line_style(WHITE.mix(0.0))
             .draw()
             .map_err(|e| anyhow!("{e}"))?;

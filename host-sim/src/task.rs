@@ -327,8 +327,10 @@ pub struct TrainingSpec {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum TimeOut {
-    /// V̂(x_T) continues from the last state (written out only when not the default, so
-    /// the settings of runs made before the option existed still match).
+    /// The last transition is learned like any other: V̂ continues from the state reached
+    /// (the default).
+    // Serialised only when not the default, so that the settings of runs made before the
+    // option existed still compare equal.
     #[default]
     Bootstrap,
     /// The last transition is absorbing, like reaching the goal.
@@ -526,7 +528,7 @@ impl TaskSpec {
             ContactPart::Any => arm_touches(initial.nodes(), &goal),
             ContactPart::Tip => tip_touches(initial.nodes(), &goal),
         };
-        ensure!(!goal_touched, "the initial arm already touches the goal ({:?} contact)", self.goal.contact);
+        ensure!(!goal_touched, "the initial arm already touches the goal ({} contact)", self.goal.contact);
         if let Some(o) = &self.obstacle {
             ensure!(!arm_touches(initial.nodes(), &o.circle()), "the initial arm already touches the obstacle");
         }

@@ -60,6 +60,16 @@ pub enum BaseMode {
     Rotating,
 }
 
+/// The task-file spelling (`fixed`, `rotating`).
+impl std::fmt::Display for BaseMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            BaseMode::Fixed => "fixed",
+            BaseMode::Rotating => "rotating",
+        })
+    }
+}
+
 impl FromStr for BaseMode {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {

@@ -31,6 +31,16 @@ pub enum ContactPart {
     Tip,
 }
 
+/// The task-file spelling (`any`, `tip`).
+impl std::fmt::Display for ContactPart {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ContactPart::Any => "any",
+            ContactPart::Tip => "tip",
+        })
+    }
+}
+
 /// When a contact was first seen within a decision interval.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ContactEvent {

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail, ensure};
 use clap::Args;
-use gptd_core::AnyKernel;
+use gptd_core::{AnyKernel, NoiseModel};
 
 use super::train::cancel_flag;
 use crate::controller::{Controller, ModelRef};
@@ -63,7 +63,7 @@ fn run_kernel(dir: &Path) -> Result<AnyKernel<f64>> {
 /// Runs `octo eval`.
 pub fn run_eval(args: &EvalArgs) -> Result<()> {
     let bytes = std::fs::read(&args.model).with_context(|| format!("reading {}", args.model.display()))?;
-    let model = ModelRef::parse(&bytes).with_context(|| format!("{} is not a usable model", args.model.display()))?;
+    let model = ModelRef::parse(&bytes).with_context(|| format!("{} is not a valid model", args.model.display()))?;
     let run_dir = run_dir_of(&args.model);
     if let Some(dir) = &run_dir {
         require_complete(dir)?;
@@ -181,7 +181,11 @@ pub fn run_inspect(args: &InspectArgs) -> Result<()> {
     if header.state_action {
         println!("  action kernel     cross-correlation {}", header.action_cross);
     }
-    println!("  noise model       {:?}", header.noise);
+    let noise = match header.noise {
+        NoiseModel::Deterministic => "deterministic",
+        NoiseModel::MonteCarlo => "monte-carlo",
+    };
+    println!("  noise model       {noise}");
     println!("  discount          {}", header.discount);
     println!("  variance factors  {}", if header.has_variance { "yes" } else { "no (mean only)" });
     match header.task_fingerprint {

@@ -109,13 +109,16 @@ fn censored_stat(values: &[Option<usize>], budget: usize) -> String {
     if n == 1 { median } else { format!("{median} ({}–{})", show(v[0]), show(v[n - 1])) }
 }
 
-fn episodes_to(s: &Summary, target: f64) -> Option<usize> {
+/// The first evaluated episode at which a run reached `target`: from its summary for the
+/// 99 % and 100 % targets, else (the obstacle task's peak) the first point of its curve at or
+/// above it.
+fn episodes_to(s: &Summary, curve: &[(f64, f64, f64)], target: f64) -> Option<usize> {
     if target >= 1.0 {
         s.episodes_to_100
     } else if target >= 0.99 {
         s.episodes_to_99
     } else {
-        None
+        curve.iter().find(|&&(_, success, _)| success >= target).map(|&(episode, _, _)| episode as usize)
     }
 }
 
@@ -132,8 +135,8 @@ fn check_experiment(name: &str, task: &TaskSpec) -> Result<()> {
     };
     ensure!(
         task.arm.base == base && task.goal.contact == contact && task.obstacle.is_some() == obstacle,
-        "task `{}` given for the paper's `{name}` is not that experiment: it has a {:?} base, {:?} contact and {} \
-         obstacle, the paper's has a {base:?} base, {contact:?} contact and {} obstacle",
+        "task `{}` given for the paper's `{name}` is not that experiment: it has a {} base, {} contact and {} \
+         obstacle, the paper's has a {base} base, {contact} contact and {} obstacle",
         task.name,
         task.arm.base,
         task.goal.contact,
@@ -267,7 +270,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             curves.push((format!("seed {seed}"), points));
             summaries.push(summary);
         }
-        let to_target: Vec<Option<usize>> = summaries.iter().map(|s| episodes_to(s, paper.target)).collect();
+        let to_target: Vec<Option<usize>> =
+            summaries.iter().zip(&curves).map(|(s, (_, curve))| episodes_to(s, curve, paper.target)).collect();
         let reached = format!("{}/{} seeds reached it", to_target.iter().flatten().count(), summaries.len());
         let pct = |v: f64| format!("{:.0} %", 100.0 * v);
         let int = |v: f64| format!("{v:.0}");
@@ -277,11 +281,12 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let times: Vec<f64> = summaries.iter().map(|s| s.final_mean_time_to_goal_s).collect();
         let walls: Vec<f64> = summaries.iter().map(|s| s.wall_s).collect();
         let target = if paper.target < 0.99 { format!("peak ≥ {}", pct(paper.target)) } else { pct(paper.target) };
-        let episodes_cell = if paper.target < 0.99 {
-            format!("n/a (best {})", stat(&bests, pct))
-        } else {
-            format!("{} ({reached}; paper {})", censored_stat(&to_target, task.training.episodes), paper.episodes)
-        };
+        let episodes_cell = format!(
+            "{} ({reached}; paper {}{})",
+            censored_stat(&to_target, task.training.episodes),
+            if paper.target < 0.99 { "≈ " } else { "" },
+            paper.episodes
+        );
         let _ = writeln!(
             report,
             "| {name} | {} | {target} | {episodes_cell} | {} | {} | {} ({}) | {} | {} |",
@@ -306,7 +311,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let first = &summaries[0];
         let _ = writeln!(
             sections,
-            "Goal ({:.3}, {:.3}) radius {:.3} {}, contact: {:?}; {} actions; {} training episodes, evaluation every {}{}{}{}.\n",
+            "Goal ({:.3}, {:.3}) radius {:.3} {}, contact: {}; {} actions; {} training episodes, evaluation every {}{}{}{}.\n",
             task.goal.circle.x,
             task.goal.circle.y,
             task.goal.circle.radius,

@@ -16,16 +16,18 @@ pub struct SimulateArgs {
     #[arg(long, value_parser = clap::value_parser!(Preset))]
     pub preset: Preset,
     /// Integrator time step (default: the preset's own, 0.2 for rl-competition); must divide
-    /// the decision interval.
+    /// the interval of `--steps` (5 time units on rl-competition, 0.4 s on paper-si).
     #[arg(long)]
     pub dt: Option<f64>,
-    /// Base: `fixed` or `rotating` (default rotating, as in the Java simulator).
+    /// Base: `fixed` or `rotating` (rotating as in the Java simulator).
     #[arg(long, default_value = "rotating", value_parser = clap::value_parser!(BaseMode))]
     pub base: BaseMode,
     /// Gravity constant g (default: 0.01 for rl-competition, 0 for paper-si).
     #[arg(long)]
     pub gravity: Option<f64>,
-    /// Number of decision intervals to advance.
+    /// Number of intervals to advance, each the preset's own decision interval: 5 time units on
+    /// rl-competition (one step of the Java environment; the tasks decide every 25), 0.4 s on
+    /// paper-si.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub steps: u64,
     /// Named activation pattern held for every step.
@@ -228,7 +230,16 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
         });
         println!("{out}");
     } else {
-        println!("{} after {} steps ({} substeps of dt = {}):", args.preset, args.steps, substeps, model.dt());
+        let unit = if args.preset == Preset::PaperSi { " s" } else { " time units" };
+        let intervals = if args.steps == 1 { "interval" } else { "intervals" };
+        println!(
+            "{} after {} {intervals} of {}{unit} ({} substeps of dt = {}):",
+            args.preset,
+            args.steps,
+            model.decision_interval(),
+            substeps,
+            model.dt()
+        );
         println!("  base angle {:.6} rad, base omega {:.6e}", state.base_angle(), state.base_omega());
         println!("  dorsal tip ({:.6}, {:.6})", tip[0], tip[1]);
         println!("  max area error {area_error:.3e}, muscle energy {energy:.6e}");
