@@ -28,7 +28,7 @@ pub struct SimulateArgs {
     /// Number of intervals to advance, each the preset's own decision interval: 5 time units on
     /// rl-competition (one step of the Java environment; the tasks decide every 25), 0.4 s on
     /// paper-si.
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     pub steps: u64,
     /// Named activation pattern held for every step.
     #[arg(long, conflicts_with = "activations", required_unless_present = "activations",
