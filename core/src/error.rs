@@ -181,6 +181,8 @@ pub enum ModelError {
     UnknownKernel(u8),
     /// Kernel parameters out of range.
     InvalidKernel,
+    /// The header's discount factor is not in [0, 1].
+    InvalidDiscount,
     /// A header field that gives the model an impossible shape.
     InvalidShape(ShapeField),
     /// Declared sizes overflow the address space.
@@ -223,6 +225,7 @@ impl fmt::Display for ModelError {
             ModelError::ReservedBytes => f.write_str("reserved header bytes are not zero"),
             ModelError::UnknownKernel(c) => write!(f, "unknown kernel code {c}"),
             ModelError::InvalidKernel => f.write_str("kernel parameters are out of range"),
+            ModelError::InvalidDiscount => f.write_str("the discount factor in the header is not in [0, 1]"),
             ModelError::InvalidShape(ShapeField::Dimension(d)) => {
                 write!(f, "invalid model shape: input dimension {d} (must be at least 1)")
             }

@@ -369,6 +369,12 @@ fn malformed_files_give_typed_errors() {
     let mut bad = good.clone();
     bad[28..32].copy_from_slice(&0u32.to_le_bytes());
     assert_eq!(parse(&bad), Err(ModelError::InvalidKernel));
+    for discount in [f64::NAN, 1.5, -0.1] {
+        let mut bad = good.clone();
+        bad[56..64].copy_from_slice(&discount.to_le_bytes());
+        assert_eq!(parse(&bad), Err(ModelError::InvalidDiscount), "discount {discount}");
+    }
+    assert!(ModelError::InvalidDiscount.to_string().contains("discount"));
     let mut bad = good.clone();
     bad[16..20].copy_from_slice(&0u32.to_le_bytes());
     assert_eq!(parse(&bad), Err(ModelError::InvalidShape(ShapeField::DictionaryLen(0))));

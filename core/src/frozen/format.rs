@@ -35,7 +35,7 @@
 //! | 32 | 8 | `f64`: polynomial offset c, or Gaussian length scale ℓ |
 //! | 40 | 8 | `f64`: kernel amplitude a |
 //! | 48 | 8 | `f64`: action-kernel cross-correlation ρ (state-action models; 0 otherwise) |
-//! | 56 | 8 | `f64`: discount γ the model was trained with (informational) |
+//! | 56 | 8 | `f64`: discount γ the model was trained with (informational; must lie in [0, 1]) |
 //! | 64 | 8 | task fingerprint, `u64` (flag bit 3 only; absent otherwise, and the sections below start 8 bytes earlier) |
 //! | 64 or 72 | 2·d·b | input scaling: d offsets, then d scales (scaled = (x − offset)·scale) |
 //! | … | m·d·b | dictionary, row by row, in scaled coordinates |
@@ -220,7 +220,7 @@ impl ModelHeader {
         }
         let discount = f64_at(56);
         if !(discount.is_finite() && (0.0..=1.0).contains(&discount)) {
-            return Err(ModelError::OutOfRange(crate::error::Section::Header));
+            return Err(ModelError::InvalidDiscount);
         }
         let task_fingerprint = if flags & FLAG_TASK_FINGERPRINT != 0 {
             let needed = HEADER_LEN + TASK_FINGERPRINT_LEN;
