@@ -99,13 +99,35 @@ impl CircleSpec {
 
 /// The goal and what must touch it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(from = "GoalFields", into = "GoalFields")]
 pub struct GoalSpec {
     /// The goal circle.
-    #[serde(flatten)]
     pub circle: CircleSpec,
     /// `any` (any part of the arm) or `tip` (either tip node).
     pub contact: ContactPart,
+}
+
+/// A [`GoalSpec`] as written: the circle's fields beside `contact`. Spelled out rather than
+/// `#[serde(flatten)]`, with which serde cannot list the expected keys of a misspelled one.
+#[derive(Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GoalFields {
+    x: f64,
+    y: f64,
+    radius: f64,
+    contact: ContactPart,
+}
+
+impl From<GoalFields> for GoalSpec {
+    fn from(g: GoalFields) -> Self {
+        GoalSpec { circle: CircleSpec { x: g.x, y: g.y, radius: g.radius }, contact: g.contact }
+    }
+}
+
+impl From<GoalSpec> for GoalFields {
+    fn from(g: GoalSpec) -> Self {
+        GoalFields { x: g.circle.x, y: g.circle.y, radius: g.circle.radius, contact: g.contact }
+    }
 }
 
 /// Rewards per decision interval.
@@ -591,6 +613,12 @@ mod tests {
         let typo = good.replacen("energy_penalty =", "energy_penalt =", 1);
         assert_ne!(typo, good);
         assert!(TaskSpec::from_toml(&typo).is_err(), "unknown keys must be errors");
+        // In the goal too, where the circle's keys stand beside `contact`: the error lists them.
+        let goal_at = good.find("[goal]").unwrap();
+        let (head, goal) = good.split_at(goal_at);
+        let typo = format!("{head}{}", goal.replacen("radius =", "raduis =", 1));
+        let err = format!("{:#}", TaskSpec::from_toml(&typo).unwrap_err());
+        assert!(err.contains("unknown field `raduis`, expected one of `x`, `y`, `radius`, `contact`"), "{err}");
         let bad_activation = good.replacen("dorsal = 1.0", "dorsal = 1.5", 1);
         assert_ne!(bad_activation, good);
         let err = TaskSpec::from_toml(&bad_activation).unwrap_err();
