@@ -83,13 +83,13 @@ pub struct TrainArgs {
     #[arg(long)]
     pub action_cross: Option<f64>,
     /// Actor-critic: swap roles once the critic's mean posterior variance over the states it
-    /// met falls below this fraction of their prior variance (default 0.05)…
+    /// met falls below this fraction of their prior variance (default 0.05).
     #[arg(long)]
     pub swap_variance_ratio: Option<f64>,
-    /// …but not before the critic has learned from this many episodes (default 5)…
+    /// Actor-critic: episodes a critic learns from before it may swap (default 5).
     #[arg(long)]
     pub swap_min_episodes: Option<usize>,
-    /// …and at the latest after this many episodes in one phase (default 25).
+    /// Actor-critic: swap at the latest after this many episodes in one phase (default 25).
     #[arg(long)]
     pub swap_max_episodes: Option<usize>,
     /// Directory holding run directories.
