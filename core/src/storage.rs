@@ -61,13 +61,13 @@ impl<'a, T: Real, const D: usize> BuffersMut<'a, T, D> {
         covariance: &'a mut [T],
         vectors: [&'a mut [T]; VECTOR_COUNT],
     ) -> Option<Self> {
-        let fit = lengths_fit(
-            capacity,
-            [dictionary.len(), tags.len()],
-            [cholesky.len(), covariance.len()],
-            vectors.each_ref().map(|v| v.len()),
-        );
-        if !fit {
+        let packed = packed_for(capacity)?;
+        let ok = dictionary.len() == capacity
+            && tags.len() == capacity
+            && cholesky.len() == packed
+            && covariance.len() == packed
+            && vectors.iter().all(|v| v.len() == capacity);
+        if !ok {
             return None;
         }
         let [mean, gain, previous, weights, row, kvec, coeffs, product] = vectors;
@@ -98,13 +98,13 @@ impl<'a, T: Real, const D: usize> Buffers<'a, T, D> {
         covariance: &'a [T],
         vectors: [&'a [T]; VECTOR_COUNT],
     ) -> Option<Self> {
-        let fit = lengths_fit(
-            capacity,
-            [dictionary.len(), tags.len()],
-            [cholesky.len(), covariance.len()],
-            vectors.each_ref().map(|v| v.len()),
-        );
-        if !fit {
+        let packed = packed_for(capacity)?;
+        let ok = dictionary.len() == capacity
+            && tags.len() == capacity
+            && cholesky.len() == packed
+            && covariance.len() == packed
+            && vectors.iter().all(|v| v.len() == capacity);
+        if !ok {
             return None;
         }
         let [mean, _gain, _previous, weights, ..] = vectors;
@@ -122,15 +122,6 @@ impl<T: Real, const D: usize> BuffersMut<'_, T, D> {
     pub fn capacity(&self) -> usize {
         self.tags.len()
     }
-}
-
-/// True if every buffer length matches a valid `capacity`: the per-entry buffers and the
-/// vectors `capacity` entries, the packed triangles `capacity·(capacity+1)/2`.
-fn lengths_fit(capacity: usize, per_entry: [usize; 2], triangles: [usize; 2], vectors: [usize; VECTOR_COUNT]) -> bool {
-    let Some(packed) = packed_for(capacity) else {
-        return false;
-    };
-    per_entry.iter().chain(&vectors).all(|&len| len == capacity) && triangles.iter().all(|&len| len == packed)
 }
 
 /// The packed length for a valid capacity (1 ≤ capacity ≤ 65535), tested in this order so
@@ -222,13 +213,27 @@ impl<T: Real, const D: usize, const M: usize, const P: usize> Default for ArrayS
 
 impl<T: Real, const D: usize, const M: usize, const P: usize> Storage<T, D> for ArrayStorage<T, D, M, P> {
     fn buffers(&self) -> Option<Buffers<'_, T, D>> {
-        let vectors = self.vectors.each_ref().map(|v| &v[..]);
-        Buffers::new(M, &self.dictionary, &self.tags, &self.cholesky, &self.covariance, vectors)
+        let [v0, v1, v2, v3, v4, v5, v6, v7] = &self.vectors;
+        Buffers::new(
+            M,
+            &self.dictionary,
+            &self.tags,
+            &self.cholesky,
+            &self.covariance,
+            [v0, v1, v2, v3, v4, v5, v6, v7],
+        )
     }
 
     fn buffers_mut(&mut self) -> Option<BuffersMut<'_, T, D>> {
-        let vectors = self.vectors.each_mut().map(|v| &mut v[..]);
-        BuffersMut::new(M, &mut self.dictionary, &mut self.tags, &mut self.cholesky, &mut self.covariance, vectors)
+        let [v0, v1, v2, v3, v4, v5, v6, v7] = &mut self.vectors;
+        BuffersMut::new(
+            M,
+            &mut self.dictionary,
+            &mut self.tags,
+            &mut self.cholesky,
+            &mut self.covariance,
+            [v0, v1, v2, v3, v4, v5, v6, v7],
+        )
     }
 }
 
@@ -236,8 +241,9 @@ impl<T: Real, const D: usize, const M: usize, const P: usize> Storage<T, D> for 
 mod tests {
     use super::*;
 
-    /// Buffers for capacity 3 (packed 6), with one length changed by `grow[i]` entries:
-    /// 0 dictionary, 1 tags, 2 Cholesky factor, 3 covariance, 4.. the vectors.
+    /// Whether read-only and mutable views accept buffers for `capacity` with each length
+    /// grown by `grow[i]` entries: 0 dictionary, 1 tags, 2 Cholesky factor, 3 covariance,
+    /// 4.. the vectors.
     fn views_fit(capacity: usize, grow: [usize; 4 + VECTOR_COUNT]) -> (bool, bool) {
         let packed = capacity * (capacity + 1) / 2;
         let mut dictionary = std::vec![[0.0f64; 2]; capacity + grow[0]];
