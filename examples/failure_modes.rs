@@ -134,19 +134,20 @@ fn tally(dir: &Path, model_file: &str, mut trace: usize) -> Result<Tally> {
             let step = look.into_transition(choice.action);
             returned += step.reward;
             actions.push(choice.action);
-            match step.outcome {
-                Outcome::Running => {
-                    let input = env.features(&step.state);
-                    moves.push(distance(inputs.last().context("the start's input")?, &input));
-                    inputs.push(input);
-                    state = step.state;
-                }
-                Outcome::Goal { .. } => {
-                    reached = true;
-                    break;
-                }
-                _ => break,
+            if let Outcome::Goal { .. } = step.outcome {
+                reached = true;
+                break;
             }
+            // Every decision of a miss, its last too (a time-out, the obstacle or a failed
+            // simulation), adds the input it reached: the tail below reads actions and inputs
+            // aligned.
+            let input = env.features(&step.state);
+            moves.push(distance(inputs.last().context("the start's input")?, &input));
+            inputs.push(input);
+            if step.outcome != Outcome::Running {
+                break;
+            }
+            state = step.state;
         }
         t.episodes += 1;
         if reached {

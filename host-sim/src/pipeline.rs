@@ -191,8 +191,14 @@ pub struct LearnerCounters {
     pub guard_activations: u64,
 }
 
+/// Whether a measured success rate counts as reaching `rate`: with a margin far below one
+/// test state's share, so that a rate of k/n written and read back is never lost to rounding.
+pub fn reaches(success_rate: f64, rate: f64) -> bool {
+    success_rate >= rate - 1e-12
+}
+
 fn first_reaching(curve: &[CurvePoint], rate: f64) -> Option<usize> {
-    curve.iter().find(|p| p.success_rate >= rate - 1e-12).map(|p| p.episode)
+    curve.iter().find(|p| reaches(p.success_rate, rate)).map(|p| p.episode)
 }
 
 /// The learning curve as CSV: one row per evaluation, from `episode` 0 (the untrained

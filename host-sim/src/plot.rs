@@ -41,6 +41,9 @@ pub fn curve_svg(title: &str, series: &[Series<'_>], max_time: f64) -> Result<St
             .configure_mesh()
             .x_desc("training episodes")
             .y_desc("success rate (%), solid")
+            // At most one label an episode, so that a short run's whole-number labels do not
+            // repeat at fractional ticks.
+            .x_labels((max_episode as usize + 1).clamp(2, 11))
             .x_label_formatter(&|episode| format!("{episode:.0}"))
             .y_label_formatter(&|percent| format!("{percent:.0}"))
             .light_line_style(WHITE.mix(0.0))

@@ -251,7 +251,7 @@ impl TrainSettings {
         gptd_core::Kernel::validate(&self.kernel()).map_err(|e| anyhow!("kernel settings: {e}"))?;
         ensure!(
             ActionKernel { cross: self.action_cross }.validate().is_ok(),
-            "the action-kernel cross-correlation ρ (`--action-cross`) must be in [0, 1), not {}",
+            "the action-kernel cross-correlation ρ (`action_cross`, `--action-cross`) must be in [0, 1), not {}",
             self.action_cross
         );
         if !(self.variance_bonus >= 0.0 && self.variance_bonus.is_finite()) {

@@ -18,6 +18,8 @@ fn flags_are_validated() {
     assert!(parse(&["--preset", "rl-competition", "--steps", "2", "--action", "all-dorsal"]).is_ok());
     assert!(parse(&["--preset", "java", "--steps", "2", "--action", "zero"]).is_err());
     assert!(parse(&["--preset", "paper-si", "--steps", "0", "--action", "zero"]).is_err());
+    assert!(parse(&["--preset", "paper-si", "--steps", "1000001", "--action", "zero"]).is_err());
+    assert!(parse(&["--preset", "paper-si", "--steps", "1000000", "--action", "zero"]).is_ok());
     assert!(parse(&["--preset", "paper-si", "--steps", "1"]).is_err(), "an action is required");
     assert!(parse(&["--preset", "paper-si", "--steps", "1", "--action", "wave"]).is_err());
     assert!(parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--activations", "0"]).is_err());

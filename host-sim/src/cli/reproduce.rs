@@ -9,7 +9,7 @@ use clap::Args;
 
 use super::train::{Bar, cancel_flag};
 use crate::arm::{BaseMode, ContactPart, Preset};
-use crate::pipeline::{Summary, TrainJob, execute};
+use crate::pipeline::{Summary, TrainJob, execute, reaches};
 use crate::plot::{Series, curve_svg};
 use crate::run::write_file;
 use crate::task::{BUILTIN_TASKS, TaskSpec, TimeOut};
@@ -118,8 +118,14 @@ fn episodes_to(s: &Summary, curve: &[(f64, f64, f64)], target: f64) -> Option<us
     } else if target >= 0.99 {
         s.episodes_to_99
     } else {
-        curve.iter().find(|&&(_, success, _)| success >= target).map(|&(episode, _, _)| episode as usize)
+        first_at_or_above(curve, target)
     }
+}
+
+/// The episode of the first curve point (episode, success rate, time to goal) whose success
+/// rate reaches `target`.
+fn first_at_or_above(curve: &[(f64, f64, f64)], target: f64) -> Option<usize> {
+    curve.iter().find(|&&(_, success, _)| reaches(success, target)).map(|&(episode, _, _)| episode as usize)
 }
 
 /// The report sets each task beside the paper's experiment of the same name, so a task file
@@ -267,6 +273,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                     Some((f.first()?.parse().ok()?, f.get(1)?.parse().ok()?, f.get(2)?.parse().ok()?))
                 })
                 .collect();
+            ensure!(!points.is_empty(), "{}: curve.csv holds no evaluation", dir.display());
             curves.push((format!("seed {seed}"), points));
             summaries.push(summary);
         }
@@ -395,7 +402,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::censored_stat;
+    use super::{censored_stat, first_at_or_above};
 
     #[test]
     fn seeds_that_never_reach_the_target_count_as_beyond_the_budget() {
@@ -407,5 +414,15 @@ mod tests {
         assert_eq!(censored_stat(&[Some(4), Some(8)], 50), "6 (4–8)");
         assert_eq!(censored_stat(&[Some(10), None], 50), ">30 (10–>50)");
         assert_eq!(censored_stat(&[], 50), "–");
+    }
+
+    #[test]
+    fn the_peak_target_is_the_first_evaluation_at_or_above_it() {
+        let curve = [(0.0, 0.02, 4.0), (20.0, 0.39, 3.5), (40.0, 0.4, 3.1), (60.0, 0.93, 2.0)];
+        assert_eq!(first_at_or_above(&curve, 0.4), Some(40));
+        // A rate of 40/100 read back from a CSV still counts, whatever its last bit.
+        assert_eq!(first_at_or_above(&[(5.0, 40.0 / 100.0 - 1e-15, 4.0)], 0.4), Some(5));
+        assert_eq!(first_at_or_above(&curve, 0.95), None);
+        assert_eq!(first_at_or_above(&[], 0.4), None);
     }
 }

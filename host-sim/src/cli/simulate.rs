@@ -167,6 +167,8 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     }
     let mut state = model.initial_state();
     let (mut energy, mut area_error, mut substeps) = (0.0, 0.0f64, 0usize);
+    // Frames are kept only for a file that needs them: a long run without one stays small.
+    let keep_rows = args.record.is_some() || args.svg.is_some();
     let mut rows = vec![Row { step: 0, time: 0.0, energy: 0.0, area_error: 0.0, state: state.clone() }];
     let mut first_contacts: Vec<Option<(u64, f64)>> = vec![None; circles.len()];
     let mut ws = framed.workspace();
@@ -188,6 +190,9 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
                 }
             }
             state = r.state;
+            if !keep_rows {
+                continue;
+            }
             rows.push(Row {
                 step: k,
                 time: start + frame_len,
