@@ -9,7 +9,7 @@ use clap::Args;
 
 use super::train::{Bar, cancel_flag};
 use crate::arm::{BaseMode, ContactPart, Preset};
-use crate::pipeline::{Summary, TrainJob, execute, reaches};
+use crate::pipeline::{TrainJob, execute, reaches};
 use crate::plot::{Series, curve_svg};
 use crate::run::write_file;
 use crate::task::{BUILTIN_TASKS, TaskSpec, TimeOut};
@@ -109,21 +109,9 @@ fn censored_stat(values: &[Option<usize>], budget: usize) -> String {
     if n == 1 { median } else { format!("{median} ({}–{})", show(v[0]), show(v[n - 1])) }
 }
 
-/// The first evaluated episode at which a run reached `target`: from its summary for the
-/// 99 % and 100 % targets, else (the obstacle task's peak) the first point of its curve at or
-/// above it.
-fn episodes_to(s: &Summary, curve: &[(f64, f64, f64)], target: f64) -> Option<usize> {
-    if target >= 1.0 {
-        s.episodes_to_100
-    } else if target >= 0.99 {
-        s.episodes_to_99
-    } else {
-        first_at_or_above(curve, target)
-    }
-}
-
 /// The episode of the first curve point (episode, success rate, time to goal) whose success
-/// rate reaches `target`.
+/// rate reaches `target`: the rule by which the pipeline writes a summary's `episodes_to_99`
+/// and `episodes_to_100`, applied to every target, the obstacle task's 40 % included.
 fn first_at_or_above(curve: &[(f64, f64, f64)], target: f64) -> Option<usize> {
     curve.iter().find(|&&(_, success, _)| reaches(success, target)).map(|&(episode, _, _)| episode as usize)
 }
@@ -278,7 +266,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             summaries.push(summary);
         }
         let to_target: Vec<Option<usize>> =
-            summaries.iter().zip(&curves).map(|(s, (_, curve))| episodes_to(s, curve, paper.target)).collect();
+            curves.iter().map(|(_, curve)| first_at_or_above(curve, paper.target)).collect();
         let reached = format!("{}/{} seeds reached it", to_target.iter().flatten().count(), summaries.len());
         let pct = |v: f64| format!("{:.0} %", 100.0 * v);
         let int = |v: f64| format!("{v:.0}");
