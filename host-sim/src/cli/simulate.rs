@@ -11,6 +11,7 @@ use crate::render::{RenderOptions, trajectory_svg};
 
 /// Arguments of `octo simulate`.
 #[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("pattern").required(true).args(["action", "activations"])))]
 pub struct SimulateArgs {
     /// Model preset: `rl-competition` (Java simulator) or `paper-si` (SI, Yekutieli et al.).
     #[arg(long, value_parser = clap::value_parser!(Preset))]
@@ -31,8 +32,7 @@ pub struct SimulateArgs {
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     pub steps: u64,
     /// Named activation pattern held for every step.
-    #[arg(long, conflicts_with = "activations", required_unless_present = "activations",
-          value_parser = clap::builder::PossibleValuesParser::new(ACTION_NAMES))]
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(ACTION_NAMES))]
     pub action: Option<String>,
     /// Explicit activations "a_ccw,a_cw,d1,t1,v1,…,dN,tN,vN" (3N + 2 values in [0, 1]).
     #[arg(long, allow_hyphen_values = true)]
