@@ -103,11 +103,10 @@ pub enum ShapeField {
     },
 }
 
-/// Which part of a model file a [`ModelError`] refers to.
+/// Which section after the header a [`ModelError`] refers to (the header's own faults have
+/// variants of their own).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Section {
-    /// The fixed-size header.
-    Header,
     /// The input scaling (offsets and scales).
     Scaling,
     /// The dictionary points.
@@ -125,7 +124,6 @@ pub enum Section {
 impl fmt::Display for Section {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
-            Section::Header => "header",
             Section::Scaling => "input scaling",
             Section::Dictionary => "dictionary",
             Section::Actions => "action tags",
