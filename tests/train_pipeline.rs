@@ -1020,6 +1020,21 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
         "--stream-episodes must be at least 1",
     );
     assert!(!Path::new(&out).exists(), "nothing written");
+    // The shipped f32 models are copied as they are, so each is validated whole first: a
+    // truncated or corrupted one is refused before anything is written.
+    let shipped = format!("{p_run}/model.gptd");
+    let intact = std::fs::read(&shipped).unwrap();
+    let mut flipped = intact.clone();
+    flipped[intact.len() / 2] ^= 0x01;
+    for damaged in [&intact[..intact.len() - 1], &flipped[..]] {
+        std::fs::write(&shipped, damaged).unwrap();
+        assert_fails(
+            &octo(&["firmware-data", "--opi-run", &p_run, "--sarsa-run", &s, "--out", &out]),
+            "model.gptd is not a valid model",
+        );
+        assert!(!Path::new(&out).exists(), "nothing written");
+    }
+    std::fs::write(&shipped, &intact).unwrap();
     // Both runs' task files edited alike: they agree with each other but not with what the
     // models record.
     for run in [&p_run, &s] {

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, ensure};
 use clap::Args;
-use gptd_core::{EpsilonGreedy, FrozenModel, InputScaling, ModelHeader, NoiseModel, Polynomial};
+use gptd_core::{EpsilonGreedy, FrozenModel, InputScaling, NoiseModel, Polynomial, ScalarKind};
 use rand_core::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 
@@ -52,10 +52,20 @@ fn features_f32(x: &Features) -> [f32; STATE_DIM] {
     x.map(|v| v as f32)
 }
 
-fn read_model(dir: &Path, file: &str, state_action: bool, env: &Environment) -> Result<Vec<u8>> {
+fn read_model(dir: &Path, file: &str, scalar: ScalarKind, state_action: bool, env: &Environment) -> Result<Vec<u8>> {
     let path = dir.join(file);
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    let header = ModelHeader::parse(&bytes).with_context(|| format!("{} is not a model", path.display()))?;
+    // Validated whole (length, checksum, every value), not only its header: the f32 files
+    // are shipped to the firmware as they are, never parsed here otherwise.
+    let (header, _) =
+        gptd_core::frozen::validate(&bytes).with_context(|| format!("{} is not a valid model", path.display()))?;
+    ensure!(
+        header.dimension as usize == STATE_DIM,
+        "{} takes {}-dimensional inputs; the firmware's are {STATE_DIM}-dimensional",
+        path.display(),
+        header.dimension
+    );
+    ensure!(header.scalar == scalar, "{} stores {} values; expected {scalar}", path.display(), header.scalar);
     ensure!(
         header.state_action == state_action,
         "{} is a {} model; expected a {} model",
@@ -154,10 +164,10 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     let env = Environment::new(task.clone())?;
     let tests = TestSet::load(&args.opi_run.join("test-states.json"), &env)?;
 
-    let opi_f32 = read_model(&args.opi_run, "model.gptd", false, &env)?;
-    let opi_f64 = read_model(&args.opi_run, "model-f64.gptd", false, &env)?;
-    let sarsa_f32 = read_model(&args.sarsa_run, "model.gptd", true, &env)?;
-    let sarsa_f64 = read_model(&args.sarsa_run, "model-f64.gptd", true, &env)?;
+    let opi_f32 = read_model(&args.opi_run, "model.gptd", ScalarKind::F32, false, &env)?;
+    let opi_f64 = read_model(&args.opi_run, "model-f64.gptd", ScalarKind::F64, false, &env)?;
+    let sarsa_f32 = read_model(&args.sarsa_run, "model.gptd", ScalarKind::F32, true, &env)?;
+    let sarsa_f64 = read_model(&args.sarsa_run, "model-f64.gptd", ScalarKind::F64, true, &env)?;
     let mut opi = FrozenModel::<f64, STATE_DIM>::parse(&opi_f64).context("OPI f64 model")?;
     let mut sarsa = FrozenModel::<f64, STATE_DIM>::parse(&sarsa_f64).context("GPSARSA f64 model")?;
     // The on-chip learning stream below is built from the task's training settings with the

@@ -71,4 +71,14 @@ mod tests {
             assert!(Cli::try_parse_from(base.iter().chain(&pattern)).is_ok(), "{pattern:?}");
         }
     }
+
+    /// Every job is listed before the first runs, so an unbounded count would exhaust memory.
+    #[test]
+    fn reproduce_takes_one_to_a_thousand_seeds() {
+        let seeds = |n: &str| Cli::try_parse_from(["octo", "reproduce", "--seeds", n]);
+        for bad in ["0", "1001", "18446744073709551615"] {
+            assert_eq!(seeds(bad).unwrap_err().kind(), ErrorKind::ValueValidation, "{bad}");
+        }
+        assert!(seeds("1").is_ok() && seeds("1000").is_ok());
+    }
 }

@@ -33,11 +33,15 @@ const PAPER: [PaperResult; 4] = [
 /// Where `octo reproduce` writes unless told otherwise.
 const DEFAULT_OUT: &str = "docs/reproduce";
 
+/// The most seeds a reproduce takes (every job is listed before the first runs, and a
+/// thousand seeds of the four tasks would already train for weeks).
+const MAX_SEEDS: u64 = 1000;
+
 /// Reproduce the paper's four experiments.
 #[derive(Debug, Args)]
 pub struct ReproduceArgs {
-    /// Seeds per task (1, 2, …, S).
-    #[arg(long, default_value_t = 1)]
+    /// Seeds per task (1, 2, …, S), at most 1000.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=MAX_SEEDS))]
     pub seeds: u64,
     /// Output directory for the report, curves and run directories.
     #[arg(long, default_value = DEFAULT_OUT)]
@@ -142,7 +146,7 @@ fn check_experiment(name: &str, task: &TaskSpec) -> Result<()> {
 
 /// Runs `octo reproduce`.
 pub fn run(args: &ReproduceArgs) -> Result<()> {
-    ensure!(args.seeds >= 1, "--seeds must be at least 1");
+    ensure!((1..=MAX_SEEDS).contains(&args.seeds), "--seeds must be 1 to {MAX_SEEDS}, not {}", args.seeds);
     if let Some(dir) = &args.task_dir {
         ensure!(dir.is_dir(), "--task-dir {}: no such directory", dir.display());
     }
