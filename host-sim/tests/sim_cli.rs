@@ -20,7 +20,8 @@ fn flags_are_validated() {
     assert!(parse(&["--preset", "paper-si", "--steps", "0", "--action", "zero"]).is_err());
     assert!(parse(&["--preset", "paper-si", "--steps", "1000001", "--action", "zero"]).is_err());
     assert!(parse(&["--preset", "paper-si", "--steps", "1000000", "--action", "zero"]).is_ok());
-    assert!(parse(&["--preset", "paper-si", "--steps", "1"]).is_err(), "an action is required");
+    let missing = parse(&["--preset", "paper-si", "--steps", "1"]).unwrap_err().to_string();
+    assert!(missing.contains("--action") && missing.contains("--activations"), "either is required: {missing}");
     assert!(parse(&["--preset", "paper-si", "--steps", "1", "--action", "wave"]).is_err());
     assert!(parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--activations", "0"]).is_err());
     assert!(parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--base", "spinning"]).is_err());
@@ -40,6 +41,10 @@ fn flags_are_validated() {
     let list = torque.join(",");
     let a = parse(&["--preset", "rl-competition", "--base", "fixed", "--steps", "1", "--activations", &list]).unwrap();
     assert!(run(&a).unwrap_err().to_string().contains("but the base is fixed"));
+    let a = parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--circle", "NaN,0,1"]).unwrap();
+    assert!(run(&a).unwrap_err().to_string().contains("--circle expects"));
+    let a = parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--gravity", "1e16"]).unwrap();
+    assert!(format!("{:#}", run(&a).unwrap_err()).contains("gravity.g` = 1e16"));
 }
 
 #[test]
@@ -93,4 +98,11 @@ fn records_csv_and_json_lines_atomically() {
         parse(&["--preset", "rl-competition", "--steps", "1", "--action", "zero", "--record", bad.to_str().unwrap()])
             .unwrap();
     assert!(run(&a).unwrap_err().to_string().contains("extension"));
+    // The SVG would silently replace the record written a moment before.
+    let both = dir.path().join("both.svg");
+    let b = both.to_str().unwrap();
+    let a =
+        parse(&["--preset", "rl-competition", "--steps", "1", "--action", "zero", "--record", b, "--svg", b]).unwrap();
+    assert!(run(&a).unwrap_err().to_string().contains("name the same file"));
+    assert!(!both.exists());
 }

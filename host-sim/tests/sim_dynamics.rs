@@ -49,6 +49,17 @@ fn invalid_configurations_are_rejected() {
         let err = ArmModel::new(si().with_step_tolerance(tolerance)).unwrap_err();
         assert!(matches!(err, ConfigError::BadParameter { name: "step_tolerance", .. }), "{err:?}");
     }
+    for preset in [Preset::RlCompetition, Preset::PaperSi] {
+        let config = |g: f64| ArmConfig::preset(preset, BaseMode::Fixed).with_gravity(g);
+        for g in [-1.0, f64::NAN, f64::INFINITY, 1000.5, 1e16] {
+            let err = ArmModel::new(config(g)).unwrap_err();
+            assert!(matches!(err, ConfigError::BadParameter { name: "gravity.g", .. }), "{preset:?} g = {g}: {err:?}");
+        }
+        assert!(ArmModel::new(config(host_sim::arm::MAX_GRAVITY)).is_ok(), "{preset:?}");
+    }
+    // Huge values are named in exponent form, not as 300 digits.
+    let message = ArmModel::new(base().with_dt(1e300)).unwrap_err().to_string();
+    assert!(message.contains("dt = 1e300"), "{message}");
     let mut c = base();
     c.geometry.masses[4] = 0.0;
     assert!(matches!(ArmModel::new(c), Err(ConfigError::BadMass { node: 4, .. })));

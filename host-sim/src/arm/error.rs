@@ -22,7 +22,7 @@ pub enum ConfigError {
         got: usize,
     },
     /// A node mass is zero, negative or not finite.
-    #[error("node {node} has invalid mass {mass} (must be positive and finite)")]
+    #[error("node {node} has invalid mass {mass:?} (must be positive and finite)")]
     BadMass {
         /// Pair-major node index.
         node: usize,
@@ -30,7 +30,7 @@ pub enum ConfigError {
         mass: f64,
     },
     /// A scalar parameter is outside its admissible range.
-    #[error("parameter `{name}` = {value} is invalid: {reason}")]
+    #[error("parameter `{name}` = {value:?} is invalid: {reason}")]
     BadParameter {
         /// Parameter name as in [`ArmConfig`](super::ArmConfig).
         name: &'static str,
@@ -41,8 +41,8 @@ pub enum ConfigError {
     },
     /// The decision interval is not an integer number of time steps (within 1e-9 relative).
     #[error(
-        "decision interval {interval} is not an integer number of time steps dt = {dt} \
-         (ratio {ratio}); choose dt = interval / k"
+        "decision interval {interval:?} is not an integer number of time steps dt = {dt:?} \
+         (ratio {ratio:?}); choose dt = interval / k"
     )]
     NonIntegerSubsteps {
         /// Decision interval.
@@ -54,7 +54,7 @@ pub enum ConfigError {
     },
     /// The linear stability estimate says the explicit integrator is unstable at this dt.
     #[error(
-        "dt = {dt} exceeds the estimated stability limit {limit:.6} of {integrator} for this arm \
+        "dt = {dt:?} exceeds the estimated stability limit {limit:.6} of {integrator} for this arm \
          (fastest mode rate {rate:.6} per time unit)"
     )]
     UnstableTimeStep {
@@ -68,7 +68,7 @@ pub enum ConfigError {
         integrator: &'static str,
     },
     /// A rest compartment has zero or negative signed area (nodes out of order or collapsed).
-    #[error("compartment {compartment} of the rest geometry has non-positive signed area {area}")]
+    #[error("compartment {compartment} of the rest geometry has non-positive signed area {area:?}")]
     DegenerateGeometry {
         /// Compartment index, 1..=N.
         compartment: usize,
@@ -92,7 +92,7 @@ pub enum ActivationError {
         got: usize,
     },
     /// An entry is NaN or outside [0, 1]; values are never clipped.
-    #[error("activation {index} = {value} is outside [0, 1]")]
+    #[error("activation {index} = {value:?} is outside [0, 1]")]
     OutOfRange {
         /// Index into the vector.
         index: usize,
@@ -123,7 +123,7 @@ pub enum StateError {
         got: usize,
     },
     /// A coordinate, velocity, the base angle or the base angular velocity is NaN or infinite.
-    #[error("state value {what} is not finite ({value})")]
+    #[error("state value {what} is not finite ({value:?})")]
     NonFinite {
         /// Which value, e.g. "node 7 vy" or "base angle".
         what: String,
@@ -131,7 +131,7 @@ pub enum StateError {
         value: f64,
     },
     /// A compartment's signed area has the opposite sign of its rest area (or is zero).
-    #[error("compartment {compartment} is inverted (signed area {area}, rest area {rest_area})")]
+    #[error("compartment {compartment} is inverted (signed area {area:?}, rest area {rest_area:?})")]
     InvertedCompartment {
         /// Compartment index, 1..=N.
         compartment: usize,

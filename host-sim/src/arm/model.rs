@@ -121,6 +121,20 @@ fn non_negative(name: &'static str, value: f64) -> Result<(), ConfigError> {
     }
 }
 
+/// The largest gravity constant accepted, about 100 times Earth's in SI units. The surface
+/// model subtracts the weight and adds the buoyancy back term by term, as the Java simulator
+/// does; far beyond this their rounding errors swamp the muscle and pressure forces (at 1e14
+/// the arm no longer moves), with nothing to say the physics went wrong.
+pub const MAX_GRAVITY: f64 = 1000.0;
+
+fn gravity_constant(g: f64) -> Result<(), ConfigError> {
+    non_negative("gravity.g", g)?;
+    if g > MAX_GRAVITY {
+        return Err(ConfigError::BadParameter { name: "gravity.g", value: g, reason: "must be at most 1000" });
+    }
+    Ok(())
+}
+
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     let (x, y) = (a[0] - b[0], a[1] - b[1]);
     (x * x + y * y).sqrt()
@@ -330,7 +344,7 @@ impl ArmModel {
         let mut weight = vec![0.0; nn];
         let gravity = match config.gravity {
             GravityModel::JavaSurface { g, surface_level } => {
-                non_negative("gravity.g", g)?;
+                gravity_constant(g)?;
                 if !surface_level.is_finite() {
                     return Err(ConfigError::BadParameter {
                         name: "gravity.surface_level",
@@ -341,7 +355,7 @@ impl ArmModel {
                 Gravity::Surface { g, level: surface_level }
             }
             GravityModel::NetWeight { g, arm_density, fluid_density } => {
-                non_negative("gravity.g", g)?;
+                gravity_constant(g)?;
                 positive("gravity.arm_density", arm_density)?;
                 non_negative("gravity.fluid_density", fluid_density)?;
                 for (w, &m) in weight.iter_mut().zip(&config.geometry.masses) {

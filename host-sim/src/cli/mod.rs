@@ -56,22 +56,6 @@ mod tests {
         Cli::command().debug_assert();
     }
 
-    #[test]
-    fn simulate_needs_exactly_one_activation_pattern() {
-        let base = ["octo", "simulate", "--preset", "paper-si", "--steps", "1"];
-        let missing = Cli::try_parse_from(base).unwrap_err();
-        assert_eq!(missing.kind(), ErrorKind::MissingRequiredArgument);
-        let message = missing.to_string();
-        assert!(message.contains("--action") && message.contains("--activations"), "{message}");
-
-        let both = Cli::try_parse_from(base.iter().chain(&["--action", "zero", "--activations", "0"]));
-        assert_eq!(both.unwrap_err().kind(), ErrorKind::ArgumentConflict);
-
-        for pattern in [["--action", "zero"], ["--activations", "0"]] {
-            assert!(Cli::try_parse_from(base.iter().chain(&pattern)).is_ok(), "{pattern:?}");
-        }
-    }
-
     /// Every job is listed before the first runs, so an unbounded count would exhaust memory.
     #[test]
     fn reproduce_takes_one_to_a_thousand_seeds() {

@@ -131,6 +131,10 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     if let Some(g) = args.gravity {
         config = config.with_gravity(g);
     }
+    if let (Some(record), Some(svg)) = (&args.record, &args.svg) {
+        // Both are written whole to a temporary name and renamed: the second would replace the first.
+        ensure!(record != svg, "--record and --svg name the same file {}", record.display());
+    }
     let model = ArmModel::new(config.clone()).context("invalid simulator configuration")?;
     // Frames split each interval into equal parts integrated back to back: the same substeps.
     let framed = if args.frames > 1 {
@@ -160,8 +164,8 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     let mut circles = Vec::new();
     for c in &args.circle {
         let v = parse_floats(c, "--circle")?;
-        if v.len() != 3 || !v[2].is_finite() || v[2] < 0.0 {
-            bail!("--circle expects `x,y,r` with r ≥ 0, got `{c}`");
+        if v.len() != 3 || !v.iter().all(|x| x.is_finite()) || v[2] < 0.0 {
+            bail!("--circle expects `x,y,r`, finite, with r ≥ 0, got `{c}`");
         }
         circles.push(Circle::new(v[0], v[1], v[2]));
     }
