@@ -30,6 +30,7 @@ use crate::task::TestStateSpec;
 
 /// The evaluation start states of a task, with the protocol that made them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TestSet {
     /// Task name.
     pub task: String,
@@ -594,8 +595,12 @@ mod tests {
     /// only the short run.
     #[test]
     fn a_random_run_that_cannot_simulate_says_why() {
-        let mut task = TaskSpec::from_toml(include_str!("../../tasks/paper-si/fixed-zero-g.toml")).unwrap();
-        task.arm.gravity = 1e9;
+        // The explicit integrator of the rl-competition arm, out of the water (the surface
+        // below it) under the strongest gravity accepted: every step fails.
+        let mut task = env_with_obstacle().task().clone();
+        task.obstacle = None;
+        task.arm.gravity = crate::arm::MAX_GRAVITY;
+        task.arm.surface_level = Some(-100.0);
         let env = Environment::new(task.clone()).unwrap();
         let spec = TestStateSpec { count: 3, run_decisions: 20, warmup_decisions: 2, seed: 1 };
         let err = format!("{:#}", TestSet::generate(&env, &spec).unwrap_err());
@@ -705,6 +710,14 @@ mod tests {
         let mut wrong = tests.clone();
         wrong.states[0].nodes_mut()[5][0] = f64::NAN;
         assert!(wrong.check(&env).is_err());
+        // A whole state moved off the fixed base would be evaluated as a valid one elsewhere.
+        let mut wrong = tests.clone();
+        wrong.states[0].nodes_mut().iter_mut().for_each(|node| node[0] += 100.0);
+        assert!(format!("{:#}", wrong.check(&env).unwrap_err()).contains("off the model's base"));
+        // Misspelled keys are refused, as in task files.
+        let json = tests.to_json().unwrap().replacen("\"base_omega\"", "\"base_omga\"", 1);
+        std::fs::write(&path, json).unwrap();
+        assert!(format!("{:#}", TestSet::load(&path, &env).unwrap_err()).contains("base_omga"));
         std::fs::write(&path, "not json").unwrap();
         assert!(TestSet::load(&path, &env).is_err());
     }

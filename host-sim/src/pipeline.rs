@@ -103,7 +103,7 @@ fn read_summary_json(dir: &Path) -> Option<serde_json::Value> {
 
 /// The top-level keys in which two JSON objects differ, as `prefix.key` (or `prefix` if
 /// either is not an object).
-fn differing_keys(prefix: &str, old: &serde_json::Value, new: &serde_json::Value) -> Vec<String> {
+pub(crate) fn differing_keys(prefix: &str, old: &serde_json::Value, new: &serde_json::Value) -> Vec<String> {
     match (old.as_object(), new.as_object()) {
         (Some(o), Some(n)) => {
             let mut keys: Vec<&String> = o.keys().chain(n.keys()).collect();

@@ -346,6 +346,26 @@ fn bad_inputs_give_typed_errors() {
     let mut moving = f.initial_state();
     moving.nodes_mut()[1][3] = 0.1;
     assert!(matches!(f.check_state(&moving), Err(StateError::MovingFixedBase { node: 1 })));
+    let initial = f.initial_state();
+    let spinning = ArmState::new(initial.nodes().to_vec(), initial.base_angle(), 0.5);
+    assert!(matches!(f.check_state(&spinning), Err(StateError::SpinningFixedBase { omega: 0.5 })));
+    // A fixed base pins its nodes where the state has them: a state moved off the model's
+    // base, or with an angle the base nodes do not show, is refused, not integrated elsewhere.
+    let mut shifted = f.initial_state();
+    for node in shifted.nodes_mut() {
+        node[0] += 100.0;
+    }
+    assert!(matches!(f.check_state(&shifted), Err(StateError::InconsistentBase { node: 0, .. })));
+    for angle in [0.3, 1e300] {
+        let turned = ArmState::new(initial.nodes().to_vec(), angle, 0.0);
+        assert!(matches!(f.check_state(&turned), Err(StateError::InconsistentBase { .. })), "{angle}");
+    }
+    for preset in [Preset::RlCompetition, Preset::PaperSi] {
+        for mode in [BaseMode::Fixed, BaseMode::Rotating] {
+            let m = model(preset, mode);
+            m.check_state(&m.initial_state()).unwrap();
+        }
+    }
     assert!(matches!(ArmState::from_vector(&[0.0; 20]), Err(StateError::WrongLength { .. })));
 
     // A violent state that inverts a compartment within the interval is reported, not hidden.

@@ -147,19 +147,26 @@ pub enum StateError {
         /// Compartment index, 1..=N.
         compartment: usize,
     },
-    /// With a rotating base, base node positions/velocities disagree with (angle, omega).
-    #[error("base node {node} is inconsistent with the base angle/angular velocity by {mismatch:e}")]
+    /// A base node is not where the base angle puts it on the model's base circle (or, with a
+    /// rotating base, does not move as the angular velocity says).
+    #[error("base node {node} is off the model's base at the state's base angle/angular velocity by {mismatch:e}")]
     InconsistentBase {
         /// 0 (dorsal) or 1 (ventral).
         node: usize,
         /// Largest coordinate mismatch.
         mismatch: f64,
     },
-    /// With a fixed base, a base node has a non-zero velocity or a non-zero base omega.
-    #[error("the base is fixed but node {node} (or the base) has non-zero velocity")]
+    /// With a fixed base, a base node has a non-zero velocity.
+    #[error("the base is fixed but base node {node} has non-zero velocity")]
     MovingFixedBase {
-        /// 0 or 1, or 2 for the base angular velocity.
+        /// 0 or 1.
         node: usize,
+    },
+    /// With a fixed base, the base angular velocity is not zero.
+    #[error("the base is fixed but its angular velocity is {omega:?}")]
+    SpinningFixedBase {
+        /// The base angular velocity found.
+        omega: f64,
     },
 }
 

@@ -612,28 +612,27 @@ impl ArmModel {
                 return Err(StateError::TwistedCompartment { compartment: i + 1 });
             }
         }
-        match self.base.mode {
-            BaseMode::Fixed => {
-                for (k, node) in nodes.iter().take(2).enumerate() {
-                    if node[2] != 0.0 || node[3] != 0.0 {
-                        return Err(StateError::MovingFixedBase { node: k });
-                    }
-                }
-                if state.base_omega() != 0.0 {
-                    return Err(StateError::MovingFixedBase { node: 2 });
+        if self.base.mode == BaseMode::Fixed {
+            for (k, node) in nodes.iter().take(2).enumerate() {
+                if node[2] != 0.0 || node[3] != 0.0 {
+                    return Err(StateError::MovingFixedBase { node: k });
                 }
             }
-            BaseMode::Rotating => {
-                let expected = self.base_nodes(state.base_angle(), state.base_omega());
-                let tol = 1e-9 * (1.0 + self.base.radius);
-                let vtol = 1e-9 * (1.0 + self.base.radius * state.base_omega().abs());
-                for k in 0..2 {
-                    let pm = (0..2).map(|c| (nodes[k][c] - expected[k][c]).abs()).fold(0.0, f64::max);
-                    let vm = (2..4).map(|c| (nodes[k][c] - expected[k][c]).abs()).fold(0.0, f64::max);
-                    if pm > tol || vm > vtol {
-                        return Err(StateError::InconsistentBase { node: k, mismatch: pm.max(vm) });
-                    }
-                }
+            if state.base_omega() != 0.0 {
+                return Err(StateError::SpinningFixedBase { omega: state.base_omega() });
+            }
+        }
+        // Fixed or rotating, the base nodes sit on the base circle at the base angle: a fixed
+        // base pins them where the state has them, so a state moved off the model's base would
+        // be integrated as a valid one somewhere else.
+        let expected = self.base_nodes(state.base_angle(), state.base_omega());
+        let tol = 1e-9 * (1.0 + self.base.radius);
+        let vtol = 1e-9 * (1.0 + self.base.radius * state.base_omega().abs());
+        for k in 0..2 {
+            let pm = (0..2).map(|c| (nodes[k][c] - expected[k][c]).abs()).fold(0.0, f64::max);
+            let vm = (2..4).map(|c| (nodes[k][c] - expected[k][c]).abs()).fold(0.0, f64::max);
+            if pm.is_nan() || vm.is_nan() || pm > tol || vm > vtol {
+                return Err(StateError::InconsistentBase { node: k, mismatch: pm.max(vm) });
             }
         }
         Ok(())

@@ -14,6 +14,7 @@ use super::error::StateError;
 /// A state is plain data: cheap to clone, `Send`, serialisable. Whether it is valid for a
 /// particular arm is checked by [`ArmModel::check_state`](super::ArmModel::check_state).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ArmState {
     nodes: Vec<[f64; 4]>,
     base_angle: f64,

@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Context, Result, bail, ensure};
 use clap::Args;
 use gptd_core::{EpsilonGreedy, FrozenModel, InputScaling, NoiseModel, Polynomial, ScalarKind};
 use rand_core::SeedableRng;
@@ -160,7 +160,11 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     }
     let task = TaskSpec::load(&args.opi_run.join("task.toml"))?;
     let sarsa_task = TaskSpec::load(&args.sarsa_run.join("task.toml"))?;
-    ensure!(task == sarsa_task, "the two runs were trained on different task definitions");
+    if task != sarsa_task {
+        let differing =
+            crate::pipeline::differing_keys("task", &serde_json::to_value(&task)?, &serde_json::to_value(&sarsa_task)?);
+        bail!("the two runs were trained on different task definitions ({} differ)", differing.join(", "));
+    }
     let env = Environment::new(task.clone())?;
     let tests = TestSet::load(&args.opi_run.join("test-states.json"), &env)?;
 
