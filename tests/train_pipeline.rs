@@ -1035,6 +1035,18 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
         assert!(!Path::new(&out).exists(), "nothing written");
     }
     std::fs::write(&shipped, &intact).unwrap();
+    // One run's task file edited: the two disagree, and the message says where.
+    let sarsa_task = format!("{s}/task.toml");
+    let original = std::fs::read_to_string(&sarsa_task).unwrap();
+    let mut task = TaskSpec::load(Path::new(&sarsa_task)).unwrap();
+    task.goal.circle.x += 0.5;
+    std::fs::write(&sarsa_task, toml::to_string(&task).unwrap()).unwrap();
+    assert_fails(
+        &octo(&["firmware-data", "--opi-run", &p_run, "--sarsa-run", &s, "--out", &out]),
+        "different task definitions (task.goal differ)",
+    );
+    assert!(!Path::new(&out).exists(), "nothing written");
+    std::fs::write(&sarsa_task, original).unwrap();
     // Both runs' task files edited alike: they agree with each other but not with what the
     // models record.
     for run in [&p_run, &s] {
