@@ -626,6 +626,15 @@ fn the_command_line_reports_errors_plainly() {
 
     std::fs::write(p("garbage.gptd"), b"definitely not a model").unwrap();
     assert_fails(&octo(&["inspect", &p("garbage.gptd")]), "not a valid model");
+    // A device would be read until memory runs out, a FIFO waited on forever.
+    assert_fails(&octo(&["inspect", "/dev/zero"]), "/dev/zero is not a regular file");
+    let a_directory = std::env::temp_dir();
+    assert_fails(&octo(&["train", "--task-file", a_directory.to_str().unwrap(), "--quiet"]), "is not a regular file");
+    std::fs::write(p("a-file"), b"").unwrap();
+    assert_fails(
+        &octo(&["train", "--task-file", &scratch.task_file, "--runs-dir", &p("a-file"), "--quiet"]),
+        "exists and is not a directory",
+    );
 
     // A tiny run, then its model evaluated on its own task (by default), and refused on
     // another task, in and out of its run directory.

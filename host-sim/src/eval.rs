@@ -123,7 +123,7 @@ impl TestSet {
     /// Reads a test set written as [`TestSet::to_json`] and checks it against `env`
     /// ([`TestSet::check`]).
     pub fn load(path: &Path, env: &Environment) -> Result<TestSet> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let text = crate::input::read_text(path)?;
         let set: TestSet =
             serde_json::from_str(&text).with_context(|| format!("parsing test states {}", path.display()))?;
         set.check(env).with_context(|| format!("test states {}", path.display()))?;

@@ -16,7 +16,6 @@
 //! Writers are atomic (temporary file in the same directory, then rename), so an
 //! interrupted run never leaves a truncated file behind for `include_bytes!`.
 
-use std::fs;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
@@ -379,7 +378,7 @@ pub fn decode_decisions<const D: usize>(bytes: &[u8]) -> Result<DecisionsFile<D>
 
 /// Reads and validates `decisions.bin`.
 pub fn read_decisions<const D: usize>(path: &Path) -> Result<DecisionsFile<D>> {
-    let bytes = fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let bytes = crate::input::read_bytes(path)?;
     decode_decisions(&bytes).with_context(|| format!("decoding {}", path.display()))
 }
 
@@ -641,7 +640,7 @@ pub fn decode_transitions<const D: usize>(bytes: &[u8]) -> Result<TransitionsFil
 
 /// Reads and validates `transitions.bin`.
 pub fn read_transitions<const D: usize>(path: &Path) -> Result<TransitionsFile<D>> {
-    let bytes = fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let bytes = crate::input::read_bytes(path)?;
     decode_transitions(&bytes).with_context(|| format!("decoding {}", path.display()))
 }
 
@@ -687,6 +686,7 @@ pub use crate::run::write_file;
 mod tests {
     use super::*;
     use gptd_core::{ActionKernel, FrozenModel};
+    use std::fs;
 
     const D: usize = 3;
 

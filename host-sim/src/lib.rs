@@ -7,6 +7,7 @@ pub mod controller;
 pub mod env;
 pub mod eval;
 pub mod firmware_data;
+pub mod input;
 pub mod learner_storage;
 pub mod lookahead;
 pub mod pipeline;

@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, bail, ensure};
 use serde::{Deserialize, Serialize};
 
 use crate::arm::ArmState;
@@ -41,9 +41,15 @@ impl TrainJob {
     /// environment builds), the settings, the run name, and that an existing run under the
     /// same name may be replaced ([`TrainJob::check_replace`]).
     pub fn validate(&self) -> Result<()> {
-        Environment::new(self.task.clone()).with_context(|| format!("task `{}`", self.task.name))?;
+        let env = Environment::new(self.task.clone()).with_context(|| format!("task `{}`", self.task.name))?;
         self.settings.validate().context("training settings")?;
+        self.settings.check_scale(&env).context("training settings")?;
         check_name(&self.name)?;
+        ensure!(
+            !self.runs_root.exists() || self.runs_root.is_dir(),
+            "the runs directory {} exists and is not a directory",
+            self.runs_root.display()
+        );
         self.check_replace()
     }
 

@@ -434,7 +434,7 @@ impl TaskSpec {
 
     /// Loads and validates a task file.
     pub fn load(path: &Path) -> Result<TaskSpec> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading task file {}", path.display()))?;
+        let text = crate::input::read_text(path).context("reading the task file")?;
         Self::from_toml(&text).with_context(|| format!("task file {}", path.display()))
     }
 

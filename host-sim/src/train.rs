@@ -283,6 +283,39 @@ impl TrainSettings {
         }
         Ok(())
     }
+
+    /// Checks that the task's input scaling and these kernel settings give numbers the
+    /// shipped f32 model can hold, at the arm's initial configuration with every velocity
+    /// component set to 1: the scaled inputs, the prior variance k(x, x) and the bonus β·√k.
+    /// Scales or an amplitude far out of range would otherwise fail only during training or
+    /// at the freeze, with a message that names none of them.
+    pub fn check_scale(&self, env: &Environment) -> Result<()> {
+        let fits = |v: f64| v.is_finite() && v.abs() <= f64::from(f32::MAX);
+        let mut probe = env.features(&env.model().initial_state());
+        for node in probe.chunks_exact_mut(4) {
+            node[2..].fill(1.0);
+        }
+        let mut x = [0.0; STATE_DIM];
+        ensure!(
+            env.scaling().apply(&probe, &mut x) && x.iter().all(|&v| fits(v)),
+            "the feature scales (`position_scale`, `velocity_scale`) put kernel inputs beyond f32 at the initial \
+             configuration"
+        );
+        let prior = gptd_core::Kernel::eval(&self.kernel(), &x, &x);
+        ensure!(
+            fits(prior),
+            "with these feature scales (`position_scale`, `velocity_scale`) and kernel amplitude \
+             (`kernel_amplitude`), the prior variance at the initial configuration is {prior:e}, beyond f32: lower them"
+        );
+        ensure!(
+            fits(self.variance_bonus * prior.sqrt()),
+            "the variance bonus β (`variance_bonus`, `--variance-bonus`) = {:e} times the prior standard deviation \
+             {:e} is beyond f32: lower it",
+            self.variance_bonus,
+            prior.sqrt()
+        );
+        Ok(())
+    }
 }
 
 /// One point of a learning curve.
@@ -827,6 +860,7 @@ pub fn train_with(
 ) -> Result<TrainOutcome> {
     settings.validate()?;
     let env = evaluator.env();
+    settings.check_scale(env)?;
     let started = Instant::now();
     let wall = || if reproducible { 0.0 } else { started.elapsed().as_secs_f64() };
     let schedule = |successes: u64| epsilon_schedule(settings.epsilon0, settings.n_half, successes);
@@ -977,6 +1011,42 @@ fn greedy_decisions(evaluator: &Evaluator<'_>, estimators: &mut Estimators) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every shipped task passes the scale check at its own settings; scales or an
+    /// amplitude that would overflow the shipped f32 model are refused up front, by name.
+    #[test]
+    fn the_scale_check_passes_the_shipped_tasks_and_names_what_overflows() {
+        let mut tasks: Vec<TaskSpec> =
+            crate::task::BUILTIN_TASKS.iter().map(|n| TaskSpec::builtin(n).unwrap()).collect();
+        for file in ["fixed-zero-g", "fixed-gravity"] {
+            let path = format!("{}/../tasks/paper-si/{file}.toml", env!("CARGO_MANIFEST_DIR"));
+            tasks.push(TaskSpec::load(std::path::Path::new(&path)).unwrap());
+        }
+        for task in &tasks {
+            let env = Environment::new(task.clone()).unwrap();
+            for method in [Method::Opi, Method::ActorCritic, Method::Sarsa] {
+                TrainSettings::from_task(task, method, 1).check_scale(&env).unwrap();
+            }
+        }
+        let task = &tasks[0];
+        let env = Environment::new(task.clone()).unwrap();
+        let refused = |settings: &TrainSettings, env: &Environment, needle: &str| {
+            let message = settings.check_scale(env).unwrap_err().to_string();
+            assert!(message.contains(needle), "{message}");
+        };
+        let mut settings = TrainSettings::from_task(task, Method::Opi, 1);
+        settings.kernel_amplitude = 3e38;
+        refused(&settings, &env, "`kernel_amplitude`");
+        let mut settings = TrainSettings::from_task(task, Method::Opi, 1);
+        settings.variance_bonus = 1e308;
+        refused(&settings, &env, "`variance_bonus`");
+        for scale in [3e38, 1e10] {
+            let mut fast = task.clone();
+            fast.features.velocity_scale = scale;
+            let env = Environment::new(fast.clone()).unwrap();
+            refused(&TrainSettings::from_task(&fast, Method::Opi, 1), &env, "`velocity_scale`");
+        }
+    }
 
     /// A raised cancel flag stops a training episode at its next decision (it once waited
     /// for the whole episode, which a long task turns into minutes).

@@ -47,12 +47,13 @@ fn run_dir_of(model: &Path) -> Option<PathBuf> {
 /// The kernel a run was trained with, from its summary.
 fn run_kernel(dir: &Path) -> Result<AnyKernel<f64>> {
     let path = dir.join("summary.json");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let text = crate::input::read_text(&path)?;
     let summary: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     let settings = &summary["settings"];
-    let amplitude =
-        settings["kernel_amplitude"].as_f64().with_context(|| format!("{} has no kernel amplitude", path.display()))?;
+    let amplitude = settings["kernel_amplitude"]
+        .as_f64()
+        .with_context(|| format!("{}: settings.kernel_amplitude is missing or not a number", path.display()))?;
     let length_scale = match &settings["kernel_length_scale"] {
         serde_json::Value::Null => None,
         v => Some(v.as_f64().with_context(|| format!("{}: kernel_length_scale is not a number", path.display()))?),
@@ -62,7 +63,7 @@ fn run_kernel(dir: &Path) -> Result<AnyKernel<f64>> {
 
 /// Runs `octo eval`.
 pub fn run_eval(args: &EvalArgs) -> Result<()> {
-    let bytes = std::fs::read(&args.model).with_context(|| format!("reading {}", args.model.display()))?;
+    let bytes = crate::input::read_bytes(&args.model)?;
     let model = ModelRef::parse(&bytes).with_context(|| format!("{} is not a valid model", args.model.display()))?;
     let run_dir = run_dir_of(&args.model);
     if let Some(dir) = &run_dir {
@@ -107,7 +108,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
     let tests = match (&args.test_states, run_states) {
         (Some(p), _) => TestSet::load(p, &env)?,
         (None, Some(p)) => {
-            let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+            let text = crate::input::read_text(&p)?;
             let set: TestSet =
                 serde_json::from_str(&text).with_context(|| format!("parsing test states {}", p.display()))?;
             if set.spec == env.task().test_states {
@@ -159,7 +160,7 @@ pub struct InspectArgs {
 
 /// Runs `octo inspect`.
 pub fn run_inspect(args: &InspectArgs) -> Result<()> {
-    let bytes = std::fs::read(&args.model).with_context(|| format!("reading {}", args.model.display()))?;
+    let bytes = crate::input::read_bytes(&args.model)?;
     let (header, layout) = gptd_core::frozen::validate(&bytes)
         .with_context(|| format!("{} is not a valid model", args.model.display()))?;
     println!("{}: valid GPTD model, format version {}", args.model.display(), header.version);

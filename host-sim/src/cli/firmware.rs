@@ -54,7 +54,7 @@ fn features_f32(x: &Features) -> [f32; STATE_DIM] {
 
 fn read_model(dir: &Path, file: &str, scalar: ScalarKind, state_action: bool, env: &Environment) -> Result<Vec<u8>> {
     let path = dir.join(file);
-    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let bytes = crate::input::read_bytes(&path)?;
     // Validated whole (length, checksum, every value), not only its header: the f32 files
     // are shipped to the firmware as they are, never parsed here otherwise.
     let (header, _) =
