@@ -452,12 +452,12 @@ impl TaskSpec {
         let e = &self.episode;
         ensure!(
             e.decision_interval > 0.0 && e.decision_interval.is_finite(),
-            "the decision interval must be finite and positive, not {}",
+            "the decision interval must be finite and positive, not {:?}",
             e.decision_interval
         );
         ensure!(
             e.duration > 0.0 && e.duration.is_finite(),
-            "the episode duration must be finite and positive, not {}",
+            "the episode duration must be finite and positive, not {:?}",
             e.duration
         );
         let ratio = e.duration / e.decision_interval;
@@ -495,7 +495,7 @@ impl TaskSpec {
         ] {
             ensure!(
                 v.is_finite() && v.abs() <= MAX_REWARD,
-                "reward `{name}` must be finite and at most {MAX_REWARD:e} in magnitude, not {v}"
+                "reward `{name}` must be finite and at most {MAX_REWARD:e} in magnitude, not {v:?}"
             );
         }
         ensure!(r.energy_penalty >= 0.0, "the energy penalty must be non-negative");

@@ -164,7 +164,7 @@ pub const MAX_START_CANDIDATES: usize = 10_000;
 pub(crate) fn storable_positive(name: &str, value: f64) -> Result<()> {
     ensure!(
         value >= f64::from(f32::MIN_POSITIVE) && value <= f64::from(f32::MAX),
-        "{name} must be positive and within f32's normal range (the frozen model stores it as f32), not {value}"
+        "{name} must be positive and within f32's normal range (the frozen model stores it as f32), not {value:?}"
     );
     Ok(())
 }
@@ -229,12 +229,12 @@ impl TrainSettings {
         );
         ensure!(
             (0.0..=1.0).contains(&self.epsilon0),
-            "ε₀ (`epsilon0`, `--epsilon0`) must be in [0, 1], not {}",
+            "ε₀ (`epsilon0`, `--epsilon0`) must be in [0, 1], not {:?}",
             self.epsilon0
         );
         ensure!(
             self.n_half >= 0.0 && self.n_half.is_finite(),
-            "N½ (`n_half`, `--n-half`) must be finite and ≥ 0, not {}",
+            "N½ (`n_half`, `--n-half`) must be finite and ≥ 0, not {:?}",
             self.n_half
         );
         storable_positive("the kernel amplitude (`kernel_amplitude`, `--kernel-amplitude`)", self.kernel_amplitude)?;
@@ -244,19 +244,19 @@ impl TrainSettings {
         storable_positive("the noise variance σ² (`noise_variance`, `--noise-variance`)", self.noise_variance)?;
         ensure!(
             self.ald_threshold >= 0.0 && self.ald_threshold <= f64::from(f32::MAX),
-            "the ALD threshold ν (`ald_threshold`, `--ald-threshold`) must be ≥ 0 and finite in f32, not {}",
+            "the ALD threshold ν (`ald_threshold`, `--ald-threshold`) must be ≥ 0 and finite in f32, not {:?}",
             self.ald_threshold
         );
         self.config().validate().map_err(|e| anyhow!("learner settings: {e}"))?;
         gptd_core::Kernel::validate(&self.kernel()).map_err(|e| anyhow!("kernel settings: {e}"))?;
         ensure!(
             ActionKernel { cross: self.action_cross }.validate().is_ok(),
-            "the action-kernel cross-correlation ρ (`action_cross`, `--action-cross`) must be in [0, 1), not {}",
+            "the action-kernel cross-correlation ρ (`action_cross`, `--action-cross`) must be in [0, 1), not {:?}",
             self.action_cross
         );
         if !(self.variance_bonus >= 0.0 && self.variance_bonus.is_finite()) {
             bail!(
-                "the variance bonus β (`variance_bonus`, `--variance-bonus`) must be finite and ≥ 0, not {}",
+                "the variance bonus β (`variance_bonus`, `--variance-bonus`) must be finite and ≥ 0, not {:?}",
                 self.variance_bonus
             );
         }
@@ -269,7 +269,7 @@ impl TrainSettings {
         if self.method == Method::ActorCritic {
             if !(self.swap_variance_ratio >= 0.0 && self.swap_variance_ratio.is_finite()) {
                 bail!(
-                    "the swap variance ratio (`--swap-variance-ratio`) must be finite and ≥ 0, not {}",
+                    "the swap variance ratio (`--swap-variance-ratio`) must be finite and ≥ 0, not {:?}",
                     self.swap_variance_ratio
                 );
             }
