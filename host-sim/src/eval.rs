@@ -61,7 +61,7 @@ impl TestSet {
         let mut state = initial.clone();
         let mut since_restart = 0usize;
         let mut candidates = Vec::new();
-        let (mut failures, mut obstacle_hits, mut first_failure) = (0usize, 0usize, None);
+        let (mut failures, mut obstacle_hits, mut touching, mut first_failure) = (0usize, 0usize, 0usize, None);
         for _ in 0..spec.run_decisions {
             if cancel.load(Ordering::Relaxed) {
                 return Err(Cancelled.into());
@@ -87,8 +87,12 @@ impl TestSet {
                 state = initial.clone();
                 since_restart = 0;
             }
-            if since_restart > spec.warmup_decisions && !env.in_contact(&state) {
-                candidates.push(state.clone());
+            if since_restart > spec.warmup_decisions {
+                if env.in_contact(&state) {
+                    touching += 1;
+                } else {
+                    candidates.push(state.clone());
+                }
             }
         }
         if candidates.len() < spec.count {
@@ -103,6 +107,9 @@ impl TestSet {
             }
             if obstacle_hits > 0 {
                 why += &format!("; it touched the obstacle {obstacle_hits} times");
+            }
+            if touching > 0 {
+                why += &format!("; {touching} states after the warm-up touched the goal (or the obstacle)");
             }
             bail!(
                 "the random run gave only {} usable states for {} test states{why}; lengthen run_decisions \
@@ -605,6 +612,17 @@ mod tests {
         let spec = TestStateSpec { count: 3, run_decisions: 20, warmup_decisions: 2, seed: 1 };
         let err = format!("{:#}", TestSet::generate(&env, &spec).unwrap_err());
         assert!(err.contains("20 of its 20 steps failed in the simulator (first: "), "{err}");
+    }
+
+    /// Out of the water (the surface at the base) the arm droops onto the goal: the error
+    /// says so rather than only asking for a longer run.
+    #[test]
+    fn a_random_run_that_keeps_touching_the_goal_says_so() {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        task.arm.surface_level = Some(0.0);
+        let env = Environment::new(task.clone()).unwrap();
+        let err = format!("{:#}", TestSet::generate(&env, &task.test_states).unwrap_err());
+        assert!(err.contains("states after the warm-up touched the goal"), "{err}");
     }
 
     fn env_with_obstacle() -> Environment {
