@@ -100,7 +100,7 @@ fn tally(dir: &Path, model_file: &str, mut trace: usize) -> Result<Tally> {
     let task = TaskSpec::load(&dir.join("task.toml"))?;
     let env = Environment::new(task)?;
     let tests = TestSet::load(&dir.join("test-states.json"), &env)?;
-    let bytes = std::fs::read(dir.join(model_file)).with_context(|| format!("reading {model_file}"))?;
+    let bytes = host_sim::input::read_bytes(&dir.join(model_file))?;
     let mut model = ModelRef::parse(&bytes)?;
     if model.header().state_action {
         bail!("{model_file} is a state-action (GPSARSA) model; this looks at lookahead controllers");

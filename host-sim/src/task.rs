@@ -61,7 +61,8 @@ pub struct ArmSpec {
     pub preset: Preset,
     /// Fixed or rotating base.
     pub base: BaseMode,
-    /// Gravity constant in the preset's units (m/s² for `paper-si`).
+    /// Gravity constant in the preset's units (m/s² for `paper-si`), 0 to
+    /// [`MAX_GRAVITY`](crate::arm::MAX_GRAVITY).
     pub gravity: f64,
     /// Optional integrator time step override.
     #[serde(default)]
@@ -434,7 +435,7 @@ impl TaskSpec {
 
     /// Loads and validates a task file.
     pub fn load(path: &Path) -> Result<TaskSpec> {
-        let text = crate::input::read_text(path).context("reading the task file")?;
+        let text = crate::input::read_text(path)?;
         Self::from_toml(&text).with_context(|| format!("task file {}", path.display()))
     }
 

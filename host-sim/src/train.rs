@@ -284,13 +284,17 @@ impl TrainSettings {
         Ok(())
     }
 
-    /// Checks that the task's input scaling and these kernel settings give numbers the
-    /// shipped f32 model can hold, at the arm's initial configuration with every velocity
-    /// component set to 1: the scaled inputs, the prior variance k(x, x) and the bonus β·√k.
-    /// Scales or an amplitude far out of range would otherwise fail only during training or
-    /// at the freeze, with a message that names none of them.
+    /// Screens the task's input scaling and these kernel settings at a probe state, the
+    /// arm's initial configuration with every velocity component set to 1: the scaled inputs
+    /// and the prior variance k(x, x) must fit the shipped model's f32, and the exploration
+    /// score's bonus β·√k must be finite. Scales or an amplitude far out of range would
+    /// otherwise fail only during training or at the freeze, with a message that names none
+    /// of them. A screen, not a guarantee: states met in training lie farther out than the
+    /// probe, and settings near the limits can still overflow there.
     pub fn check_scale(&self, env: &Environment) -> Result<()> {
         let fits = |v: f64| v.is_finite() && v.abs() <= f64::from(f32::MAX);
+        let features = env.task().features;
+        let (position, velocity) = (features.position_scale, features.velocity_scale);
         let mut probe = env.features(&env.model().initial_state());
         for node in probe.chunks_exact_mut(4) {
             node[2..].fill(1.0);
@@ -298,19 +302,20 @@ impl TrainSettings {
         let mut x = [0.0; STATE_DIM];
         ensure!(
             env.scaling().apply(&probe, &mut x) && x.iter().all(|&v| fits(v)),
-            "the feature scales (`position_scale`, `velocity_scale`) put kernel inputs beyond f32 at the initial \
-             configuration"
+            "the feature scales `position_scale` = {position:?} and `velocity_scale` = {velocity:?} put kernel \
+             inputs beyond f32 already at the initial configuration: lower them"
         );
         let prior = gptd_core::Kernel::eval(&self.kernel(), &x, &x);
         ensure!(
             fits(prior),
-            "with these feature scales (`position_scale`, `velocity_scale`) and kernel amplitude \
-             (`kernel_amplitude`), the prior variance at the initial configuration is {prior:e}, beyond f32: lower them"
+            "with `position_scale` = {position:?}, `velocity_scale` = {velocity:?} and `kernel_amplitude` = {:?}, \
+             the prior variance k(x, x) is {prior:e} already at the initial configuration, beyond f32: lower them",
+            self.kernel_amplitude
         );
         ensure!(
-            fits(self.variance_bonus * prior.sqrt()),
-            "the variance bonus β (`variance_bonus`, `--variance-bonus`) = {:e} times the prior standard deviation \
-             {:e} is beyond f32: lower it",
+            (self.variance_bonus * prior.sqrt()).is_finite(),
+            "the variance bonus β (`variance_bonus`, `--variance-bonus`) = {:?} times the prior standard deviation \
+             {:e} is not finite: lower it",
             self.variance_bonus,
             prior.sqrt()
         );
@@ -1018,10 +1023,13 @@ mod tests {
     fn the_scale_check_passes_the_shipped_tasks_and_names_what_overflows() {
         let mut tasks: Vec<TaskSpec> =
             crate::task::BUILTIN_TASKS.iter().map(|n| TaskSpec::builtin(n).unwrap()).collect();
-        for file in ["fixed-zero-g", "fixed-gravity"] {
-            let path = format!("{}/../tasks/paper-si/{file}.toml", env!("CARGO_MANIFEST_DIR"));
-            tasks.push(TaskSpec::load(std::path::Path::new(&path)).unwrap());
+        let tasks_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tasks");
+        for dir in std::fs::read_dir(tasks_dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()) {
+            for file in std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()) {
+                tasks.push(TaskSpec::load(&file).unwrap());
+            }
         }
+        assert_eq!(tasks.len(), 8, "the four built-in tasks and the four paper-si task files");
         for task in &tasks {
             let env = Environment::new(task.clone()).unwrap();
             for method in [Method::Opi, Method::ActorCritic, Method::Sarsa] {

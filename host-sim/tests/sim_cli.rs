@@ -98,11 +98,27 @@ fn records_csv_and_json_lines_atomically() {
         parse(&["--preset", "rl-competition", "--steps", "1", "--action", "zero", "--record", bad.to_str().unwrap()])
             .unwrap();
     assert!(run(&a).unwrap_err().to_string().contains("extension"));
-    // The SVG would silently replace the record written a moment before.
+    // The SVG would silently replace the record written a moment before, however the two
+    // paths spell the file.
     let both = dir.path().join("both.svg");
     let b = both.to_str().unwrap();
-    let a =
-        parse(&["--preset", "rl-competition", "--steps", "1", "--action", "zero", "--record", b, "--svg", b]).unwrap();
-    assert!(run(&a).unwrap_err().to_string().contains("name the same file"));
-    assert!(!both.exists());
+    let dotted = dir.path().join(".").join("both.svg");
+    let d = dotted.to_str().unwrap();
+    for (record, svg) in [(b, b), (b, d)] {
+        let a = parse(&[
+            "--preset",
+            "rl-competition",
+            "--steps",
+            "1",
+            "--action",
+            "zero",
+            "--record",
+            record,
+            "--svg",
+            svg,
+        ])
+        .unwrap();
+        assert!(run(&a).unwrap_err().to_string().contains("name the same file"), "{record} {svg}");
+        assert!(!both.exists());
+    }
 }

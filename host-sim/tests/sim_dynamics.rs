@@ -56,6 +56,8 @@ fn invalid_configurations_are_rejected() {
             assert!(matches!(err, ConfigError::BadParameter { name: "gravity.g", .. }), "{preset:?} g = {g}: {err:?}");
         }
         assert!(ArmModel::new(config(host_sim::arm::MAX_GRAVITY)).is_ok(), "{preset:?}");
+        let message = ArmModel::new(config(2.0 * host_sim::arm::MAX_GRAVITY)).unwrap_err().to_string();
+        assert!(message.ends_with(&format!("must be at most {}", host_sim::arm::MAX_GRAVITY)), "{message}");
     }
     // Huge values are named in exponent form, not as 300 digits.
     let message = ArmModel::new(base().with_dt(1e300)).unwrap_err().to_string();

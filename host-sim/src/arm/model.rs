@@ -121,10 +121,11 @@ fn non_negative(name: &'static str, value: f64) -> Result<(), ConfigError> {
     }
 }
 
-/// The largest gravity constant accepted, about 100 times Earth's in SI units. The surface
-/// model subtracts the weight and adds the buoyancy back term by term, as the Java simulator
-/// does; far beyond this their rounding errors swamp the muscle and pressure forces (at 1e14
-/// the arm no longer moves), with nothing to say the physics went wrong.
+/// The largest gravity constant accepted by either gravity model, about 100 times Earth's in
+/// SI units: no arm under water meets more. The bound is for the surface model, which
+/// subtracts the weight and adds the buoyancy back term by term, as the Java simulator does;
+/// far beyond it their rounding errors swamp the muscle and pressure forces (at 1e14 the arm
+/// no longer moves), with nothing to say the physics went wrong.
 pub const MAX_GRAVITY: f64 = 1000.0;
 
 fn gravity_constant(g: f64) -> Result<(), ConfigError> {
@@ -578,9 +579,9 @@ impl ArmModel {
     }
 
     /// Checks that `state` can be integrated by this model: node count, finiteness, no
-    /// inverted compartment, and a base consistent with the base mode (rotating: base nodes
-    /// at centre ± r(cos θ, sin θ) with velocities ω × r, within 1e-9 of the rod length;
-    /// fixed: zero base velocities and ω = 0).
+    /// inverted or twisted compartment, and base nodes at centre ± r(cos θ, sin θ) for the
+    /// state's base angle θ, with velocities ω × r (within 1e-9·(1 + r)); a fixed base also
+    /// needs zero base-node velocities and ω = 0.
     pub fn check_state(&self, state: &ArmState) -> Result<(), StateError> {
         let nodes = state.nodes();
         if nodes.len() != self.node_count() {
@@ -631,7 +632,7 @@ impl ArmModel {
         for k in 0..2 {
             let pm = (0..2).map(|c| (nodes[k][c] - expected[k][c]).abs()).fold(0.0, f64::max);
             let vm = (2..4).map(|c| (nodes[k][c] - expected[k][c]).abs()).fold(0.0, f64::max);
-            if pm.is_nan() || vm.is_nan() || pm > tol || vm > vtol {
+            if pm > tol || vm > vtol {
                 return Err(StateError::InconsistentBase { node: k, mismatch: pm.max(vm) });
             }
         }

@@ -256,7 +256,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                     result?
                 }
             };
-            let csv = std::fs::read_to_string(dir.join("curve.csv"))?;
+            let csv = crate::input::read_text(&dir.join("curve.csv"))?;
             let points: Vec<(f64, f64, f64)> = csv
                 .lines()
                 .skip(1)

@@ -23,7 +23,7 @@ pub struct SimulateArgs {
     /// Base: `fixed` or `rotating` (rotating as in the Java simulator).
     #[arg(long, default_value = "rotating", value_parser = clap::value_parser!(BaseMode))]
     pub base: BaseMode,
-    /// Gravity constant g (default: 0.01 for rl-competition, 0 for paper-si).
+    /// Gravity constant g, 0 to 1000 (default: 0.01 for rl-competition, 0 for paper-si).
     #[arg(long)]
     pub gravity: Option<f64>,
     /// Number of intervals to advance, each the preset's own decision interval: 5 time units on
@@ -60,6 +60,20 @@ fn parse_floats(s: &str, what: &str) -> Result<Vec<f64>> {
     s.split(',')
         .map(|t| t.trim().parse::<f64>().with_context(|| format!("{what}: `{}` is not a number", t.trim())))
         .collect()
+}
+
+/// Whether two output paths name one file however they are spelled (`a.svg`, `./a.svg`, an
+/// absolute path, a symbolic link to it once it exists). The files need not exist yet: their directories
+/// are compared resolved, with the file names.
+fn same_target(a: &Path, b: &Path) -> bool {
+    let resolved = |p: &Path| {
+        if let Ok(file) = std::fs::canonicalize(p) {
+            return Some(file);
+        }
+        let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        Some(std::fs::canonicalize(dir).ok()?.join(p.file_name()?))
+    };
+    a == b || matches!((resolved(a), resolved(b)), (Some(x), Some(y)) if x == y)
 }
 
 /// One row of a recorded trajectory.
@@ -133,7 +147,7 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     }
     if let (Some(record), Some(svg)) = (&args.record, &args.svg) {
         // Both are written whole to a temporary name and renamed: the second would replace the first.
-        ensure!(record != svg, "--record and --svg name the same file {}", record.display());
+        ensure!(!same_target(record, svg), "--record and --svg name the same file {}", record.display());
     }
     let model = ArmModel::new(config.clone()).context("invalid simulator configuration")?;
     // Frames split each interval into equal parts integrated back to back: the same substeps.
