@@ -1018,17 +1018,15 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
     let sarsa = train(&["--name", "s", "--method", "sarsa"]);
     assert!(sarsa.status.success(), "{}", String::from_utf8_lossy(&sarsa.stderr));
     let (g, s, out) = (format!("{runs}/g"), format!("{runs}/s"), p("firmware-data"));
-    assert_fails(
-        &octo(&["firmware-data", "--opi-run", &g, "--sarsa-run", &s, "--out", &out]),
-        "on-chip learning stream",
-    );
-    assert!(!Path::new(&out).exists(), "nothing written");
     let p_run = format!("{runs}/p");
-    assert_fails(
-        &octo(&["firmware-data", "--opi-run", &p_run, "--sarsa-run", &s, "--out", &out, "--stream-episodes", "0"]),
-        "--stream-episodes must be at least 1",
-    );
-    assert!(!Path::new(&out).exists(), "nothing written");
+    let refused_with = |opi_run: &str, extra: &[&str], needle: &str| {
+        let args = [&["firmware-data", "--opi-run", opi_run, "--sarsa-run", &s, "--out", &out][..], extra].concat();
+        assert_fails(&octo(&args), needle);
+        assert!(!Path::new(&out).exists(), "nothing written");
+    };
+    refused_with(&g, &[], "on-chip learning stream");
+    refused_with(&p_run, &["--stream-episodes", "0"], "--stream-episodes must be at least 1");
+    let refused = |needle: &str| refused_with(&p_run, &[], needle);
     // The shipped f32 models are copied as they are, so each is validated whole first: a
     // truncated or corrupted one is refused before anything is written.
     let shipped = format!("{p_run}/model.gptd");
@@ -1037,38 +1035,21 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
     flipped[intact.len() / 2] ^= 0x01;
     for damaged in [&intact[..intact.len() - 1], &flipped[..]] {
         std::fs::write(&shipped, damaged).unwrap();
-        assert_fails(
-            &octo(&["firmware-data", "--opi-run", &p_run, "--sarsa-run", &s, "--out", &out]),
-            "model.gptd is not a valid model",
-        );
-        assert!(!Path::new(&out).exists(), "nothing written");
+        refused("model.gptd is not a valid model");
     }
     std::fs::write(&shipped, &intact).unwrap();
-    // One run's task file edited: the two disagree, and the message says where.
-    let sarsa_task = format!("{s}/task.toml");
-    let original = std::fs::read_to_string(&sarsa_task).unwrap();
-    let mut task = TaskSpec::load(Path::new(&sarsa_task)).unwrap();
-    task.goal.circle.x += 0.5;
-    std::fs::write(&sarsa_task, toml::to_string(&task).unwrap()).unwrap();
-    assert_fails(
-        &octo(&["firmware-data", "--opi-run", &p_run, "--sarsa-run", &s, "--out", &out]),
-        "different task definitions (task.goal differ)",
-    );
-    assert!(!Path::new(&out).exists(), "nothing written");
-    std::fs::write(&sarsa_task, original).unwrap();
-    // Both runs' task files edited alike: they agree with each other but not with what the
-    // models record.
-    for run in [&p_run, &s] {
+    let move_goal = |run: &str| {
         let path = format!("{run}/task.toml");
         let mut task = TaskSpec::load(Path::new(&path)).unwrap();
         task.goal.circle.x += 0.5;
         std::fs::write(&path, toml::to_string(&task).unwrap()).unwrap();
-    }
-    assert_fails(
-        &octo(&["firmware-data", "--opi-run", &p_run, "--sarsa-run", &s, "--out", &out]),
-        "trained on another task than its run's task.toml",
-    );
-    assert!(!Path::new(&out).exists(), "nothing written");
+    };
+    // One run's task file edited: the two disagree, and the message says where.
+    move_goal(&s);
+    refused("different task definitions (task.goal differ)");
+    // Both edited alike: they agree with each other but not with what the models record.
+    move_goal(&p_run);
+    refused("trained on another task than its run's task.toml");
 }
 
 /// The exploration bonus r + V̂(x′) + β·σ(x′) changes what training explores, not how it is
