@@ -449,8 +449,9 @@ pub mod paper_si {
     /// Tissue shear dashpots: none (Y05, Java and the paper have no diagonal elements). The
     /// option exists for experiments; it did not improve convergence.
     pub const SHEAR_DAMPING_RATIO: f64 = 0.0;
-    /// Area penalty B (N/m²) for the optional [`PressureLaw::LinearPenalty`] with ROS2
-    /// (the default is the exact constraint).
+    /// Area penalty B (N/m²) for the optional
+    /// [`PressureLaw::LinearPenalty`](super::PressureLaw::LinearPenalty) with ROS2 (the
+    /// default is the exact constraint).
     pub const BULK_MODULUS: f64 = 1.0e9;
     /// Base torque per unit (a_ccw − a_cw) (N·m), with [`ANGULAR_DAMPING`]: a terminal base
     /// speed τ/b = 2 rad/s, about 0.8 rad per 0.4 s decision before the arm's own reaction

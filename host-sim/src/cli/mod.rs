@@ -1,5 +1,9 @@
 //! The `octo` command line.
 
+// The doc comments below are also clap's `--help` text, where `runs/<name>/` is a
+// placeholder for the user to read, not an HTML tag.
+#![allow(rustdoc::invalid_html_tags)]
+
 use clap::{Parser, Subcommand};
 
 pub mod eval;
