@@ -65,6 +65,7 @@ fn freeze<K: Kernel<f64>, S: Storage<f64, D>>(
     let mut scratch = vec![0.0; l.len()];
     let n = l.freeze_into(options, &mut out, &mut scratch).unwrap();
     assert_eq!(n, out.len());
+    assert_eq!(options.model_len(D, l.len()), Some(n), "the size known in advance is the size written");
     out
 }
 
@@ -89,6 +90,7 @@ fn sarsa_model() -> Vec<u8> {
     let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true, task_fingerprint: None };
     let mut out = vec![0u8; q.frozen_len(options).unwrap()];
     q.freeze_into(options, &mut out, &mut [0.0; 30]).unwrap();
+    assert_eq!(options.state_action_model_len(D, q.learner().len()), Some(out.len()));
     // The frozen Q-values agree with the learner's.
     let model = FrozenModel::<f32, D>::parse(&out).unwrap();
     for x in uniform_points::<D>(1, 5, 1.0) {
@@ -99,6 +101,28 @@ fn sarsa_model() -> Vec<u8> {
         }
     }
     out
+}
+
+#[test]
+fn model_len_bounds_every_model_up_to_capacity_and_refuses_overflow() {
+    let l = trained();
+    for (scalar, include_variance, task_fingerprint) in
+        [(ScalarKind::F32, false, None), (ScalarKind::F64, true, Some(7)), (ScalarKind::F32, true, Some(0))]
+    {
+        let options = FreezeOptions { scalar, include_variance, task_fingerprint };
+        assert_eq!(options.model_len(D, l.len()), Some(l.frozen_len(options).unwrap()));
+        let at_capacity = options.model_len(D, l.capacity()).unwrap();
+        let mut previous = 0;
+        for m in 1..=l.capacity() {
+            let len = options.model_len(D, m).unwrap();
+            assert!(previous < len && len <= at_capacity);
+            assert!(options.model_len(D, m).unwrap() < options.state_action_model_len(D, m).unwrap());
+            previous = len;
+        }
+        assert_eq!(options.model_len(usize::MAX / 2, 1), None);
+        assert_eq!(options.model_len(D, usize::MAX), None);
+        assert_eq!(options.state_action_model_len(1, usize::MAX / 4), None);
+    }
 }
 
 #[test]

@@ -131,30 +131,63 @@ pub struct Layout {
     pub total: usize,
 }
 
+/// `?` for `Option` in a `const fn`, where the operator itself is not allowed.
+macro_rules! some_or_none {
+    ($e:expr) => {
+        match $e {
+            Some(v) => v,
+            None => return None,
+        }
+    };
+}
+
+/// Checked `a + b` and `a · b` that return `None` from the enclosing `const fn` on overflow.
+macro_rules! add {
+    ($a:expr, $b:expr) => {
+        some_or_none!(usize::checked_add($a, $b))
+    };
+}
+macro_rules! mul {
+    ($a:expr, $b:expr) => {
+        some_or_none!(usize::checked_mul($a, $b))
+    };
+}
+
+impl Layout {
+    /// Section offsets of a model with these contents, or `None` if they overflow `usize`
+    /// (all arithmetic is checked, so this holds for any sizes, also with a 32-bit
+    /// `usize`). The one place the format's section sizes are written down: parsing,
+    /// freezing and sizing a buffer in advance ([`crate::FreezeOptions::model_len`]) all
+    /// come here.
+    pub const fn of(
+        scalar: ScalarKind,
+        dimension: usize,
+        dictionary_len: usize,
+        state_action: bool,
+        has_variance: bool,
+        has_task_fingerprint: bool,
+    ) -> Option<Layout> {
+        let (b, d, m) = (scalar.size(), dimension, dictionary_len);
+        let scaling = HEADER_LEN + if has_task_fingerprint { TASK_FINGERPRINT_LEN } else { 0 };
+        let dictionary = add!(scaling, mul!(mul!(2, d), b));
+        let actions = add!(dictionary, mul!(mul!(m, d), b));
+        let weights = if state_action { add!(actions, mul!(4, m)) } else { actions };
+        let cholesky = add!(weights, mul!(m, b));
+        let packed_bytes = if has_variance { mul!(some_or_none!(checked_packed_len(m)), b) } else { 0 };
+        let covariance = add!(cholesky, packed_bytes);
+        let checksum = add!(covariance, packed_bytes);
+        let total = add!(checksum, CHECKSUM_LEN);
+        Some(Layout { scaling, dictionary, actions, weights, cholesky, covariance, checksum, total })
+    }
+}
+
 impl ModelHeader {
-    /// Section offsets; `TooLarge` if they overflow `usize` (all arithmetic is checked, so
-    /// this holds for any header values, also with a 32-bit `usize`).
+    /// Section offsets ([`Layout::of`]); `TooLarge` if they overflow `usize`.
     pub fn layout(&self) -> Result<Layout, ModelError> {
-        let b = self.scalar.size();
         let d = usize::try_from(self.dimension).map_err(|_| ModelError::TooLarge)?;
         let m = usize::try_from(self.dictionary_len).map_err(|_| ModelError::TooLarge)?;
-        let mul = |a: usize, c: usize| a.checked_mul(c).ok_or(ModelError::TooLarge);
-        let add = |a: usize, c: usize| a.checked_add(c).ok_or(ModelError::TooLarge);
-        let scaling = self.encoded_len();
-        let dictionary = add(scaling, mul(mul(2, d)?, b)?)?;
-        let actions = add(dictionary, mul(mul(m, d)?, b)?)?;
-        let weights = if self.state_action { add(actions, mul(4, m)?)? } else { actions };
-        let cholesky = add(weights, mul(m, b)?)?;
-        let packed_bytes = if self.has_variance {
-            let packed = checked_packed_len(m).ok_or(ModelError::TooLarge)?;
-            mul(packed, b)?
-        } else {
-            0
-        };
-        let covariance = add(cholesky, packed_bytes)?;
-        let checksum = add(covariance, packed_bytes)?;
-        let total = add(checksum, CHECKSUM_LEN)?;
-        Ok(Layout { scaling, dictionary, actions, weights, cholesky, covariance, checksum, total })
+        Layout::of(self.scalar, d, m, self.state_action, self.has_variance, self.task_fingerprint.is_some())
+            .ok_or(ModelError::TooLarge)
     }
 
     /// Length of the header with its optional task fingerprint: where the scaling starts.

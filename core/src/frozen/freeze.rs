@@ -1,7 +1,7 @@
 //! Freezing a trained learner into the model format.
 
 use crate::error::FreezeError;
-use crate::frozen::format::{CRC, ModelHeader, VERSION};
+use crate::frozen::format::{CRC, Layout, ModelHeader, VERSION};
 use crate::frozen::model::validate;
 use crate::kernel::{AnyKernel, Gaussian, Kernel, Polynomial};
 use crate::learner::Learner;
@@ -20,6 +20,39 @@ pub struct FreezeOptions {
     /// An identifier of the task the learner was trained on, stored after the header (see
     /// the format's task fingerprint); `None` writes none.
     pub task_fingerprint: Option<u64>,
+}
+
+impl FreezeOptions {
+    /// Length in bytes of the state-value model [`Learner::freeze_into`] writes with these
+    /// options for input dimension `d` and `m` dictionary points, or `None` if it overflows
+    /// `usize`. The length grows with `m`, so at a learner's capacity it bounds every model
+    /// the learner can write; being `const`, it sizes a buffer at compile time:
+    ///
+    /// ```
+    /// use gptd_core::{FreezeOptions, ScalarKind};
+    /// const OPTIONS: FreezeOptions =
+    ///     FreezeOptions { scalar: ScalarKind::F32, include_variance: false, task_fingerprint: None };
+    /// // Every model a capacity-128 learner over 88 inputs can freeze fits in MODEL_LEN bytes.
+    /// const MODEL_LEN: usize = OPTIONS.model_len(88, 128).unwrap();
+    /// let buffer = [0u8; MODEL_LEN];
+    /// assert_eq!(buffer.len(), 64 + 2 * 88 * 4 + 128 * 88 * 4 + 128 * 4 + 4);
+    /// ```
+    pub const fn model_len(self, d: usize, m: usize) -> Option<usize> {
+        self.len_of(d, m, false)
+    }
+
+    /// As [`FreezeOptions::model_len`], for the state-action model [`GpSarsa::freeze_into`]
+    /// writes (`d` the state dimension).
+    pub const fn state_action_model_len(self, d: usize, m: usize) -> Option<usize> {
+        self.len_of(d, m, true)
+    }
+
+    const fn len_of(self, d: usize, m: usize, state_action: bool) -> Option<usize> {
+        match Layout::of(self.scalar, d, m, state_action, self.include_variance, self.task_fingerprint.is_some()) {
+            Some(layout) => Some(layout.total),
+            None => None,
+        }
+    }
 }
 
 fn widen_kernel<T: Real>(kernel: AnyKernel<T>) -> AnyKernel<f64> {
