@@ -495,14 +495,18 @@ fn training_is_independent_of_the_thread_count_and_the_cache() {
 }
 
 /// Settings are checked before any work: no test states are made and no directory appears.
+/// The job is given an already-raised cancel flag, which the test-state generation obeys
+/// at once: the error is the settings' only if they were checked first.
 #[test]
 fn bad_settings_fail_before_any_work() {
     let root = tempfile::tempdir().unwrap();
     let mut j = job(root.path(), "zero", 3, Method::Opi);
+    let cancelled = AtomicBool::new(true);
+    let interrupted = format!("{:#}", execute(&j, &mut (), &cancelled).unwrap_err());
+    assert!(interrupted.contains("interrupted"), "good settings reach the test states: {interrupted}");
     j.settings.episodes = 0;
-    let started = std::time::Instant::now();
-    assert!(execute(&j, &mut (), &never()).is_err());
-    assert!(started.elapsed().as_secs_f64() < 1.0, "validation must come before generating test states");
+    let refused = format!("{:#}", execute(&j, &mut (), &cancelled).unwrap_err());
+    assert!(refused.contains("episodes") && !refused.contains("interrupted"), "{refused}");
     assert!(std::fs::read_dir(root.path()).map_or(true, |mut d| d.next().is_none()), "nothing may be written");
     let mut j = job(root.path(), "ac", 3, Method::ActorCritic);
     j.settings.swap_min_episodes = 30;
@@ -578,7 +582,6 @@ fn the_command_line_reports_errors_plainly() {
     let runs = scratch.runs.clone();
     let train = |extra: &[&str]| scratch.train(extra);
 
-    let started = std::time::Instant::now();
     assert_fails(&train(&["--episodes", "0"]), "episodes");
     assert_fails(&train(&["--test-states", "0"]), "test-states");
     assert_fails(&train(&["--start-candidates", "0"]), "start_candidates (`--start-candidates`) must be 1 to 10000");
@@ -621,7 +624,11 @@ fn the_command_line_reports_errors_plainly() {
         "given for the paper's `rotating-gravity` is not that experiment",
     );
     assert_fails(&octo(&["reproduce", "--tasks", "fixed-zero", "--out", &p("report")]), "unknown task `fixed-zero`");
-    assert!(started.elapsed().as_secs_f64() < 5.0, "bad settings must fail at once");
+    // A task file given as a task name is pointed to the right flag.
+    assert_fails(
+        &octo(&["train", "--task", "tasks/fixed-gravity.toml", "--runs-dir", &runs, "--quiet"]),
+        "a task file goes with --task-file",
+    );
     assert!(!Path::new(&runs).exists() || interrupted_runs(Path::new(&runs)).is_empty());
 
     std::fs::write(p("garbage.gptd"), b"definitely not a model").unwrap();
@@ -1025,6 +1032,12 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
         assert!(!Path::new(&out).exists(), "nothing written");
     };
     refused_with(&g, &[], "on-chip learning stream");
+    // A run that is not there is named as missing, with the flag and how to make it.
+    refused_with(&p("no-such-run"), &[], "--opi-run: there is no run directory");
+    let missing_sarsa = ["firmware-data", "--opi-run", &p_run, "--sarsa-run", &p("no-such-run"), "--out", &out];
+    assert_fails(&octo(&missing_sarsa), "--sarsa-run: there is no run directory");
+    assert_fails(&octo(&missing_sarsa), "train it with `octo train --method sarsa`");
+    assert!(!Path::new(&out).exists(), "nothing written");
     refused_with(&p_run, &["--stream-episodes", "0"], "--stream-episodes must be at least 1");
     let refused = |needle: &str| refused_with(&p_run, &[], needle);
     // The shipped f32 models are copied as they are, so each is validated whole first: a

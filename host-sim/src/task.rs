@@ -388,7 +388,8 @@ impl TaskSpec {
     /// A built-in task by name.
     pub fn builtin(name: &str) -> Result<TaskSpec> {
         let Some((_, source)) = BUILTIN_SOURCES.iter().find(|(n, _)| *n == name) else {
-            bail!("unknown task `{name}` (built-in tasks: {})", BUILTIN_TASKS.join(", "));
+            let file_hint = if name.contains(['/', '\\', '.']) { "; a task file goes with --task-file" } else { "" };
+            bail!("unknown task `{name}` (built-in tasks: {}){file_hint}", BUILTIN_TASKS.join(", "));
         };
         let task = Self::from_toml(source).with_context(|| format!("built-in task `{name}`"))?;
         Ok(task)

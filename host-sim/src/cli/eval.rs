@@ -64,7 +64,8 @@ fn run_kernel(dir: &Path) -> Result<AnyKernel<f64>> {
 /// Runs `octo eval`.
 pub fn run_eval(args: &EvalArgs) -> Result<()> {
     let bytes = crate::input::read_bytes(&args.model)?;
-    let model = ModelRef::parse(&bytes).with_context(|| format!("{} is not a valid model", args.model.display()))?;
+    // ModelRef::parse already says "invalid model file"; the path is what is missing.
+    let model = ModelRef::parse(&bytes).with_context(|| args.model.display().to_string())?;
     let run_dir = run_dir_of(&args.model);
     if let Some(dir) = &run_dir {
         require_complete(dir)?;

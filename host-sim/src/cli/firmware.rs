@@ -155,8 +155,12 @@ fn record_stream(
 pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     ensure!((32..=64).contains(&args.stream_capacity), "--stream-capacity must be 32 to 64");
     ensure!(args.stream_episodes > 0, "--stream-episodes must be at least 1");
-    for dir in [&args.opi_run, &args.sarsa_run] {
-        require_complete(dir)?;
+    for (dir, flag, train) in
+        [(&args.opi_run, "--opi-run", "octo train"), (&args.sarsa_run, "--sarsa-run", "octo train --method sarsa")]
+    {
+        if let Err(e) = require_complete(dir) {
+            bail!("{flag}: {e:#}; train it with `{train}`, or name another run");
+        }
     }
     let task = TaskSpec::load(&args.opi_run.join("task.toml"))?;
     let sarsa_task = TaskSpec::load(&args.sarsa_run.join("task.toml"))?;
