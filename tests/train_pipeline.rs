@@ -510,7 +510,9 @@ fn bad_settings_fail_before_any_work() {
     assert!(std::fs::read_dir(root.path()).map_or(true, |mut d| d.next().is_none()), "nothing may be written");
     let mut j = job(root.path(), "ac", 3, Method::ActorCritic);
     j.settings.swap_min_episodes = 30;
-    assert!(execute(&j, &mut (), &never()).is_err(), "swap_min_episodes above swap_max_episodes");
+    let refused = format!("{:#}", execute(&j, &mut (), &cancelled).unwrap_err());
+    assert!(refused.contains("swap_min_episodes") && !refused.contains("interrupted"), "{refused}");
+    assert!(std::fs::read_dir(root.path()).map_or(true, |mut d| d.next().is_none()), "nothing may be written");
 }
 
 /// An edited task (or other settings) under an existing run's name is refused unless forced;
@@ -632,7 +634,8 @@ fn the_command_line_reports_errors_plainly() {
     assert!(!Path::new(&runs).exists() || interrupted_runs(Path::new(&runs)).is_empty());
 
     std::fs::write(p("garbage.gptd"), b"definitely not a model").unwrap();
-    assert_fails(&octo(&["inspect", &p("garbage.gptd")]), "not a valid model");
+    assert_fails(&octo(&["inspect", &p("garbage.gptd")]), "garbage.gptd is not a valid model");
+    assert_fails(&octo(&["eval", &p("garbage.gptd"), "--task", "fixed-zero-g"]), "garbage.gptd: invalid model header");
     // A device would be read until memory runs out, a FIFO waited on forever.
     assert_fails(&octo(&["inspect", "/dev/zero"]), "/dev/zero is not a regular file");
     let a_directory = std::env::temp_dir();
@@ -1036,7 +1039,8 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
     refused_with(&p("no-such-run"), &[], "--opi-run: there is no run directory");
     let missing_sarsa = ["firmware-data", "--opi-run", &p_run, "--sarsa-run", &p("no-such-run"), "--out", &out];
     assert_fails(&octo(&missing_sarsa), "--sarsa-run: there is no run directory");
-    assert_fails(&octo(&missing_sarsa), "train it with `octo train --method sarsa`");
+    assert_fails(&octo(&missing_sarsa), "train it with `octo train --method sarsa --runs-dir ");
+    assert_fails(&octo(&missing_sarsa), " --name no-such-run`");
     assert!(!Path::new(&out).exists(), "nothing written");
     refused_with(&p_run, &["--stream-episodes", "0"], "--stream-episodes must be at least 1");
     let refused = |needle: &str| refused_with(&p_run, &[], needle);

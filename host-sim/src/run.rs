@@ -264,8 +264,10 @@ pub fn require_complete(dir: &Path) -> Result<()> {
         let why = fs::read_to_string(dir.join(INCOMPLETE_FILE)).unwrap_or_default();
         bail!("{} is an incomplete run ({})", dir.display(), why.trim());
     }
-    if !dir.exists() {
-        let cwd = std::env::current_dir().map(|d| format!(" (relative paths start at {})", d.display()));
+    // try_exists, not exists: a directory that cannot be read is not reported as missing.
+    if !dir.try_exists().with_context(|| format!("looking for the run directory {}", dir.display()))? {
+        let cwd = std::env::current_dir().ok().filter(|_| dir.is_relative());
+        let cwd = cwd.map(|d| format!(" (relative paths start at {})", d.display()));
         bail!("there is no run directory {}{}", dir.display(), cwd.unwrap_or_default());
     }
     ensure!(dir.join(SUMMARY_FILE).is_file(), "{} is not a finished run (no {SUMMARY_FILE})", dir.display());

@@ -159,7 +159,7 @@ impl Layout {
     /// `usize`). The one place the format's section sizes are written down: parsing,
     /// freezing and sizing a buffer in advance ([`crate::FreezeOptions::model_len`]) all
     /// come here.
-    pub const fn of(
+    pub(crate) const fn of(
         scalar: ScalarKind,
         dimension: usize,
         dictionary_len: usize,
@@ -182,7 +182,8 @@ impl Layout {
 }
 
 impl ModelHeader {
-    /// Section offsets ([`Layout::of`]); `TooLarge` if they overflow `usize`.
+    /// Section offsets; `TooLarge` if they overflow `usize` (all arithmetic is checked, so
+    /// this holds for any header values, also with a 32-bit `usize`).
     pub fn layout(&self) -> Result<Layout, ModelError> {
         let d = usize::try_from(self.dimension).map_err(|_| ModelError::TooLarge)?;
         let m = usize::try_from(self.dictionary_len).map_err(|_| ModelError::TooLarge)?;

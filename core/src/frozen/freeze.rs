@@ -26,7 +26,9 @@ impl FreezeOptions {
     /// Length in bytes of the state-value model [`Learner::freeze_into`] writes with these
     /// options for input dimension `d` and `m` dictionary points, or `None` if it overflows
     /// `usize`. The length grows with `m`, so at a learner's capacity it bounds every model
-    /// the learner can write; being `const`, it sizes a buffer at compile time:
+    /// the learner can write; being `const`, it sizes a buffer at compile time. (It is also
+    /// `Some` for sizes no learner freezes, m > 65535 or d > `u32::MAX`, which
+    /// `freeze_into` refuses as [`FreezeError::TooLarge`].)
     ///
     /// ```
     /// use gptd_core::{FreezeOptions, ScalarKind};

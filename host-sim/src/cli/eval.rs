@@ -17,7 +17,7 @@ use crate::train::{DISCOUNT, kernel};
 /// Evaluate a frozen model on a task's test states.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// The model file (for example runs/<name>/model.gptd).
+    /// The model file (for example runs/NAME/model.gptd).
     pub model: PathBuf,
     /// Built-in task (default: the task.toml of the run directory holding the model). A task
     /// given must pose the problem the model was trained on, as its run's task.toml and the
@@ -64,7 +64,8 @@ fn run_kernel(dir: &Path) -> Result<AnyKernel<f64>> {
 /// Runs `octo eval`.
 pub fn run_eval(args: &EvalArgs) -> Result<()> {
     let bytes = crate::input::read_bytes(&args.model)?;
-    // ModelRef::parse already says "invalid model file"; the path is what is missing.
+    // ModelRef::parse already says what is invalid (the header or the file); the path is
+    // what its message lacks.
     let model = ModelRef::parse(&bytes).with_context(|| args.model.display().to_string())?;
     let run_dir = run_dir_of(&args.model);
     if let Some(dir) = &run_dir {

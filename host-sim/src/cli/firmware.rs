@@ -155,11 +155,17 @@ fn record_stream(
 pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     ensure!((32..=64).contains(&args.stream_capacity), "--stream-capacity must be 32 to 64");
     ensure!(args.stream_episodes > 0, "--stream-episodes must be at least 1");
-    for (dir, flag, train) in
-        [(&args.opi_run, "--opi-run", "octo train"), (&args.sarsa_run, "--sarsa-run", "octo train --method sarsa")]
-    {
+    for (dir, flag, method) in [(&args.opi_run, "--opi-run", ""), (&args.sarsa_run, "--sarsa-run", " --method sarsa")] {
         if let Err(e) = require_complete(dir) {
-            bail!("{flag}: {e:#}; train it with `{train}`, or name another run");
+            // The command that writes exactly this directory, for one that is not there.
+            let train = match (dir.parent(), dir.file_name().and_then(|n| n.to_str())) {
+                (Some(parent), Some(name)) if !dir.exists() => {
+                    let parent = if parent.as_os_str().is_empty() { Path::new(".") } else { parent };
+                    format!("; train it with `octo train{method} --runs-dir {} --name {name}`", parent.display())
+                }
+                _ => String::new(),
+            };
+            bail!("{flag}: {e:#}{train}");
         }
     }
     let task = TaskSpec::load(&args.opi_run.join("task.toml"))?;

@@ -1,9 +1,5 @@
 //! The `octo` command line.
 
-// The doc comments below are also clap's `--help` text, where `runs/<name>/` is a
-// placeholder for the user to read, not an HTML tag.
-#![allow(rustdoc::invalid_html_tags)]
-
 use clap::{Parser, Subcommand};
 
 pub mod eval;
@@ -22,7 +18,7 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Train on a task, evaluate on its test states, freeze the controller; writes runs/<name>/.
+    /// Train on a task, evaluate on its test states, freeze the controller; writes runs/NAME/.
     Train(train::TrainArgs),
     /// Evaluate a frozen model on a task's test states.
     Eval(eval::EvalArgs),

@@ -31,10 +31,11 @@ pub struct SimulateArgs {
     /// paper-si.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     pub steps: u64,
-    /// Named activation pattern held for every step: the simulator's own test patterns (all
-    /// muscles of one kind at full activation, on the whole arm or one half), not a task's
-    /// action table, whose actions (`dorsal-all`, …) mix muscles and levels; give one of
-    /// those with --activations.
+    /// Named activation pattern held for every step: the simulator's own patterns (full
+    /// activation of one muscle row, or both longitudinal rows, on the whole arm or one
+    /// half; a base torque; nothing), named as in the Java simulator. Some of a task's
+    /// actions are not among them (`dorsal-proximal` also stiffens the distal half,
+    /// `longitudinal-all` is at 0.5): write those out as numbers with --activations.
     #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(ACTION_NAMES))]
     pub action: Option<String>,
     /// Explicit activations "a_ccw,a_cw,d1,t1,v1,…,dN,tN,vN" (3N + 2 values in [0, 1]).
