@@ -49,6 +49,28 @@ fn invalid_configurations_are_rejected() {
         let err = ArmModel::new(si().with_step_tolerance(tolerance)).unwrap_err();
         assert!(matches!(err, ConfigError::BadParameter { name: "step_tolerance", .. }), "{err:?}");
     }
+    // Placed far from the origin, the arm's absolute coordinates leave too few digits for its
+    // areas: refused by name. Within the bound it steps (the paper-si arm is 0.24 m long:
+    // 20 m is 83 arm lengths out).
+    let placed = |preset: Preset, dx: f64, dy: f64| {
+        let mut config = ArmConfig::preset(preset, BaseMode::Rotating);
+        for p in &mut config.geometry.positions {
+            *p = [p[0] + dx, p[1] + dy];
+        }
+        ArmModel::new(config)
+    };
+    let near = placed(Preset::PaperSi, 0.0, 20.0).unwrap();
+    let mut s = near.initial_state();
+    for _ in 0..3 {
+        s = near.step(&s, &Activations::named("all-dorsal", 10).unwrap(), &[]).unwrap().state;
+        near.check_state(&s).unwrap();
+    }
+    for (dx, dy) in [(0.0, 100.0), (-30.0, 0.0)] {
+        let err = placed(Preset::PaperSi, dx, dy).unwrap_err();
+        assert!(matches!(err, ConfigError::BadParameter { name: "geometry.positions", .. }), "{err:?}");
+        let within = format!("within {} arm lengths of the origin", host_sim::arm::MAX_BASE_OFFSET_ARM_LENGTHS);
+        assert!(err.to_string().contains(&within), "{err}");
+    }
     for preset in [Preset::RlCompetition, Preset::PaperSi] {
         let config = |g: f64| ArmConfig::preset(preset, BaseMode::Fixed).with_gravity(g);
         for g in [-1.0, f64::NAN, f64::INFINITY, 1000.5, 1e16] {

@@ -149,8 +149,12 @@ const MAX_SUBSTEPS: usize = 10_000_000;
 /// (2√2 ≈ 2.83); the smaller is used with a conservative |λ| bound.
 const RK4_STABILITY_RADIUS: f64 = 2.78;
 
+/// How far from the origin (in x or y, in arm lengths) [`ArmModel::new`] accepts the base.
+pub const MAX_BASE_OFFSET_ARM_LENGTHS: f64 = 100.0;
+
 impl ArmModel {
-    /// Validates `config` and precomputes the model.
+    /// Validates `config` and precomputes the model. Among the checks: the base centre must
+    /// lie within [`MAX_BASE_OFFSET_ARM_LENGTHS`] times the arm's reach of the origin.
     pub fn new(config: ArmConfig) -> Result<ArmModel, ConfigError> {
         let g = &config.geometry;
         if g.positions.len() < 4 {
@@ -380,6 +384,20 @@ impl ArmModel {
         let rad = [u0[0] - center[0], u0[1] - center[1]];
         let radius = (rad[0] * rad[0] + rad[1] * rad[1]).sqrt();
         positive("base radius", radius)?;
+        // Areas are computed in absolute coordinates, so far from the origin their rounding
+        // outgrows the area constraint's 1e-12 relative tolerance and every step fails
+        // (measured: the paper-si arm moved 100 m along y fails its first substep, 50 m does
+        // not). Refuse such a placement by name instead of failing mid-episode.
+        let arm_length = g.positions.iter().map(|p| (p[0] - center[0]).hypot(p[1] - center[1])).fold(0.0, f64::max);
+        let offset = center[0].abs().max(center[1].abs());
+        if offset > MAX_BASE_OFFSET_ARM_LENGTHS * arm_length {
+            return Err(ConfigError::BadParameter {
+                name: "geometry.positions",
+                value: offset,
+                reason: "the base must lie within 100 arm lengths of the origin (coordinates are absolute: \
+                         farther out, rounding exceeds the area constraint's tolerance)",
+            });
+        }
         let inertia = radius * radius * (g.masses[0] + g.masses[1]);
         let base = Base {
             mode: b.mode,
