@@ -384,10 +384,11 @@ impl ArmModel {
         let rad = [u0[0] - center[0], u0[1] - center[1]];
         let radius = (rad[0] * rad[0] + rad[1] * rad[1]).sqrt();
         positive("base radius", radius)?;
-        // Areas are computed in absolute coordinates, so far from the origin their rounding
-        // outgrows the area constraint's 1e-12 relative tolerance and every step fails
-        // (measured: the paper-si arm moved 100 m along y fails its first substep, 50 m does
-        // not). Refuse such a placement by name instead of failing mid-episode.
+        // Node positions are absolute, so far from the origin the coordinate differences an
+        // area is made of keep fewer digits, and the area's rounding outgrows the constraint's
+        // 1e-12 relative tolerance: every step fails (measured: the paper-si arm moved 100 m
+        // along y fails its first substep, 50 m does not). Refuse such a placement by name
+        // instead of failing mid-episode.
         let arm_length = g.positions.iter().map(|p| (p[0] - center[0]).hypot(p[1] - center[1])).fold(0.0, f64::max);
         let offset = center[0].abs().max(center[1].abs());
         if offset > MAX_BASE_OFFSET_ARM_LENGTHS * arm_length {
