@@ -395,8 +395,8 @@ impl ArmModel {
             return Err(ConfigError::BadParameter {
                 name: "geometry.positions",
                 value: offset,
-                reason: "the base must lie within 100 arm lengths of the origin (coordinates are absolute: \
-                         farther out, rounding exceeds the area constraint's tolerance)",
+                reason: "the base must lie within 100 arm lengths of the origin (node coordinates are absolute: \
+                         far out, their rounding outgrows the area constraint's tolerance)",
             });
         }
         let inertia = radius * radius * (g.masses[0] + g.masses[1]);
