@@ -33,7 +33,7 @@ pub struct SimulateArgs {
     pub steps: u64,
     /// Named activation pattern held for every step: the simulator's own patterns (full
     /// activation of one muscle row, or both longitudinal rows, on the whole arm or one
-    /// half; a base torque; nothing), named as in the Java simulator. Some of a task's
+    /// half; a base torque; nothing; proximal = compartments 1 to N/2). Some of a task's
     /// actions are not among them (`dorsal-proximal` also stiffens the distal half,
     /// `longitudinal-all` is at 0.5): write those out as numbers with --activations.
     #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(ACTION_NAMES))]
