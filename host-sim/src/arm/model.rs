@@ -389,7 +389,7 @@ impl ArmModel {
         // 1e-12 relative tolerance: every step fails (measured: the paper-si arm moved 100 m
         // along y fails its first substep, 50 m does not). Refuse such a placement by name
         // instead of failing mid-episode.
-        let arm_length = g.positions.iter().map(|p| (p[0] - center[0]).hypot(p[1] - center[1])).fold(0.0, f64::max);
+        let arm_length = g.positions.iter().map(|&p| dist(p, center)).fold(0.0, f64::max);
         let offset = center[0].abs().max(center[1].abs());
         if offset > MAX_BASE_OFFSET_ARM_LENGTHS * arm_length {
             return Err(ConfigError::BadParameter {
