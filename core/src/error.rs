@@ -62,6 +62,19 @@ pub enum LearnError {
     /// are exactly as before the call, and the episode can go on. Only
     /// `last_observation_row` is cleared.
     NumericalFailure,
+    /// The posterior no longer fits its prior in this floating-point precision: a variance
+    /// outside [0, k(x,x)] by more than [`crate::learner::VARIANCE_SLACK`]·k(x,x), or a
+    /// dictionary variance S̃_ii that an update would drive that far below zero. Exact
+    /// arithmetic rules both out, so rounding has broken the positive semi-definiteness of S̃
+    /// and the means are not to be trusted either. It happens in `f32` when the dictionary is
+    /// ill-conditioned (an ALD threshold ν small against k(x,x)); use `f64`, or a larger ν.
+    ///
+    /// A learning step that returns it leaves the model as it was, like
+    /// [`LearnError::NumericalFailure`], but the learner then refuses every learning step,
+    /// query and freeze with this error until [`crate::Learner::reset`]: the error shows S̃
+    /// as a whole to be broken, so no earlier answer is to be trusted either
+    /// ([`crate::Learner::precision_lost`] tells).
+    PrecisionLoss,
 }
 
 impl fmt::Display for LearnError {
@@ -75,6 +88,10 @@ impl fmt::Display for LearnError {
             LearnError::NumericalFailure => {
                 f.write_str("update produced a non-finite value; check input scaling and noise variance")
             }
+            LearnError::PrecisionLoss => f.write_str(
+                "posterior variance left [0, prior] by more than rounding allows: precision lost \
+                 (use f64 or a larger ALD threshold)",
+            ),
         }
     }
 }
@@ -268,6 +285,10 @@ pub enum PredictError {
     /// The result is NaN or infinite: the model's values overflow for this input (for
     /// example a huge input under a polynomial kernel).
     NonFiniteResult,
+    /// The variance came out outside [0, k(x,x)] by more than
+    /// [`crate::learner::VARIANCE_SLACK`]·k(x,x): the stored factors are too ill-conditioned
+    /// for this floating-point precision (freeze to `f64`, or learn with a larger ν).
+    PrecisionLoss,
 }
 
 impl fmt::Display for PredictError {
@@ -281,6 +302,9 @@ impl fmt::Display for PredictError {
             PredictError::WrongKind => f.write_str("query does not fit this kind of model"),
             PredictError::InvalidAction => f.write_str("action index out of range"),
             PredictError::NonFiniteResult => f.write_str("prediction is NaN or infinite"),
+            PredictError::PrecisionLoss => {
+                f.write_str("variance left [0, prior] by more than rounding allows: precision lost")
+            }
         }
     }
 }
@@ -308,6 +332,9 @@ pub enum FreezeError {
     TooLarge,
     /// The learner's storage handed out buffers shorter than its dictionary.
     Storage,
+    /// The learner has lost precision ([`LearnError::PrecisionLoss`]); its model is not
+    /// frozen.
+    PrecisionLoss,
     /// The written file would not pass [`crate::FrozenModel::parse`] (for example a Cholesky
     /// pivot that underflows in the output scalar type); the reason is the parser's.
     Invalid(ModelError),
@@ -326,6 +353,7 @@ impl fmt::Display for FreezeError {
             FreezeError::NonFinite => f.write_str("model contains values that are not finite in the output type"),
             FreezeError::TooLarge => f.write_str("model size overflows the address space"),
             FreezeError::Storage => f.write_str("learner storage is inconsistent with its dictionary"),
+            FreezeError::PrecisionLoss => f.write_str("learner has lost precision: its model is not frozen"),
             FreezeError::Invalid(e) => write!(f, "frozen model would not load: {e}"),
         }
     }

@@ -104,8 +104,14 @@ impl<T: Real> Kernel<T> for Gaussian<T> {
         AnyKernel::Gaussian(*self)
     }
     fn validate(&self) -> Result<(), ConfigError> {
-        let ok = self.length_scale.is_finite()
-            && self.length_scale > T::ZERO
+        let l = self.length_scale;
+        // 2ℓ² is the divisor: it must neither underflow to zero nor overflow (ℓ below about
+        // 1e-19 or above 1e19 in f32), or every k(x, x) would be NaN or a constant.
+        let two_l2 = l * l + l * l;
+        let ok = l.is_finite()
+            && l > T::ZERO
+            && two_l2.is_finite()
+            && two_l2 > T::ZERO
             && self.amplitude.is_finite()
             && self.amplitude > T::ZERO;
         if ok { Ok(()) } else { Err(ConfigError::Kernel) }
@@ -307,6 +313,17 @@ mod tests {
         let dot: f64 = x.iter().zip(&y).map(|(a, b)| a * b).sum();
         let expected = (dot + 1.0).powi(3);
         assert!((k.eval(&x, &y) - expected).abs() < 1e-12 * expected.abs());
+    }
+
+    #[test]
+    fn gaussian_length_scales_whose_square_leaves_the_type_are_refused() {
+        let valid = |length_scale: f32| Gaussian { length_scale, amplitude: 1.0 }.validate().is_ok();
+        assert!(valid(1e-15) && valid(0.5) && valid(1e15));
+        // 2ℓ² underflows to 0 (k(x, x) = exp(−0/0) = NaN) or overflows (k constant).
+        assert!(!valid(1e-23) && !valid(f32::MIN_POSITIVE) && !valid(1e20));
+        assert!(!valid(0.0) && !valid(-1.0) && !valid(f32::NAN) && !valid(f32::INFINITY));
+        let k = Gaussian { length_scale: 1e-15f32, amplitude: 1.0 };
+        assert_eq!(k.eval(&[0.0], &[0.0]), 1.0);
     }
 
     #[test]

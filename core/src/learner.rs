@@ -15,8 +15,13 @@
 //! dictionary Gram matrix K̃ = LLᵀ, and the posterior of the dictionary values ṽ:
 //! mean μ̃ and covariance S̃ (plus the MC-GPTD gain ũ). Every observation row is projected on
 //! the dictionary, so each update is one rank-1 Kalman step, with S̃ ← S̃ − qqᵀ/s. This form is
-//! mathematically identical to Engel's (α̃, C̃, K̃⁻¹) recursions but stays accurate in `f32`,
-//! where the Engel form fails (errors far above 100 %, negative variances).
+//! mathematically identical to Engel's (α̃, C̃, K̃⁻¹) recursions but stays accurate in `f32`
+//! on workloads where the Engel form fails (errors far above 100 %, negative variances),
+//! as long as the dictionary is well-conditioned. With ν small against k(x,x), `f32`
+//! rounding breaks S̃'s definiteness (in `tests/precision_loss.rs`, ν ≈ 10⁻⁵·k(x,x) and
+//! pivots of L spanning a ratio of 5·10⁻³, within 93 steps; the same stream in `f64` is
+//! fine), and the learner then reports [`LearnError::PrecisionLoss`] (see
+//! [`VARIANCE_SLACK`]) rather than answer with values outside the prior.
 //!
 //! Predictions: with l = L⁻¹k̃(x), δ = k(x,x) − lᵀl and a = L⁻ᵀl,
 //! V̂(x) = aᵀμ̃ and P(x) = max(δ, 0) + aᵀS̃a. At a dictionary point P = S̃_ii.
@@ -29,7 +34,8 @@
 //! # Failures
 //! Every learning step validates all the quantities it is about to apply before its first
 //! write, so a step that returns an error leaves the model exactly as it was, and a step that
-//! returns `Ok` never leaves a NaN or an infinity in μ̃ or S̃.
+//! returns `Ok` never leaves a NaN or an infinity in μ̃ or S̃, nor a dictionary variance far
+//! below zero; a query never returns a variance outside [0, k(x,x)] beyond the slack.
 
 use crate::error::{ConfigError, LearnError};
 use crate::kernel::{ActionKernel, InputScaling, Kernel};
@@ -158,6 +164,31 @@ enum Episode<T> {
 /// that only this floor caused counts as a guard activation.
 pub const GROWTH_FLOOR: f64 = 64.0;
 
+/// How far, as a fraction of the prior variance k(x,x), a computed posterior variance may lie
+/// outside [0, k(x,x)] before it counts as lost precision ([`LearnError::PrecisionLoss`],
+/// [`crate::PredictError::PrecisionLoss`]); the same fraction of the largest dictionary
+/// variance bounds how far below zero an update may drive a diagonal entry of S̃. Exact
+/// arithmetic keeps both inside (conditioning never adds variance), so only rounding can
+/// leave, and rounding of a healthy model stays far below 10⁻³: it is a screen for a broken
+/// model, not an accuracy guarantee (an `f32` model can be inaccurate well inside it).
+pub const VARIANCE_SLACK: f64 = 1e-3;
+
+/// max(δ, 0) + `spread`, the posterior variance at a point of prior variance `self_k`,
+/// clamped at zero; `Ok(None)` if it is outside [0, k(x,x)] by more than
+/// [`VARIANCE_SLACK`]·k(x,x), `Err` if it is not finite. (Not clamped at k(x,x), so that a
+/// healthy model's values are the unchecked computation's, bit for bit.)
+pub(crate) fn posterior_variance<T: Real>(delta: T, spread: T, self_k: T) -> Result<Option<T>, ()> {
+    let v = delta.max_of(T::ZERO) + spread;
+    if !v.is_finite() {
+        return Err(());
+    }
+    let slack = T::from_f64(VARIANCE_SLACK) * self_k;
+    if v < -slack || v > self_k + slack {
+        return Ok(None);
+    }
+    Ok(Some(v.max_of(T::ZERO)))
+}
+
 /// What the ALD test decided.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Decision {
@@ -211,6 +242,8 @@ pub struct Learner<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> {
     covariance_bound: T,
     scaled: [T; D],
     stats: LearnerStats,
+    /// Set by the first [`LearnError::PrecisionLoss`]; cleared by [`Learner::reset`].
+    precision_lost: bool,
 }
 
 /// A scaled input together with its action tag (0 for state-value learners).
@@ -285,13 +318,15 @@ fn grow<T: Real, const D: usize>(
     m: usize,
     input: Tagged<'_, T, D>,
     delta: T,
+    self_k: T,
 ) -> Result<T, LearnError> {
     // The caller decided with this capacity, but check again here, before the first index.
     if m >= b.capacity() {
         return Err(LearnError::Storage);
     }
     symmetric_matvec(b.covariance, m, b.coeffs, b.product);
-    let prior_var = dot(&b.coeffs[..m], &b.product[..m]) + delta;
+    let spread = dot(&b.coeffs[..m], &b.product[..m]);
+    let prior_var = spread + delta;
     let prior_mean = dot(&b.coeffs[..m], &b.mean[..m]);
     let prior_gain = dot(&b.coeffs[..m], &b.gain[..m]);
     let pivot = delta.sqrt();
@@ -300,6 +335,10 @@ fn grow<T: Real, const D: usize>(
     let (Some(cross), true, true) = (cross, finite, pivot > T::ZERO) else {
         return Err(LearnError::NumericalFailure);
     };
+    // The new point's variance is a posterior variance like any other: it must fit its prior.
+    if !matches!(posterior_variance(delta, spread, self_k), Ok(Some(_))) {
+        return Err(LearnError::PrecisionLoss);
+    }
     b.dictionary[m] = *input.x;
     b.tags[m] = input.tag;
     let start = row_start(m);
@@ -408,6 +447,23 @@ fn prepare_update<T: Real, const D: usize>(
     if !finite {
         return Err(LearnError::NumericalFailure);
     }
+    // The downdate keeps S̃ positive semi-definite in exact arithmetic, so a diagonal entry
+    // may go below zero by rounding only (the downdate clamps those); one driven further
+    // down, against the largest variance, means S̃ has lost its definiteness. O(m).
+    let (mut largest, mut lowest) = (T::ZERO, T::ZERO);
+    let mut diagonal_at = 0; // S̃_ii's index in the packed triangle: row_start(i) + i
+    for (i, &g) in b.product[..m].iter().enumerate() {
+        let s_ii = b.covariance[diagonal_at];
+        let updated = s_ii - (g * inv_s) * g;
+        largest = largest.max_of(s_ii);
+        if updated < lowest {
+            lowest = updated;
+        }
+        diagonal_at += i + 2;
+    }
+    if lowest < -(T::from_f64(VARIANCE_SLACK) * largest) {
+        return Err(LearnError::PrecisionLoss);
+    }
     Ok(Update { step: step_size, inv_s, residual: innovation, covariance_bound: bound, guards })
 }
 
@@ -417,6 +473,11 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     /// The configuration is validated when the first episode starts (see
     /// [`LearnerConfig::validate`] to check it earlier). The contents of `storage` do not
     /// matter.
+    ///
+    /// `storage` is moved in: fine in a `const` or `static` initialiser, or for a small
+    /// capacity. At run time with a large [`crate::ArrayStorage`] (115 456 bytes in `f32` for
+    /// d = 88, M = 128) pass `&mut` storage that lives in a `static` instead, as `firmware/src/learn.rs`
+    /// does, so that no buffer is copied on the stack.
     pub const fn new(kernel: K, config: LearnerConfig<T>, storage: S) -> Self {
         Learner {
             kernel,
@@ -437,6 +498,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
                 capacity_refusals: 0,
                 guard_activations: 0,
             },
+            precision_lost: false,
         }
     }
 
@@ -472,6 +534,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         self.row_valid = false;
         self.covariance_bound = T::ZERO;
         self.stats = LearnerStats::default();
+        self.precision_lost = false;
     }
 
     pub(crate) const fn with_action_kernel(mut self, action_kernel: ActionKernel<T>) -> Self {
@@ -616,7 +679,25 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         Ok(())
     }
 
+    /// Whether the learner has reported [`LearnError::PrecisionLoss`] since it was made or
+    /// [`Learner::reset`]; while it has, every learning step, query and freeze refuses.
+    pub fn precision_lost(&self) -> bool {
+        self.precision_lost
+    }
+
+    /// Records a [`LearnError::PrecisionLoss`] in `outcome`: the first one makes the learner
+    /// refuse from then on, since it shows S̃ as a whole, not one answer, to be broken.
+    fn note<R>(&mut self, outcome: Result<R, LearnError>) -> Result<R, LearnError> {
+        if outcome.as_ref().err() == Some(&LearnError::PrecisionLoss) {
+            self.precision_lost = true;
+        }
+        outcome
+    }
+
     fn validate(&self) -> Result<(), LearnError> {
+        if self.precision_lost {
+            return Err(LearnError::PrecisionLoss);
+        }
         self.config.validate()?;
         self.kernel.validate()?;
         if let Some(ak) = &self.action_kernel {
@@ -637,6 +718,11 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     }
 
     pub(crate) fn start_episode_tagged(&mut self, x0: &[T; D], tag: u16) -> Result<Admission, LearnError> {
+        let outcome = self.try_start_episode(x0, tag);
+        self.note(outcome)
+    }
+
+    fn try_start_episode(&mut self, x0: &[T; D], tag: u16) -> Result<Admission, LearnError> {
         // The row of the last update may no longer match the dictionary size after this call.
         self.row_valid = false;
         self.validate()?;
@@ -652,7 +738,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         // beyond them, and only the copies below (after the last fallible call) touch them.
         let delta = project(&kernel, action_kernel, &mut b, len, input, self_k)?;
         let decision = decide(delta, self_k, nu, len, b.capacity());
-        let grown = if decision == Decision::Grow { Some(grow(&mut b, len, input, delta)?) } else { None };
+        let grown = if decision == Decision::Grow { Some(grow(&mut b, len, input, delta, self_k)?) } else { None };
         let m = if grown.is_some() { len + 1 } else { len };
         // Episodes are never linked: the carried-over coefficients are those of x0 alone, and
         // the MC-GPTD gain starts at zero.
@@ -709,10 +795,13 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         let outcome = self.try_observe(reward, next);
         // On success the row is the one just used; on failure it may hold a half-built row.
         self.row_valid = outcome.is_ok();
-        outcome
+        self.note(outcome)
     }
 
     fn try_observe(&mut self, reward: T, next: Option<(&[T; D], u16)>) -> Result<Admission, LearnError> {
+        if self.precision_lost {
+            return Err(LearnError::PrecisionLoss);
+        }
         let Episode::Running { residual, inv_innovation } = self.episode else {
             return Err(LearnError::NoActiveEpisode);
         };
@@ -740,7 +829,8 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
                 let input = Tagged { x, tag: *tag };
                 let delta = project(&kernel, action_kernel, &mut b, len, input, *self_k)?;
                 let decision = decide(delta, *self_k, nu, len, b.capacity());
-                let grown = if decision == Decision::Grow { Some(grow(&mut b, len, input, delta)?) } else { None };
+                let grown =
+                    if decision == Decision::Grow { Some(grow(&mut b, len, input, delta, *self_k)?) } else { None };
                 let m = if grown.is_some() { len + 1 } else { len };
                 for j in 0..m {
                     b.row[j] = b.previous[j] - gamma * b.coeffs[j];
@@ -809,17 +899,23 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         let mut b = views_mut(&mut self.storage, m)?;
         let delta = project(&kernel, action_kernel, &mut b, m, Tagged { x: &x, tag }, self_k)?;
         let mean = dot(&b.coeffs[..m], &b.mean[..m]);
+        if !mean.is_finite() {
+            return Err(LearnError::NumericalFailure);
+        }
         let variance = if with_variance {
-            let v = delta.max_of(T::ZERO) + quadratic_form(&b.covariance[..], m, &b.coeffs[..]);
-            v.max_of(T::ZERO)
+            let spread = quadratic_form(&b.covariance[..], m, &b.coeffs[..]);
+            match posterior_variance(delta, spread, self_k) {
+                Ok(Some(v)) => v,
+                Ok(None) => {
+                    self.precision_lost = true;
+                    return Err(LearnError::PrecisionLoss);
+                }
+                Err(()) => return Err(LearnError::NumericalFailure),
+            }
         } else {
             T::ZERO
         };
-        if mean.is_finite() && variance.is_finite() {
-            Ok(Posterior { mean, variance })
-        } else {
-            Err(LearnError::NumericalFailure)
-        }
+        Ok(Posterior { mean, variance })
     }
 
     /// Posterior mean and variance of the value at raw state `x`. Cost: m kernel evaluations
@@ -852,6 +948,9 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     /// Recomputes the weights α̃ = K̃⁻¹μ̃ (two triangular solves) if an update or a growth
     /// made them stale.
     pub fn refresh_weights(&mut self) -> Result<(), LearnError> {
+        if self.precision_lost {
+            return Err(LearnError::PrecisionLoss);
+        }
         if self.weights_fresh {
             return Ok(());
         }

@@ -10,7 +10,7 @@ pub mod error;
 pub mod frozen;
 pub mod kernel;
 pub mod learner;
-pub mod linalg;
+mod linalg;
 pub mod policy;
 pub mod sarsa;
 pub mod scalar;

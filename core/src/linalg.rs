@@ -4,6 +4,10 @@
 //! entries (i, 0..=i) at offset i(i+1)/2. Growing the matrix by one row and column is then an
 //! append at the end of the buffer: no existing entry moves, which is what a growing
 //! dictionary needs. All routines work in place on caller-owned slices and never allocate.
+//!
+//! Private to the crate: the routines trust their callers for consistent lengths (each
+//! caller has checked them once, against the dictionary size), and index out of bounds
+//! otherwise; only [`packed_len`] and [`checked_packed_len`] are re-exported.
 
 use crate::scalar::Real;
 
@@ -117,7 +121,8 @@ impl<T: Real> PackedRows<T> for LeRows<'_> {
     #[inline]
     fn diagonal(&self, i: usize) -> T {
         let r = self.row_bytes::<T>(i);
-        T::read_le(r.get(i * T::BYTES..).unwrap_or(&[])).unwrap_or(T::ONE)
+        let diagonal = i.checked_mul(T::BYTES).and_then(|at| r.get(at..));
+        T::read_le(diagonal.unwrap_or(&[])).unwrap_or(T::ONE)
     }
 }
 

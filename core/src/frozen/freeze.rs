@@ -151,6 +151,9 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         scratch: &mut [f64],
     ) -> Result<usize, FreezeError> {
         let m = self.len();
+        if self.precision_lost() {
+            return Err(FreezeError::PrecisionLoss);
+        }
         if m == 0 {
             return Err(FreezeError::EmptyDictionary);
         }

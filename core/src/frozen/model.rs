@@ -268,9 +268,11 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
         let delta = self_k - crate::linalg::dot(buf, buf);
         backward_solve_transposed::<T, _>(&l, m, buf);
         let spread = quadratic_form::<T, _>(&LeRows::new(self.covariance), m, buf);
-        // `max_of` would turn a NaN spread into 0: check before clamping.
-        let variance = finite(delta.max_of(T::ZERO) + spread)?;
-        Ok(variance.max_of(T::ZERO))
+        match crate::learner::posterior_variance(delta, spread, self_k) {
+            Ok(Some(variance)) => Ok(variance),
+            Ok(None) => Err(PredictError::PrecisionLoss),
+            Err(()) => Err(PredictError::NonFiniteResult),
+        }
     }
 
     /// Posterior variance P(x) of a state-value model; needs a scratch slice of at least m

@@ -1,0 +1,145 @@
+//! An `f32` learner whose dictionary is ill-conditioned loses the positive definiteness of S̃
+//! to rounding; the learner must then say so (`PrecisionLoss`) instead of returning values
+//! outside [0, k(x,x)]. The same stream in `f64`, and a well-conditioned one in `f32`, must
+//! not trip the screen.
+//!
+//! The stream: random walks of step 0.05 in [−1, 1]⁴ under the paper's kernel (xᵀy + 1)³
+//! with σ² = 0.1, the core README's settings. With ν = 10⁻³ (about 10⁻⁵ of k(x,x)) the
+//! Cholesky pivots span a ratio of about 5·10⁻³; with ν = 0.1 the dictionary stays small
+//! and well-conditioned.
+
+mod common;
+
+use common::VecStorage;
+use gptd_core::{
+    FreezeError, FreezeOptions, LearnError, Learner, LearnerConfig, Next, NoiseModel, Polynomial, Real, ScalarKind,
+};
+
+const D: usize = 4;
+
+#[derive(Debug, Default)]
+struct Tally {
+    steps: usize,
+    precision_losses: usize,
+    other_errors: usize,
+    /// Posterior queries answered (the rest failed).
+    answered: usize,
+    /// Learning steps taken when the learner first reported the loss (None: never), and
+    /// whether a learning step (true) or a query (false) reported it.
+    lost_after_steps: Option<(usize, bool)>,
+    /// Smallest over largest Cholesky pivot of the final dictionary.
+    pivot_ratio: f64,
+}
+
+type TestLearner<T> = Learner<T, Polynomial<T>, VecStorage<T, D>, D>;
+/// Per probe, the posterior (mean, variance) or `None` for a refused query.
+type Answers = Vec<Option<(f64, f64)>>;
+
+fn replay<T: Real>(noise: NoiseModel, nu: f64, episodes: usize) -> (Tally, Answers, TestLearner<T>) {
+    let config =
+        LearnerConfig { discount: T::ONE, noise_variance: T::from_f64(0.1), ald_threshold: T::from_f64(nu), noise };
+    let mut learner: TestLearner<T> = Learner::new(Polynomial::paper(), config, VecStorage::new(60));
+    let mut tally = Tally::default();
+    let count = |r: Result<_, LearnError>, tally: &mut Tally| match r {
+        Ok(_) => {}
+        Err(LearnError::PrecisionLoss) => tally.precision_losses += 1,
+        Err(_) => tally.other_errors += 1,
+    };
+    let cast = |x: &[f64; D]| x.map(T::from_f64);
+    for e in common::random_episodes::<D>(11, episodes, 30, 0.05) {
+        let started = learner.start_episode(&cast(&e.states[0]));
+        let ok = started.is_ok();
+        count(started.map(|_| ()), &mut tally);
+        if !ok {
+            continue;
+        }
+        for t in 0..e.transitions() {
+            let reward = T::from_f64(e.rewards[t]);
+            let next = match e.states.get(t + 1) {
+                Some(x) => learner.observe(reward, Next::State(&cast(x))),
+                None => learner.observe(reward, Next::Terminal),
+            };
+            tally.steps += 1;
+            count(next.map(|_| ()), &mut tally);
+            if learner.precision_lost() && tally.lost_after_steps.is_none() {
+                tally.lost_after_steps = Some((tally.steps, true));
+            }
+        }
+        learner.end_episode();
+    }
+    let steps = tally.steps;
+    let pivots: Vec<f64> = (0..learner.len()).map(|i| learner.cholesky_entry(i, i).unwrap().to_f64()).collect();
+    tally.pivot_ratio =
+        pivots.iter().copied().fold(f64::INFINITY, f64::min) / pivots.iter().copied().fold(0.0, f64::max);
+    let answers = common::uniform_points::<D>(3, 100, 1.0)
+        .iter()
+        .map(|x| match learner.posterior(&cast(x)) {
+            Ok(p) => {
+                tally.answered += 1;
+                let k = (x.iter().map(|v| v * v).sum::<f64>() + 1.0).powi(3);
+                let v = p.variance.to_f64();
+                assert!((0.0..=k * (1.0 + gptd_core::learner::VARIANCE_SLACK)).contains(&v), "variance {v}, prior {k}");
+                Some((p.mean.to_f64(), v))
+            }
+            Err(e) => {
+                count(Err(e), &mut tally);
+                tally.lost_after_steps.get_or_insert((steps, false));
+                None
+            }
+        })
+        .collect();
+    (tally, answers, learner)
+}
+
+/// The largest |V̂_f32 − V̂_f64| / (1 + |V̂_f64|) over the queries both answered.
+fn worst_mean_error(a: &[Option<(f64, f64)>], b: &[Option<(f64, f64)>]) -> f64 {
+    a.iter()
+        .zip(b)
+        .filter_map(|(a, b)| Some((a.as_ref()?.0, b.as_ref()?.0)))
+        .map(|(ma, mb)| (ma - mb).abs() / (1.0 + mb.abs()))
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn ill_conditioned_f32_learning_reports_precision_loss() {
+    for noise in [NoiseModel::Deterministic, NoiseModel::MonteCarlo] {
+        for episodes in [5, 40] {
+            let (f32_tally, _, mut broken) = replay::<f32>(noise, 1e-3, episodes);
+            let (f64_tally, _, healthy) = replay::<f64>(noise, 1e-3, episodes);
+            eprintln!("{noise:?}, {episodes} episodes, nu = 1e-3: f32 {f32_tally:?}, f64 {f64_tally:?}");
+            assert!(f32_tally.precision_losses > 0, "{noise:?}, {episodes} episodes: f32 breakdown not reported");
+            assert_eq!(f32_tally.other_errors, 0);
+            assert_eq!((f64_tally.precision_losses, f64_tally.other_errors), (0, 0), "{noise:?}: f64 must not trip");
+            assert_eq!(f64_tally.answered, 100);
+            assert!(!healthy.precision_lost());
+
+            // Once reported, the learner refuses everything until it is reset.
+            assert!(broken.precision_lost());
+            let x = [0.1f32, 0.2, 0.0, 0.0];
+            assert_eq!(broken.posterior(&x), Err(LearnError::PrecisionLoss));
+            assert_eq!(broken.value_by_weights(&x), Err(LearnError::PrecisionLoss));
+            assert_eq!(broken.start_episode(&x), Err(LearnError::PrecisionLoss));
+            let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true, task_fingerprint: None };
+            let (mut bytes, mut scratch) = (vec![0u8; 1 << 16], vec![0.0f64; 64]);
+            assert_eq!(broken.freeze_into(options, &mut bytes, &mut scratch), Err(FreezeError::PrecisionLoss));
+            broken.reset();
+            assert!(!broken.precision_lost());
+            broken.start_episode(&x).unwrap();
+            broken.observe(10.0, Next::Terminal).unwrap();
+            assert!(broken.posterior(&x).is_ok());
+        }
+    }
+}
+
+#[test]
+fn well_conditioned_f32_learning_does_not_trip_the_screen() {
+    for noise in [NoiseModel::Deterministic, NoiseModel::MonteCarlo] {
+        let (f32_tally, a, _) = replay::<f32>(noise, 0.1, 400);
+        let (_, b, _) = replay::<f64>(noise, 0.1, 400);
+        eprintln!("{noise:?}, 400 episodes, nu = 0.1: f32 {f32_tally:?}");
+        assert_eq!((f32_tally.precision_losses, f32_tally.other_errors, f32_tally.answered), (0, 0, 100));
+        let worst = worst_mean_error(&a, &b);
+        eprintln!("  worst relative mean error against f64: {worst:.2e}");
+        assert!(worst < 0.1, "{noise:?}: f32 mean off by {worst:.2e}");
+    }
+}
