@@ -792,7 +792,9 @@ fn the_paper_si_task_files_load_and_run() {
 #[test]
 fn a_time_out_learned_as_terminal_anchors_the_values_of_a_miss() {
     let mut task = small_task(1);
-    task.goal.circle.x = 1000.0;
+    // Out of reach (the arm stretches to 1.3 rest lengths, this is 2.8), yet not so far out
+    // that the task is refused as a mistake.
+    task.goal.circle.x = 25.0;
     let env = Environment::new(task.clone()).unwrap();
     let tests = TestSet::generate(&env, &task.test_states).unwrap();
     let x0 = env.features(&env.model().initial_state());
@@ -981,6 +983,23 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
     let report = std::fs::read_to_string(out_dir.join("report.md")).unwrap();
     assert!(!report.contains("finished run"), "{report}");
     assert!(report.contains("Total wall time: "), "{report}");
+
+    // A reused run is taken as it is, so it must be whole and its curve must parse; and once
+    // the command has begun to replace curves, no older report is left beside them.
+    let seed1 = runs.join("fixed-zero-g-opi-seed1");
+    let (curve, picture) =
+        (std::fs::read(seed1.join("curve.csv")).unwrap(), std::fs::read(seed1.join("policy.svg")).unwrap());
+    std::fs::write(seed1.join("curve.csv"), [&curve[..], b"garbage\n"].concat()).unwrap();
+    assert_fails(&reproduce(&["--reuse"]), "curve.csv line");
+    assert!(!out_dir.join("report.md").exists(), "a failed reproduce leaves no report");
+    std::fs::write(seed1.join("curve.csv"), &curve).unwrap();
+    std::fs::write(seed1.join("INCOMPLETE"), "interrupted").unwrap();
+    assert_fails(&reproduce(&["--reuse"]), "is an incomplete run");
+    std::fs::remove_file(seed1.join("INCOMPLETE")).unwrap();
+    std::fs::remove_file(seed1.join("policy.svg")).unwrap();
+    assert_fails(&reproduce(&["--reuse"]), "policy.svg is missing or empty");
+    std::fs::write(seed1.join("policy.svg"), picture).unwrap();
+    assert!(reproduce(&["--reuse"]).status.success());
 
     train("2", &["--episodes", "2", "--force"]);
     assert_fails(&reproduce(&["--reuse"]), "settings.episodes differ");

@@ -4,6 +4,24 @@
 use gptd_core::storage::VECTOR_COUNT;
 use gptd_core::{Buffers, BuffersMut, Real, Storage, packed_len};
 
+/// Bytes of the two packed triangles (Cholesky factor and posterior covariance) of an `f64`
+/// learner of capacity `capacity`: a lower bound on its storage, exact to within the
+/// dictionary's M·(D + 8) values, and the part that grows as M².
+pub fn triangle_bytes(capacity: usize) -> u64 {
+    2 * 8 * packed_len(capacity) as u64
+}
+
+/// Memory this process may still take, where the system tells (Linux: `MemAvailable` plus
+/// `SwapFree` from /proc/meminfo); `None` elsewhere.
+pub fn available_memory_bytes() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kib = |key: &str| -> Option<u64> {
+        let line = info.lines().find(|l| l.starts_with(key))?;
+        line[key.len()..].trim().trim_end_matches("kB").trim().parse().ok()
+    };
+    Some((kib("MemAvailable:")? + kib("SwapFree:").unwrap_or(0)) * 1024)
+}
+
 /// Learner buffers in boxed slices, sized once at construction.
 pub struct HeapStorage<T, const D: usize> {
     capacity: usize,

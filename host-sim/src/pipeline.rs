@@ -14,7 +14,7 @@ use crate::env::Environment;
 use crate::eval::{EpisodeResult, Evaluator, TestSet};
 use crate::plot::{Series, curve_svg};
 use crate::render::{RenderOptions, trajectory_svg};
-use crate::run::{RunWriter, SUMMARY_FILE, check_name};
+use crate::run::{RunWriter, SUMMARY_FILE, check_name, require_complete};
 use crate::task::TaskSpec;
 use crate::train::{CurvePoint, EpisodeLog, Interrupted, Progress, TrainSettings, interrupted, train_with};
 
@@ -35,6 +35,9 @@ pub struct TrainJob {
     /// definition or other settings.
     pub force: bool,
 }
+
+/// The files of a finished run that `reproduce --reuse` reads or links.
+const REUSED_FILES: [&str; 3] = [SUMMARY_FILE, "curve.csv", "policy.svg"];
 
 impl TrainJob {
     /// Checks everything that can be checked before any work: the task (and that its
@@ -62,7 +65,7 @@ impl TrainJob {
         if self.force || !dir.exists() {
             return Ok(());
         }
-        let hint = "pass --force to replace it, or --name to choose another name";
+        let hint = "pass --force to replace it, or write the run elsewhere (`train --name`, `reproduce --out`)";
         let Some(old) = read_summary_json(&dir) else {
             bail!("{} exists but is not a finished run (no readable {SUMMARY_FILE}); {hint}", dir.display());
         };
@@ -90,6 +93,19 @@ impl TrainJob {
         }
         let summary = serde_json::from_value(old)
             .with_context(|| format!("{} of {}: not a summary this version writes", SUMMARY_FILE, dir.display()))?;
+        // Taken as it is: it must not be an abandoned run, and it must hold what a report reads
+        // (curve.csv) and links (policy.svg). Its models are not read, so they are not required:
+        // the committed reports keep their runs without them (see .gitignore).
+        require_complete(&dir)?;
+        for file in REUSED_FILES {
+            let path = dir.join(file);
+            let size = std::fs::metadata(&path).map(|m| if m.is_file() { m.len() } else { 0 }).unwrap_or(0);
+            ensure!(
+                size > 0,
+                "{}: {file} is missing or empty, so the run cannot be reused; retrain it (--force)",
+                dir.display()
+            );
+        }
         Ok(Some((dir, summary)))
     }
 

@@ -17,6 +17,18 @@ use anyhow::{Context, Result, bail, ensure};
 
 /// The file whose presence marks a complete run.
 pub const SUMMARY_FILE: &str = "summary.json";
+/// Every file a finished run directory holds, in the order `train` lists them.
+pub const RUN_FILES: [&str; 9] = [
+    "curve.csv",
+    "curve.svg",
+    "policy.svg",
+    SUMMARY_FILE,
+    "model.gptd",
+    "model-f64.gptd",
+    "test-states.json",
+    "task.toml",
+    "episodes.csv",
+];
 /// The file left in an abandoned run directory.
 pub const INCOMPLETE_FILE: &str = "INCOMPLETE";
 const PARTIAL_TAG: &str = ".partial-";
@@ -28,10 +40,11 @@ pub fn check_name(name: &str) -> Result<()> {
     ensure!(
         !name.is_empty()
             && !name.starts_with('.')
+            && name.trim() == name
             && !name.contains(['/', '\\'])
             && !name.chars().any(char::is_control),
         "invalid run name {name:?}: a run name is a plain file name (not empty, not starting with `.`, without \
-         `/`, `\\` or control characters)"
+         `/`, `\\`, control characters, or spaces at either end)"
     );
     Ok(())
 }
@@ -284,7 +297,7 @@ mod tests {
     #[test]
     fn run_names_are_plain_file_names() {
         check_name("fixed-zero-g-opi-seed1").unwrap();
-        for bad in ["", ".hidden", "a/b", "a\\b", "a\nb", "tab\there", "..", "/abs"] {
+        for bad in ["", ".hidden", "a/b", "a\\b", "a\nb", "tab\there", "..", "/abs", " ", " lead", "trail "] {
             let err = check_name(bad).unwrap_err().to_string();
             assert!(err.contains("invalid run name"), "{bad:?}: {err}");
         }

@@ -194,6 +194,14 @@ pub const MAX_TEST_RUN_DECISIONS: usize = 100_000;
 /// thousand such rewards must stay far inside its range.
 pub const MAX_REWARD: f64 = 1e6;
 
+/// How far from the base centre, in rest lengths of the arm, a goal's nearest point may lie.
+/// Held fully transverse (its thinnest, longest shape) for 10 decisions, the arm ends 1.95
+/// rest lengths out on `paper-si` and 1.31 on `rl-competition` (`octo simulate --preset P
+/// --base fixed --steps 10 --action all-transverse --json`), and the base turns but does not
+/// move; a goal beyond 3, at least 1.5 times that reach, is taken for a mistake (for example
+/// a goal in the other preset's units) rather than trained on to 0 %.
+pub const MAX_GOAL_REST_LENGTHS: f64 = 3.0;
+
 /// Activations of one compartment row: the same value everywhere, or one per compartment
 /// (base to tip).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -529,6 +537,8 @@ impl TaskSpec {
         );
         let mut expanded: Vec<(&str, Activations)> = Vec::with_capacity(self.actions.len());
         for a in &self.actions {
+            // Logs, pictures and errors name actions; an empty name would name nothing.
+            ensure!(!a.name.trim().is_empty(), "action {} has an empty name", expanded.len() + 1);
             let activations = a.activations(model.compartments())?;
             // A fixed base ignores the base torque: such an action would silently do less than
             // its table entry says.
@@ -553,6 +563,14 @@ impl TaskSpec {
             ContactPart::Tip => tip_touches(initial.nodes(), &goal),
         };
         ensure!(!goal_touched, "the initial arm already touches the goal ({} contact)", self.goal.contact);
+        let (base, rest) = (model.base_center(), model.rest_length());
+        let gap = ((goal.x - base[0]).powi(2) + (goal.y - base[1]).powi(2)).sqrt() - goal.r;
+        ensure!(
+            gap <= MAX_GOAL_REST_LENGTHS * rest,
+            "the goal's nearest point lies {gap:.3} from the base, {:.1} times the arm's rest length {rest:.3}: \
+             beyond the {MAX_GOAL_REST_LENGTHS} rest lengths it can reach (`[goal]` is in the preset's units)",
+            gap / rest
+        );
         if let Some(o) = &self.obstacle {
             ensure!(!arm_touches(initial.nodes(), &o.circle()), "the initial arm already touches the obstacle");
         }
@@ -648,6 +666,8 @@ mod tests {
         refused(&|t| t.training.kernel_amplitude = 1e300, "`kernel_amplitude`");
         refused(&|t| t.training.epsilon0 = -0.1, "`epsilon0`");
         refused(&|t| t.actions[1].name = t.actions[0].name.clone(), "two actions are named `dorsal-all`");
+        refused(&|t| t.actions[1].name = " ".into(), "action 2 has an empty name");
+        refused(&|t| t.goal.circle.x = 1e6, "beyond the 3 rest lengths it can reach");
         refused(
             &|t| {
                 let mut twin = t.actions[0].clone();
@@ -682,7 +702,7 @@ mod tests {
         let n = initial.nodes();
         let mid = n[n.len() / 2];
         let tip = n[n.len() - 2];
-        let far = CircleSpec { x: -50.0, y: -50.0, radius: 0.1 };
+        let far = CircleSpec { x: -10.0, y: -10.0, radius: 0.1 };
         let on = |p: [f64; 4]| CircleSpec { x: p[0], y: p[1], radius: 0.05 };
         assert!(with_circles(far, ContactPart::Any, None).validate().is_ok());
         let err = with_circles(on(mid), ContactPart::Any, None).validate().unwrap_err();

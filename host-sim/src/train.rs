@@ -175,6 +175,24 @@ pub(crate) fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
 
+/// Refuses a capacity whose learner buffers (`learners` of them) need more than `available`
+/// bytes of memory. They are allocated whole at the start, and an allocation failure aborts
+/// the process, so such a capacity is refused before any work instead.
+fn check_learner_memory(capacity: usize, learners: u64, available: Option<u64>) -> Result<()> {
+    let needed = learners * crate::learner_storage::triangle_bytes(capacity);
+    if let Some(available) = available {
+        let gb = |b: u64| b as f64 / 1e9;
+        ensure!(
+            needed <= available,
+            "a capacity (`capacity`, `--capacity`) of {capacity} needs at least {:.1} GB for the learner's \
+             buffers, more than the {:.1} GB of memory available",
+            gb(needed),
+            gb(available)
+        );
+    }
+    Ok(())
+}
+
 impl TrainSettings {
     /// The task's defaults for `method`.
     pub fn from_task(task: &TaskSpec, method: Method, seed: u64) -> TrainSettings {
@@ -266,6 +284,8 @@ impl TrainSettings {
         if !(1..=u16::MAX as usize).contains(&self.capacity) {
             bail!("the capacity (`capacity`, `--capacity`) must be in 1..=65535, not {}", self.capacity);
         }
+        let learners = if self.method == Method::ActorCritic { 2 } else { 1 };
+        check_learner_memory(self.capacity, learners, crate::learner_storage::available_memory_bytes())?;
         if self.method == Method::ActorCritic {
             if !(self.swap_variance_ratio >= 0.0 && self.swap_variance_ratio.is_finite()) {
                 bail!(
@@ -1016,6 +1036,22 @@ fn greedy_decisions(evaluator: &Evaluator<'_>, estimators: &mut Estimators) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The largest capacity needs two packed 65535-point f64 triangles, 34.4 GB.
+    #[test]
+    fn a_capacity_beyond_the_machine_is_refused_before_any_work() {
+        assert_eq!(crate::learner_storage::triangle_bytes(65535), 16 * (65535 * 65536 / 2));
+        let err = check_learner_memory(65535, 1, Some(24_000_000_000)).unwrap_err().to_string();
+        assert!(err.contains("of 65535 needs at least 34.4 GB") && err.contains("the 24.0 GB"), "{err}");
+        // Two learners (the paired actor-critic) need twice as much.
+        let half = crate::learner_storage::triangle_bytes(30_000);
+        assert!(check_learner_memory(30_000, 1, Some(half)).is_ok());
+        assert!(check_learner_memory(30_000, 2, Some(half)).is_err());
+        // Where the system does not tell, nothing is refused.
+        assert!(check_learner_memory(65535, 2, None).is_ok());
+        let available = crate::learner_storage::available_memory_bytes();
+        assert!(cfg!(not(target_os = "linux")) || available.is_some_and(|b| b > 0), "{available:?}");
+    }
 
     /// Every shipped task passes the scale check at its own settings; scales or an
     /// amplitude that would overflow the shipped f32 model are refused up front, by name.

@@ -43,6 +43,10 @@ fn invalid_configurations_are_rejected() {
     let base = || ArmConfig::preset(Preset::RlCompetition, BaseMode::Rotating);
     assert!(matches!(ArmModel::new(base().with_dt(0.3)), Err(ConfigError::NonIntegerSubsteps { .. })));
     assert!(matches!(ArmModel::new(base().with_dt(0.5)), Err(ConfigError::UnstableTimeStep { .. })));
+    // A base damping that makes the rod the fastest mode is named as the cause, which dt
+    // alone would not say.
+    let err = ArmModel::new(base().with_base_torque(1.0, 1e6)).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(err.contains("set by the rotating base rod's angular damping"), "{err}");
     assert!(matches!(ArmModel::new(base().with_dt(-0.1)), Err(ConfigError::BadParameter { name: "dt", .. })));
     let si = || ArmConfig::preset(Preset::PaperSi, BaseMode::Fixed);
     for tolerance in [0.0, -1e-5, f64::NAN] {

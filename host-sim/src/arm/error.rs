@@ -54,8 +54,9 @@ pub enum ConfigError {
     },
     /// The linear stability estimate says the explicit integrator is unstable at this dt.
     #[error(
-        "dt = {dt:?} exceeds the estimated stability limit {limit:.6} of {integrator} for this arm \
-         (fastest mode rate {rate:.6} per time unit)"
+        "dt = {dt:?} exceeds the estimated stability limit {limit:.3e} of {integrator} for this arm \
+         (fastest mode rate {rate:.3e} per time unit, set by {fastest}); lower dt, or that stiffness \
+         or damping"
     )]
     UnstableTimeStep {
         /// Requested time step.
@@ -64,6 +65,8 @@ pub enum ConfigError {
         limit: f64,
         /// Estimated fastest eigenvalue magnitude.
         rate: f64,
+        /// What sets that rate.
+        fastest: &'static str,
         /// Integrator name.
         integrator: &'static str,
     },

@@ -448,7 +448,8 @@ impl ArmModel {
             initial,
             stability_rate: 0.0,
         };
-        model.stability_rate = model.fastest_rate_estimate();
+        let fastest;
+        (model.stability_rate, fastest) = model.fastest_rate_estimate();
         if model.config.integrator == Integrator::Rk4 {
             let limit = RK4_STABILITY_RADIUS / model.stability_rate;
             if model.config.dt > limit {
@@ -456,6 +457,7 @@ impl ArmModel {
                     dt: model.config.dt,
                     limit,
                     rate: model.stability_rate,
+                    fastest,
                     integrator: "RK4",
                 });
             }
@@ -466,8 +468,9 @@ impl ArmModel {
     /// Conservative estimate of the largest eigenvalue magnitude of the linearised rest
     /// dynamics: per node (and for the base rod), Σ of incident damping norms / m plus
     /// √(Σ incident stiffness norms / m). The Java square-root pressure law has no finite
-    /// stiffness at ΔA = 0 and is left out; the linear penalty is included.
-    fn fastest_rate_estimate(&self) -> f64 {
+    /// stiffness at ΔA = 0 and is left out; the linear penalty is included. Also says what
+    /// sets the rate: the base rod's motion or a node's.
+    fn fastest_rate_estimate(&self) -> (f64, &'static str) {
         let nn = 2 * self.n + 2;
         let mut damp = vec![0.0; nn];
         let mut stiff = vec![0.0; nn];
@@ -506,13 +509,17 @@ impl ArmModel {
             let r = damp[k] / self.mass[k] + (stiff[k] / self.mass[k]).sqrt();
             rate = rate.max(r);
         }
+        let mut fastest = "the stiffness and damping of a node's muscles and pressure";
         if self.base.mode == BaseMode::Rotating {
             let msum = self.mass[0] + self.mass[1];
             let r = (damp[0] + damp[1] + self.base.damping / (self.base.radius * self.base.radius)) / msum
                 + ((stiff[0] + stiff[1]) / msum).sqrt();
-            rate = rate.max(r);
+            if r > rate {
+                rate = r;
+                fastest = "the rotating base rod's angular damping and the muscles at the base";
+            }
         }
-        rate
+        (rate, fastest)
     }
 
     /// The configuration this model was built from.

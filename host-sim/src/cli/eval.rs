@@ -16,6 +16,8 @@ use crate::train::{DISCOUNT, kernel};
 
 /// Evaluate a frozen model on a task's test states.
 #[derive(Debug, Args)]
+// A negative value is a value (`--gravity -1`), not an unknown flag.
+#[command(allow_negative_numbers = true)]
 pub struct EvalArgs {
     /// The model file (for example runs/NAME/model.gptd).
     pub model: PathBuf,
@@ -125,7 +127,12 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
         }
         (None, None) => TestSet::generate(&env, &env.task().test_states)?,
     };
-    let e = Evaluator::new(&env, &tests).without_cache().with_cancel(cancel_flag()).evaluate(&controller)?;
+    // A valid file can still hold values that overflow on these states: say whose they are.
+    let e = Evaluator::new(&env, &tests)
+        .without_cache()
+        .with_cancel(cancel_flag())
+        .evaluate(&controller)
+        .with_context(|| format!("evaluating {}", args.model.display()))?;
     if task_unknown {
         eprintln!(
             "note: {} is not in a run directory and records no task fingerprint, so the task it was trained on \

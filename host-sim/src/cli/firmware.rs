@@ -27,6 +27,8 @@ use crate::train::kernel;
 
 /// Write the firmware's data files from a trained state-value run and a trained GPSARSA run.
 #[derive(Debug, Args)]
+// A negative value is a value (`--gravity -1`), not an unknown flag.
+#[command(allow_negative_numbers = true)]
 pub struct FirmwareDataArgs {
     /// Run directory of an `octo train --method opi` (or actor-critic) run.
     #[arg(long, default_value = "runs/fixed-zero-g-opi-seed1")]

@@ -56,6 +56,23 @@ mod tests {
         Cli::command().debug_assert();
     }
 
+    /// A negative number after a flag is its value, so that the range check can name it.
+    #[test]
+    fn negative_numbers_are_values() {
+        for args in [
+            &["octo", "train", "--epsilon0", "-0.1"][..],
+            &["octo", "simulate", "--preset", "rl-competition", "--steps", "1", "--action", "zero", "--gravity", "-1"],
+        ] {
+            assert!(Cli::try_parse_from(args).is_ok(), "{args:?}");
+        }
+        let Ok(Cli { command: super::Command::Train(train) }) =
+            Cli::try_parse_from(["octo", "train", "--n-half", "-1"])
+        else {
+            panic!("train --n-half -1 does not parse");
+        };
+        assert_eq!(train.n_half, Some(-1.0));
+    }
+
     /// Every job is listed before the first runs, so an unbounded count would exhaust memory.
     #[test]
     fn reproduce_takes_one_to_a_thousand_seeds() {

@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Context, Result, bail, ensure};
 use clap::Args;
 
 use super::train::{Bar, cancel_flag};
@@ -39,6 +39,8 @@ const MAX_SEEDS: u64 = 1000;
 
 /// Reproduce the paper's four experiments.
 #[derive(Debug, Args)]
+// A negative value is a value (`--gravity -1`), not an unknown flag.
+#[command(allow_negative_numbers = true)]
 pub struct ReproduceArgs {
     /// Seeds per task (1, 2, …, S), at most 1000.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=MAX_SEEDS))]
@@ -242,6 +244,15 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         || plan.iter().flat_map(|(_, _, _, jobs)| jobs).filter_map(|(job, run)| Some((job, run.as_ref()?)));
     let reused: Vec<String> = finished_runs().map(|(job, _)| job.name.clone()).collect();
     let reused_wall_s: f64 = finished_runs().map(|(_, (_, summary))| summary.wall_s).sum();
+    // The report is written last. An older one left beside the curves and runs this command
+    // replaces would pass for their report if the command stopped half-way, so it goes first.
+    let report_path = args.out.join("report.md");
+    match std::fs::remove_file(&report_path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(e).with_context(|| format!("removing the old {}", report_path.display()));
+        }
+        _ => {}
+    }
     for (name, task, paper, jobs) in plan {
         let mut summaries = Vec::new();
         let mut curves = Vec::new();
@@ -253,19 +264,10 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                     let mut bar = Bar::new(job.settings.episodes, &format!("{name} s{seed}"), args.quiet);
                     let result = execute(&job, &mut bar, cancel_flag());
                     bar.finish();
-                    result?
+                    result.with_context(|| format!("run {}", job.name))?
                 }
             };
-            let csv = crate::input::read_text(&dir.join("curve.csv"))?;
-            let points: Vec<(f64, f64, f64)> = csv
-                .lines()
-                .skip(1)
-                .filter_map(|l| {
-                    let f: Vec<&str> = l.split(',').collect();
-                    Some((f.first()?.parse().ok()?, f.get(1)?.parse().ok()?, f.get(2)?.parse().ok()?))
-                })
-                .collect();
-            ensure!(!points.is_empty(), "{}: curve.csv holds no evaluation", dir.display());
+            let points = read_curve(&dir.join("curve.csv"))?;
             curves.push((format!("seed {seed}"), points));
             summaries.push(summary);
         }
@@ -387,14 +389,52 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             reused.join(", ")
         );
     }
-    write_file(&args.out.join("report.md"), report.as_bytes())?;
-    println!("report written to {}", args.out.join("report.md").display());
+    write_file(&report_path, report.as_bytes())?;
+    println!("report written to {}", report_path.display());
     Ok(())
+}
+
+/// The (episode, success rate, mean time to goal) points of a run's `curve.csv`: every line
+/// after the header must hold three finite numbers first (a reused run's curve is read back,
+/// and a line that does not parse would otherwise drop out of the episodes to target).
+fn read_curve(path: &Path) -> Result<Vec<(f64, f64, f64)>> {
+    let csv = crate::input::read_text(path)?;
+    let mut points = Vec::new();
+    for (index, line) in csv.lines().enumerate().skip(1) {
+        let mut fields = line.split(',').map(|f| f.trim().parse::<f64>().ok().filter(|v| v.is_finite()));
+        let (Some(Some(episode)), Some(Some(rate)), Some(Some(time))) = (fields.next(), fields.next(), fields.next())
+        else {
+            bail!(
+                "{} line {}: expected episode, success rate and time to goal as finite numbers, found {line:?}",
+                path.display(),
+                index + 1
+            );
+        };
+        points.push((episode, rate, time));
+    }
+    ensure!(!points.is_empty(), "{}: curve.csv holds no evaluation", path.display());
+    Ok(points)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::{censored_stat, first_at_or_above};
+    use super::{censored_stat, first_at_or_above, read_curve};
+
+    #[test]
+    fn a_curve_line_that_does_not_parse_is_an_error_not_a_missing_point() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("curve.csv");
+        let header = "episode,success_rate,mean_time_to_goal_s,dictionary_size,epsilon,wall_s\n";
+        std::fs::write(&path, format!("{header}0,0.07,3.76,0,0.2,1.0\n5,0.5,2.0,9,0.1,2.0\n")).unwrap();
+        assert_eq!(read_curve(&path).unwrap(), vec![(0.0, 0.07, 3.76), (5.0, 0.5, 2.0)]);
+        for bad in ["garbage", "2,nan,inf,3,0,0", "3,0.5", ""] {
+            std::fs::write(&path, format!("{header}0,0.07,3.76,0,0.2,1.0\n{bad}\n")).unwrap();
+            let err = read_curve(&path).unwrap_err().to_string();
+            assert!(err.contains("line 3"), "{bad:?}: {err}");
+        }
+        std::fs::write(&path, header).unwrap();
+        assert!(read_curve(&path).unwrap_err().to_string().contains("holds no evaluation"));
+    }
 
     #[test]
     fn seeds_that_never_reach_the_target_count_as_beyond_the_budget() {

@@ -11,6 +11,8 @@ use crate::render::{RenderOptions, trajectory_svg};
 
 /// Arguments of `octo simulate`.
 #[derive(Debug, Args)]
+// A negative value is a value (`--gravity -1`), not an unknown flag.
+#[command(allow_negative_numbers = true)]
 #[command(group(clap::ArgGroup::new("pattern").required(true).args(["action", "activations"])))]
 pub struct SimulateArgs {
     /// Model preset: `rl-competition` (Java simulator) or `paper-si` (SI, Yekutieli et al.).

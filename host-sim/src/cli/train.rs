@@ -15,6 +15,8 @@ use crate::train::{CurvePoint, Method, Noise, Progress, TrainSettings};
 
 /// Train, evaluate and freeze a controller; writes `runs/<name>/`.
 #[derive(Debug, Args)]
+// A negative value is a value (`--gravity -1`), not an unknown flag.
+#[command(allow_negative_numbers = true)]
 pub struct TrainArgs {
     /// Built-in task: fixed-zero-g, fixed-gravity, rotating-gravity, rotating-obstacle.
     #[arg(long, default_value = "fixed-zero-g", conflicts_with = "task_file")]
@@ -276,8 +278,6 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         s.shipped_model.test_states,
         s.shipped_model.first_decisions_tied
     );
-    println!(
-        "files: curve.csv curve.svg policy.svg summary.json model.gptd model-f64.gptd test-states.json task.toml episodes.csv"
-    );
+    println!("files: {}", crate::run::RUN_FILES.join(" "));
     Ok(())
 }
