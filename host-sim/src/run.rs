@@ -32,6 +32,8 @@ pub const RUN_FILES: [&str; 9] = [
 /// The file left in an abandoned run directory.
 pub const INCOMPLETE_FILE: &str = "INCOMPLETE";
 const PARTIAL_TAG: &str = ".partial-";
+/// The longest run name, in bytes.
+pub const MAX_NAME_BYTES: usize = 200;
 const OLD_SUFFIX: &str = ".old";
 
 /// Checks that `name` can name a run directory (not empty, not hidden, no path separators,
@@ -45,6 +47,13 @@ pub fn check_name(name: &str) -> Result<()> {
             && !name.chars().any(char::is_control),
         "invalid run name {name:?}: a run name is a plain file name (not empty, not starting with `.`, without \
          `/`, `\\`, control characters, or spaces at either end)"
+    );
+    // The partial directory's name adds up to 24 bytes (`.`, the tag, a PID, `.old`), and
+    // file systems stop at 255.
+    ensure!(name.len() <= MAX_NAME_BYTES, "invalid run name: {} bytes long, at most {MAX_NAME_BYTES}", name.len());
+    ensure!(
+        !name.contains(PARTIAL_TAG),
+        "invalid run name {name:?}: `{PARTIAL_TAG}` marks the directories of unfinished runs"
     );
     Ok(())
 }
@@ -297,10 +306,26 @@ mod tests {
     #[test]
     fn run_names_are_plain_file_names() {
         check_name("fixed-zero-g-opi-seed1").unwrap();
-        for bad in ["", ".hidden", "a/b", "a\\b", "a\nb", "tab\there", "..", "/abs", " ", " lead", "trail "] {
+        let long = "n".repeat(MAX_NAME_BYTES + 1);
+        for bad in [
+            "",
+            ".hidden",
+            "a/b",
+            "a\\b",
+            "a\nb",
+            "tab\there",
+            "..",
+            "/abs",
+            " ",
+            " lead",
+            "trail ",
+            &long,
+            "a.partial-1",
+        ] {
             let err = check_name(bad).unwrap_err().to_string();
             assert!(err.contains("invalid run name"), "{bad:?}: {err}");
         }
+        check_name(&long[1..]).unwrap();
     }
 
     #[test]

@@ -43,6 +43,9 @@ fn flags_are_validated() {
     assert!(run(&a).unwrap_err().to_string().contains("but the base is fixed"));
     let a = parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--circle", "NaN,0,1"]).unwrap();
     assert!(run(&a).unwrap_err().to_string().contains("--circle expects"));
+    // Finite but so far out that the picture's coordinates would overflow to inf.
+    let a = parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--circle", "1e308,0,1"]).unwrap();
+    assert!(run(&a).unwrap_err().to_string().contains("lies beyond 1000000 rest lengths"));
     let a = parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--gravity", "1e16"]).unwrap();
     assert!(format!("{:#}", run(&a).unwrap_err()).contains("gravity.g` = 1e16"));
 }

@@ -10,6 +10,9 @@ use crate::arm::{ACTION_NAMES, Activations, ArmConfig, ArmModel, ArmState, BaseM
 use crate::render::{RenderOptions, trajectory_svg};
 
 /// Arguments of `octo simulate`.
+/// How far out (centre coordinates and radius, in rest lengths of the arm) `--circle` may go.
+const MAX_CIRCLE_REST_LENGTHS: f64 = 1e6;
+
 #[derive(Debug, Args)]
 // A negative value is a value (`--gravity -1`), not an unknown flag.
 #[command(allow_negative_numbers = true)]
@@ -187,6 +190,12 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
         if v.len() != 3 || !v.iter().all(|x| x.is_finite()) || v[2] < 0.0 {
             bail!("--circle expects `x,y,r`, finite, with r ≥ 0, got `{c}`");
         }
+        // The picture's coordinates are scaled from these; far beyond any reach they overflow.
+        let bound = MAX_CIRCLE_REST_LENGTHS * model.rest_length();
+        ensure!(
+            v.iter().all(|x| x.abs() <= bound),
+            "--circle `{c}` lies beyond {MAX_CIRCLE_REST_LENGTHS} rest lengths of the arm ({bound} in the preset's units)"
+        );
         circles.push(Circle::new(v[0], v[1], v[2]));
     }
     let mut state = model.initial_state();
