@@ -984,14 +984,15 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
     assert!(!report.contains("finished run"), "{report}");
     assert!(report.contains("Total wall time: "), "{report}");
 
-    // A reused run is taken as it is, so it must be whole and its curve must parse; and once
-    // the command has begun to replace curves, no older report is left beside them.
+    // A reused run is taken as it is, so it must be whole and its curve must parse, which is
+    // checked before any work (the old report, of runs left as they were, stays).
     let seed1 = runs.join("fixed-zero-g-opi-seed1");
     let (curve, picture) =
         (std::fs::read(seed1.join("curve.csv")).unwrap(), std::fs::read(seed1.join("policy.svg")).unwrap());
     std::fs::write(seed1.join("curve.csv"), [&curve[..], b"garbage\n"].concat()).unwrap();
+    assert_fails(&reproduce(&["--reuse"]), "run fixed-zero-g-opi-seed1: ");
     assert_fails(&reproduce(&["--reuse"]), "curve.csv line");
-    assert!(!out_dir.join("report.md").exists(), "a failed reproduce leaves no report");
+    assert!(out_dir.join("report.md").exists());
     std::fs::write(seed1.join("curve.csv"), &curve).unwrap();
     std::fs::write(seed1.join("INCOMPLETE"), "interrupted").unwrap();
     assert_fails(&reproduce(&["--reuse"]), "is an incomplete run");
@@ -1003,6 +1004,32 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
 
     train("2", &["--episodes", "2", "--force"]);
     assert_fails(&reproduce(&["--reuse"]), "settings.episodes differ");
+}
+
+/// A reproduce that fails half-way, after replacing the first task's run and curve, leaves
+/// no report: the old one would pass for the report of the new curves. The failure names
+/// its run.
+#[test]
+fn a_reproduce_that_fails_half_way_leaves_no_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let tasks = dir.path().join("tasks");
+    std::fs::create_dir_all(&tasks).unwrap();
+    let tiny = TASK.replace("count = 20", "count = 3").replace("episodes = 12", "episodes = 1");
+    std::fs::write(tasks.join("fixed-zero-g.toml"), &tiny).unwrap();
+    let out_dir = dir.path().join("report");
+    let (tasks_arg, out_arg) = (tasks.to_str().unwrap(), out_dir.to_str().unwrap());
+    let reproduce = |extra: &[&str]| {
+        octo(&[&["reproduce", "--seeds", "1", "--task-dir", tasks_arg, "--out", out_arg, "--quiet"], extra].concat())
+    };
+    assert!(reproduce(&[]).status.success());
+    assert!(out_dir.join("report.md").is_file());
+    // Task 2's random run cannot give this many test states, which is found when it starts.
+    std::fs::write(tasks.join("fixed-gravity.toml"), tiny.replace("count = 3", "count = 100000")).unwrap();
+    std::fs::write(tasks.join("fixed-zero-g.toml"), tiny.replace("episodes = 1", "episodes = 2")).unwrap();
+    assert_fails(&reproduce(&["--force"]), "run fixed-gravity-opi-seed1: ");
+    assert!(!out_dir.join("report.md").exists(), "the old report is gone");
+    let summary = std::fs::read_to_string(out_dir.join("runs/fixed-zero-g-opi-seed1/summary.json")).unwrap();
+    assert!(summary.contains("\"episodes\": 2"), "the first task's run was replaced");
 }
 
 /// `--kernel-length-scale` trains with a Gaussian kernel: the frozen models carry it, `octo

@@ -62,18 +62,20 @@ pub enum LearnError {
     /// are exactly as before the call, and the episode can go on. Only
     /// `last_observation_row` is cleared.
     NumericalFailure,
-    /// The posterior no longer fits its prior in this floating-point precision: a variance
-    /// outside [0, k(x,x)] by more than [`crate::learner::VARIANCE_SLACK`]·k(x,x), or a
-    /// dictionary variance S̃_ii that an update would drive that far below zero. Exact
-    /// arithmetic rules both out, so rounding has broken the positive semi-definiteness of S̃
-    /// and the means are not to be trusted either. It happens in `f32` when the dictionary is
-    /// ill-conditioned (an ALD threshold ν small against k(x,x)); use `f64`, or a larger ν.
+    /// Rounding has outgrown the answer: a variance outside [0, k(x,x)] by more than
+    /// [`crate::learner::VARIANCE_SLACK`]·k(x,x), in a query or for a point joining the
+    /// dictionary, or a dictionary variance S̃_ii that an update would drive that far below
+    /// zero. Exact arithmetic rules all of them out. It happens when the dictionary is
+    /// ill-conditioned for the floating-point type: in `f32` with an ALD threshold ν small
+    /// against k(x,x), in `f64` with ν = 0 and a wide Gaussian kernel, for example. Use a
+    /// larger ν (or `f64`, if the learner is `f32`).
     ///
-    /// A learning step that returns it leaves the model as it was, like
-    /// [`LearnError::NumericalFailure`], but the learner then refuses every learning step,
-    /// query and freeze with this error until [`crate::Learner::reset`]: the error shows S̃
-    /// as a whole to be broken, so no earlier answer is to be trusted either
-    /// ([`crate::Learner::precision_lost`] tells).
+    /// From a query, it refuses that answer only: a large coefficient vector can amplify the
+    /// rounding of one quadratic form while S̃ is still sound. From a learning step, which
+    /// leaves the model as it was like [`LearnError::NumericalFailure`], it shows S̃ as a whole
+    /// to have lost its definiteness, so no answer of the model is to be trusted: the learner
+    /// then refuses every learning step, query and freeze with this error until
+    /// [`crate::Learner::reset`] ([`crate::Learner::precision_lost`] tells).
     PrecisionLoss,
 }
 
@@ -90,7 +92,7 @@ impl fmt::Display for LearnError {
             }
             LearnError::PrecisionLoss => f.write_str(
                 "posterior variance left [0, prior] by more than rounding allows: precision lost \
-                 (use f64 or a larger ALD threshold)",
+                 (a larger ALD threshold, or f64 for an f32 learner)",
             ),
         }
     }
@@ -332,8 +334,10 @@ pub enum FreezeError {
     TooLarge,
     /// The learner's storage handed out buffers shorter than its dictionary.
     Storage,
-    /// The learner has lost precision ([`LearnError::PrecisionLoss`]); its model is not
-    /// frozen.
+    /// A learning step has reported [`LearnError::PrecisionLoss`], so the model is not
+    /// frozen. This is the learner's latch, not a test of the model: a model whose loss no
+    /// step has yet shown freezes, and its variance queries then apply the same screen
+    /// ([`PredictError::PrecisionLoss`]); its means are not screened.
     PrecisionLoss,
     /// The written file would not pass [`crate::FrozenModel::parse`] (for example a Cholesky
     /// pivot that underflows in the output scalar type); the reason is the parser's.

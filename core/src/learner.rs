@@ -18,7 +18,7 @@
 //! mathematically identical to Engel's (α̃, C̃, K̃⁻¹) recursions but stays accurate in `f32`
 //! on workloads where the Engel form fails (errors far above 100 %, negative variances),
 //! as long as the dictionary is well-conditioned. With ν small against k(x,x), `f32`
-//! rounding breaks S̃'s definiteness (in `tests/precision_loss.rs`, ν ≈ 10⁻⁵·k(x,x) and
+//! rounding breaks S̃'s definiteness (in `tests/precision_loss.rs`, ν ≈ 10⁻⁴·k(x,x) and
 //! pivots of L spanning a ratio of 5·10⁻³, within 93 steps; the same stream in `f64` is
 //! fine), and the learner then reports [`LearnError::PrecisionLoss`] (see
 //! [`VARIANCE_SLACK`]) rather than answer with values outside the prior.
@@ -679,14 +679,17 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         Ok(())
     }
 
-    /// Whether the learner has reported [`LearnError::PrecisionLoss`] since it was made or
-    /// [`Learner::reset`]; while it has, every learning step, query and freeze refuses.
+    /// Whether a learning step has reported [`LearnError::PrecisionLoss`] since the learner
+    /// was made or [`Learner::reset`]; while it has, every learning step, query and freeze
+    /// refuses. The inspection accessors ([`Learner::stats`], [`Learner::len`],
+    /// `dictionary_*`, [`Learner::cholesky_entry`]) answer regardless. A query that reports
+    /// it does not set it (see [`LearnError::PrecisionLoss`]).
     pub fn precision_lost(&self) -> bool {
         self.precision_lost
     }
 
-    /// Records a [`LearnError::PrecisionLoss`] in `outcome`: the first one makes the learner
-    /// refuse from then on, since it shows S̃ as a whole, not one answer, to be broken.
+    /// Records a [`LearnError::PrecisionLoss`] of a learning step: the first one makes the
+    /// learner refuse from then on, since it shows S̃ as a whole, not one answer, to be broken.
     fn note<R>(&mut self, outcome: Result<R, LearnError>) -> Result<R, LearnError> {
         if outcome.as_ref().err() == Some(&LearnError::PrecisionLoss) {
             self.precision_lost = true;
@@ -906,10 +909,9 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
             let spread = quadratic_form(&b.covariance[..], m, &b.coeffs[..]);
             match posterior_variance(delta, spread, self_k) {
                 Ok(Some(v)) => v,
-                Ok(None) => {
-                    self.precision_lost = true;
-                    return Err(LearnError::PrecisionLoss);
-                }
+                // This answer lost its precision (a large a = L⁻ᵀl amplifies the rounding of
+                // S̃), which does not show S̃ itself broken: refused, but not latched.
+                Ok(None) => return Err(LearnError::PrecisionLoss),
                 Err(()) => return Err(LearnError::NumericalFailure),
             }
         } else {

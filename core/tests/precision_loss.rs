@@ -1,10 +1,11 @@
 //! An `f32` learner whose dictionary is ill-conditioned loses the positive definiteness of S̃
 //! to rounding; the learner must then say so (`PrecisionLoss`) instead of returning values
-//! outside [0, k(x,x)]. The same stream in `f64`, and a well-conditioned one in `f32`, must
-//! not trip the screen.
+//! outside [0, k(x,x)]: a query refuses its own answer, and a learning step that finds S̃
+//! broken changes nothing and latches the learner. The same stream in `f64`, and a
+//! well-conditioned one in `f32`, must not trip the screen.
 //!
 //! The stream: random walks of step 0.05 in [−1, 1]⁴ under the paper's kernel (xᵀy + 1)³
-//! with σ² = 0.1, the core README's settings. With ν = 10⁻³ (about 10⁻⁵ of k(x,x)) the
+//! with σ² = 0.1, the core README's settings. With ν = 10⁻³ (about 10⁻⁴ of k(x,x)) the
 //! Cholesky pivots span a ratio of about 5·10⁻³; with ν = 0.1 the dictionary stays small
 //! and well-conditioned.
 
@@ -12,7 +13,8 @@ mod common;
 
 use common::VecStorage;
 use gptd_core::{
-    FreezeError, FreezeOptions, LearnError, Learner, LearnerConfig, Next, NoiseModel, Polynomial, Real, ScalarKind,
+    FreezeError, FreezeOptions, FrozenModel, LearnError, Learner, LearnerConfig, Next, NoiseModel, Polynomial,
+    PredictError, Real, ScalarKind,
 };
 
 const D: usize = 4;
@@ -24,9 +26,9 @@ struct Tally {
     other_errors: usize,
     /// Posterior queries answered (the rest failed).
     answered: usize,
-    /// Learning steps taken when the learner first reported the loss (None: never), and
-    /// whether a learning step (true) or a query (false) reported it.
-    lost_after_steps: Option<(usize, bool)>,
+    /// Learning steps taken when a learning step first reported the loss and latched the
+    /// learner (None: never).
+    latched_after_steps: Option<usize>,
     /// Smallest over largest Cholesky pivot of the final dictionary.
     pivot_ratio: f64,
 }
@@ -55,19 +57,22 @@ fn replay<T: Real>(noise: NoiseModel, nu: f64, episodes: usize) -> (Tally, Answe
         }
         for t in 0..e.transitions() {
             let reward = T::from_f64(e.rewards[t]);
+            let before = snapshot(&learner);
             let next = match e.states.get(t + 1) {
                 Some(x) => learner.observe(reward, Next::State(&cast(x))),
                 None => learner.observe(reward, Next::Terminal),
             };
             tally.steps += 1;
+            if next == Err(LearnError::PrecisionLoss) {
+                assert_eq!(snapshot(&learner), before, "a refused step changes nothing");
+            }
             count(next.map(|_| ()), &mut tally);
-            if learner.precision_lost() && tally.lost_after_steps.is_none() {
-                tally.lost_after_steps = Some((tally.steps, true));
+            if learner.precision_lost() && tally.latched_after_steps.is_none() {
+                tally.latched_after_steps = Some(tally.steps);
             }
         }
         learner.end_episode();
     }
-    let steps = tally.steps;
     let pivots: Vec<f64> = (0..learner.len()).map(|i| learner.cholesky_entry(i, i).unwrap().to_f64()).collect();
     tally.pivot_ratio =
         pivots.iter().copied().fold(f64::INFINITY, f64::min) / pivots.iter().copied().fold(0.0, f64::max);
@@ -83,12 +88,22 @@ fn replay<T: Real>(noise: NoiseModel, nu: f64, episodes: usize) -> (Tally, Answe
             }
             Err(e) => {
                 count(Err(e), &mut tally);
-                tally.lost_after_steps.get_or_insert((steps, false));
                 None
             }
         })
         .collect();
     (tally, answers, learner)
+}
+
+/// The dictionary, its posterior means and covariance, and the counters.
+fn snapshot<T: Real>(l: &TestLearner<T>) -> (usize, Vec<f64>, Vec<f64>, gptd_core::LearnerStats) {
+    let m = l.len();
+    let means = (0..m).map(|i| l.dictionary_mean(i).unwrap().to_f64()).collect();
+    let covariance = (0..m)
+        .flat_map(|i| (0..=i).map(move |j| (i, j)))
+        .map(|(i, j)| l.dictionary_covariance(i, j).unwrap().to_f64())
+        .collect();
+    (m, means, covariance, l.stats())
 }
 
 /// The largest |V̂_f32 − V̂_f64| / (1 + |V̂_f64|) over the queries both answered.
@@ -102,25 +117,41 @@ fn worst_mean_error(a: &[Option<(f64, f64)>], b: &[Option<(f64, f64)>]) -> f64 {
 
 #[test]
 fn ill_conditioned_f32_learning_reports_precision_loss() {
+    let x = [0.1f32, 0.2, 0.0, 0.0];
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true, task_fingerprint: None };
     for noise in [NoiseModel::Deterministic, NoiseModel::MonteCarlo] {
         for episodes in [5, 40] {
-            let (f32_tally, _, mut broken) = replay::<f32>(noise, 1e-3, episodes);
-            let (f64_tally, _, healthy) = replay::<f64>(noise, 1e-3, episodes);
+            let (f32_tally, a, mut broken) = replay::<f32>(noise, 1e-3, episodes);
+            let (f64_tally, b, healthy) = replay::<f64>(noise, 1e-3, episodes);
             eprintln!("{noise:?}, {episodes} episodes, nu = 1e-3: f32 {f32_tally:?}, f64 {f64_tally:?}");
+            // The screen sees variances only: what it lets through can still be far off.
+            eprintln!("  worst relative mean error of the answered f32 queries: {:.2e}", worst_mean_error(&a, &b));
             assert!(f32_tally.precision_losses > 0, "{noise:?}, {episodes} episodes: f32 breakdown not reported");
             assert_eq!(f32_tally.other_errors, 0);
             assert_eq!((f64_tally.precision_losses, f64_tally.other_errors), (0, 0), "{noise:?}: f64 must not trip");
             assert_eq!(f64_tally.answered, 100);
             assert!(!healthy.precision_lost());
-
-            // Once reported, the learner refuses everything until it is reset.
-            assert!(broken.precision_lost());
-            let x = [0.1f32, 0.2, 0.0, 0.0];
-            assert_eq!(broken.posterior(&x), Err(LearnError::PrecisionLoss));
-            assert_eq!(broken.value_by_weights(&x), Err(LearnError::PrecisionLoss));
-            assert_eq!(broken.start_episode(&x), Err(LearnError::PrecisionLoss));
-            let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true, task_fingerprint: None };
             let (mut bytes, mut scratch) = (vec![0u8; 1 << 16], vec![0.0f64; 64]);
+            if !broken.precision_lost() {
+                // Only queries have seen it: the model still freezes, and the frozen model's
+                // variance queries apply the same screen.
+                let written = broken.freeze_into(options, &mut bytes, &mut scratch).unwrap();
+                let model = FrozenModel::<f32, D>::parse(&bytes[..written]).unwrap();
+                let mut buffer = vec![0.0f32; 64];
+                let refused = common::uniform_points::<D>(3, 100, 1.0)
+                    .iter()
+                    .filter(|p| model.variance(&p.map(|v| v as f32), &mut buffer) == Err(PredictError::PrecisionLoss))
+                    .count();
+                eprintln!("  not latched; frozen, {refused} of 100 variance queries refused");
+                assert!(refused > 0);
+                continue;
+            }
+            // A learning step found S̃ broken: the learner refuses everything until reset.
+            assert_eq!(broken.posterior(&x), Err(LearnError::PrecisionLoss));
+            assert_eq!(broken.value(&x), Err(LearnError::PrecisionLoss));
+            assert_eq!(broken.value_by_weights(&x), Err(LearnError::PrecisionLoss));
+            assert_eq!(broken.weights().err(), Some(LearnError::PrecisionLoss));
+            assert_eq!(broken.start_episode(&x), Err(LearnError::PrecisionLoss));
             assert_eq!(broken.freeze_into(options, &mut bytes, &mut scratch), Err(FreezeError::PrecisionLoss));
             broken.reset();
             assert!(!broken.precision_lost());
@@ -129,6 +160,10 @@ fn ill_conditioned_f32_learning_reports_precision_loss() {
             assert!(broken.posterior(&x).is_ok());
         }
     }
+    // Both kinds are exercised: the 5-episode streams only by queries, the 40-episode ones
+    // by a learning step.
+    assert!(!replay::<f32>(NoiseModel::Deterministic, 1e-3, 5).2.precision_lost());
+    assert!(replay::<f32>(NoiseModel::Deterministic, 1e-3, 40).0.latched_after_steps.is_some());
 }
 
 #[test]

@@ -11,15 +11,16 @@ pub fn triangle_bytes(capacity: usize) -> u64 {
     2 * 8 * packed_len(capacity) as u64
 }
 
-/// Memory this process may still take, where the system tells (Linux: `MemAvailable` plus
-/// `SwapFree` from /proc/meminfo); `None` elsewhere.
-pub fn available_memory_bytes() -> Option<u64> {
+/// The machine's memory and swap, where the system tells (Linux: `MemTotal` plus
+/// `SwapTotal` from /proc/meminfo, about the most its default overcommit heuristic lets one
+/// allocation have); `None` elsewhere.
+pub fn memory_and_swap_bytes() -> Option<u64> {
     let info = std::fs::read_to_string("/proc/meminfo").ok()?;
     let kib = |key: &str| -> Option<u64> {
         let line = info.lines().find(|l| l.starts_with(key))?;
         line[key.len()..].trim().trim_end_matches("kB").trim().parse().ok()
     };
-    Some((kib("MemAvailable:")? + kib("SwapFree:").unwrap_or(0)) * 1024)
+    Some((kib("MemTotal:")? + kib("SwapTotal:").unwrap_or(0)) * 1024)
 }
 
 /// Learner buffers in boxed slices, sized once at construction.

@@ -564,7 +564,7 @@ impl TaskSpec {
         };
         ensure!(!goal_touched, "the initial arm already touches the goal ({} contact)", self.goal.contact);
         let (base, rest) = (model.base_center(), model.rest_length());
-        let gap = ((goal.x - base[0]).powi(2) + (goal.y - base[1]).powi(2)).sqrt() - goal.r;
+        let gap = crate::arm::dist([goal.x, goal.y], base) - goal.r;
         ensure!(
             gap <= MAX_GOAL_REST_LENGTHS * rest,
             "the goal's nearest point lies {gap:.3} from the base, {:.1} times the arm's rest length {rest:.3}: \

@@ -176,8 +176,9 @@ pub(crate) fn is_zero(x: &f64) -> bool {
 }
 
 /// Refuses a capacity whose learner buffers (`learners` of them) need more than `available`
-/// bytes of memory. They are allocated whole at the start, and an allocation failure aborts
-/// the process, so such a capacity is refused before any work instead.
+/// bytes, the machine's memory and swap. The buffers are allocated whole (zeroed lazily, so
+/// only the dictionary's share is ever touched), and an allocation beyond what the system
+/// will commit aborts the process: such a capacity is refused before any work instead.
 fn check_learner_memory(capacity: usize, learners: u64, available: Option<u64>) -> Result<()> {
     let needed = learners * crate::learner_storage::triangle_bytes(capacity);
     if let Some(available) = available {
@@ -185,7 +186,7 @@ fn check_learner_memory(capacity: usize, learners: u64, available: Option<u64>) 
         ensure!(
             needed <= available,
             "a capacity (`capacity`, `--capacity`) of {capacity} needs at least {:.1} GB for the learner's \
-             buffers, more than the {:.1} GB of memory available",
+             buffers, more than this machine's {:.1} GB of memory and swap",
             gb(needed),
             gb(available)
         );
@@ -285,7 +286,7 @@ impl TrainSettings {
             bail!("the capacity (`capacity`, `--capacity`) must be in 1..=65535, not {}", self.capacity);
         }
         let learners = if self.method == Method::ActorCritic { 2 } else { 1 };
-        check_learner_memory(self.capacity, learners, crate::learner_storage::available_memory_bytes())?;
+        check_learner_memory(self.capacity, learners, crate::learner_storage::memory_and_swap_bytes())?;
         if self.method == Method::ActorCritic {
             if !(self.swap_variance_ratio >= 0.0 && self.swap_variance_ratio.is_finite()) {
                 bail!(
@@ -942,6 +943,9 @@ pub fn train_with(
                 // The critic has evaluated the actor's policy: it becomes the actor, and a fresh
                 // critic evaluates the new, improved policy. Its dictionary's simulator states
                 // go with it, for the start states until the new critic has its own.
+                // The old actor goes first, so that no more than two learners' buffers (what
+                // `check_learner_memory` allows for) are ever alive at once.
+                *actor = None;
                 let fresh = new_state_learner(settings, env)?;
                 *actor = Some(std::mem::replace(critic, fresh));
                 *phase_episodes = 0;
@@ -1042,14 +1046,14 @@ mod tests {
     fn a_capacity_beyond_the_machine_is_refused_before_any_work() {
         assert_eq!(crate::learner_storage::triangle_bytes(65535), 16 * (65535 * 65536 / 2));
         let err = check_learner_memory(65535, 1, Some(24_000_000_000)).unwrap_err().to_string();
-        assert!(err.contains("of 65535 needs at least 34.4 GB") && err.contains("the 24.0 GB"), "{err}");
+        assert!(err.contains("of 65535 needs at least 34.4 GB") && err.contains("machine's 24.0 GB"), "{err}");
         // Two learners (the paired actor-critic) need twice as much.
         let half = crate::learner_storage::triangle_bytes(30_000);
         assert!(check_learner_memory(30_000, 1, Some(half)).is_ok());
         assert!(check_learner_memory(30_000, 2, Some(half)).is_err());
         // Where the system does not tell, nothing is refused.
         assert!(check_learner_memory(65535, 2, None).is_ok());
-        let available = crate::learner_storage::available_memory_bytes();
+        let available = crate::learner_storage::memory_and_swap_bytes();
         assert!(cfg!(not(target_os = "linux")) || available.is_some_and(|b| b > 0), "{available:?}");
     }
 

@@ -54,6 +54,7 @@ pub use error::{ActivationError, ConfigError, SimError, StateError};
 pub use forces::ForceSummary;
 pub use geometry::{area_gradient, signed_area};
 pub use integrator::Workspace;
+pub(crate) use model::dist;
 pub use model::{ArmModel, MAX_BASE_OFFSET_ARM_LENGTHS, MAX_GRAVITY};
 pub use state::ArmState;
 pub use step::{StepOptions, StepReport, StopCondition, StopEvent};

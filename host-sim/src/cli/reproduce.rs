@@ -235,6 +235,9 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             job.validate().with_context(|| format!("run {}", job.name))?;
             let finished =
                 if args.reuse { job.finished_run().with_context(|| format!("run {}", job.name))? } else { None };
+            if let Some((dir, _)) = &finished {
+                read_curve(&dir.join("curve.csv")).with_context(|| format!("run {}", job.name))?;
+            }
             planned.push((job, finished));
         }
         plan.push((name, task, &PAPER[index], planned));
