@@ -26,6 +26,9 @@ use crate::task::TaskSpec;
 use crate::train::kernel;
 
 /// Write the firmware's data files from a trained state-value run and a trained GPSARSA run.
+/// The most episodes `--stream-episodes` takes.
+const MAX_STREAM_EPISODES: u64 = 100;
+
 #[derive(Debug, Args)]
 // A negative value is a value (`--gravity -1`), not an unknown flag.
 #[command(allow_negative_numbers = true)]
@@ -39,9 +42,11 @@ pub struct FirmwareDataArgs {
     /// Output directory.
     #[arg(long, default_value = "firmware/data")]
     pub out: PathBuf,
-    /// Episodes of the recorded transition stream.
-    #[arg(long, default_value_t = 40)]
-    pub stream_episodes: usize,
+    /// Episodes of the recorded transition stream, at most 100 (the firmware links the stream
+    /// into its 1 MiB of flash: 40 episodes take 166 KB, beside about 390 KB of code and the
+    /// other data in the `measure` binary).
+    #[arg(long, default_value_t = 40, value_parser = clap::value_parser!(u64).range(1..=MAX_STREAM_EPISODES))]
+    pub stream_episodes: u64,
     /// Dictionary capacity of the on-chip learner (32 to 64).
     #[arg(long, default_value_t = 64)]
     pub stream_capacity: u32,
@@ -156,7 +161,6 @@ fn record_stream(
 /// Runs `octo firmware-data`.
 pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     ensure!((32..=64).contains(&args.stream_capacity), "--stream-capacity must be 32 to 64");
-    ensure!(args.stream_episodes > 0, "--stream-episodes must be at least 1");
     for (dir, flag, method) in [(&args.opi_run, "--opi-run", ""), (&args.sarsa_run, "--sarsa-run", " --method sarsa")] {
         if let Err(e) = require_complete(dir) {
             // The command that writes exactly this directory, for one that is not there.
@@ -203,7 +207,8 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     let expectations = host_expectations(&mut opi, &mut sarsa, discount, &cases)?;
     let decisions = encode_decisions(discount, &cases, &expectations)?;
 
-    let (records, probes) = record_stream(&env, &tests, &mut opi, args.stream_episodes, args.seed)?;
+    // In range by the parser: 1 to MAX_STREAM_EPISODES.
+    let (records, probes) = record_stream(&env, &tests, &mut opi, args.stream_episodes as usize, args.seed)?;
     let training = &task.training;
     let scaling = env.scaling();
     let config = StreamConfig {

@@ -73,6 +73,16 @@ mod tests {
         assert_eq!(train.n_half, Some(-1.0));
     }
 
+    /// The recorded stream is linked into the firmware's flash, so its length is bounded.
+    #[test]
+    fn firmware_data_takes_one_to_a_hundred_stream_episodes() {
+        let episodes = |n: &str| Cli::try_parse_from(["octo", "firmware-data", "--stream-episodes", n]);
+        for bad in ["0", "101", "1000000"] {
+            assert_eq!(episodes(bad).unwrap_err().kind(), ErrorKind::ValueValidation, "{bad}");
+        }
+        assert!(episodes("1").is_ok() && episodes("100").is_ok());
+    }
+
     /// Every job is listed before the first runs, so an unbounded count would exhaust memory.
     #[test]
     fn reproduce_takes_one_to_a_thousand_seeds() {
