@@ -1088,7 +1088,12 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
     assert_fails(&octo(&missing_sarsa), "train it with `octo train --method sarsa --runs-dir ");
     assert_fails(&octo(&missing_sarsa), " --name no-such-run`");
     assert!(!Path::new(&out).exists(), "nothing written");
-    refused_with(&p_run, &["--stream-episodes", "0"], "--stream-episodes must be at least 1");
+    // The stream length is checked by the parser (usage error, exit 2) before anything is read.
+    let zero =
+        octo(&["firmware-data", "--opi-run", &p_run, "--sarsa-run", &s, "--out", &out, "--stream-episodes", "0"]);
+    assert_eq!(zero.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&zero.stderr).contains("0 is not in 1..=100"));
+    assert!(!Path::new(&out).exists(), "nothing written");
     let refused = |needle: &str| refused_with(&p_run, &[], needle);
     // The shipped f32 models are copied as they are, so each is validated whole first: a
     // truncated or corrupted one is refused before anything is written.

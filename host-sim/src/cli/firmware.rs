@@ -25,10 +25,10 @@ use crate::run::{require_complete, write_files};
 use crate::task::TaskSpec;
 use crate::train::kernel;
 
-/// Write the firmware's data files from a trained state-value run and a trained GPSARSA run.
 /// The most episodes `--stream-episodes` takes.
 const MAX_STREAM_EPISODES: u64 = 100;
 
+/// Write the firmware's data files from a trained state-value run and a trained GPSARSA run.
 #[derive(Debug, Args)]
 // A negative value is a value (`--gravity -1`), not an unknown flag.
 #[command(allow_negative_numbers = true)]
