@@ -6,7 +6,7 @@
 //! task files; one checks the built-in task 1 itself. The `rl-competition` arm makes an
 //! episode cost a few milliseconds.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -927,17 +927,24 @@ fn reproduce_reports_a_task_directory() {
     );
 }
 
+/// A temporary directory holding `tasks/fixed-zero-g.toml`, the test task with 3 test states
+/// and 1 training episode: the directory, its task directory and the task's text.
+fn tiny_task_dir() -> (tempfile::TempDir, PathBuf, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let tasks = dir.path().join("tasks");
+    std::fs::create_dir_all(&tasks).unwrap();
+    let tiny = TASK.replace("count = 20", "count = 3").replace("episodes = 12", "episodes = 1");
+    std::fs::write(tasks.join("fixed-zero-g.toml"), &tiny).unwrap();
+    (dir, tasks, tiny)
+}
+
 /// `octo reproduce --reuse` takes finished runs of the same task and settings as they are
 /// (a seed trained on its own by `octo train`, a seed of an earlier reproduce), names them in
 /// the report, and still refuses a run made with other settings.
 #[test]
 fn reproduce_reuses_finished_runs_of_the_same_job() {
-    let dir = tempfile::tempdir().unwrap();
-    let tasks = dir.path().join("tasks");
-    std::fs::create_dir_all(&tasks).unwrap();
-    let tiny = TASK.replace("count = 20", "count = 3").replace("episodes = 12", "episodes = 1");
+    let (dir, tasks, _) = tiny_task_dir();
     let task_file = tasks.join("fixed-zero-g.toml");
-    std::fs::write(&task_file, tiny).unwrap();
     let out_dir = dir.path().join("report");
     let runs = out_dir.join("runs");
     let (tasks_arg, out_arg, runs_arg) = (tasks.to_str().unwrap(), out_dir.to_str().unwrap(), runs.to_str().unwrap());
@@ -1011,11 +1018,7 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
 /// its run.
 #[test]
 fn a_reproduce_that_fails_half_way_leaves_no_report() {
-    let dir = tempfile::tempdir().unwrap();
-    let tasks = dir.path().join("tasks");
-    std::fs::create_dir_all(&tasks).unwrap();
-    let tiny = TASK.replace("count = 20", "count = 3").replace("episodes = 12", "episodes = 1");
-    std::fs::write(tasks.join("fixed-zero-g.toml"), &tiny).unwrap();
+    let (dir, tasks, tiny) = tiny_task_dir();
     let out_dir = dir.path().join("report");
     let (tasks_arg, out_arg) = (tasks.to_str().unwrap(), out_dir.to_str().unwrap());
     let reproduce = |extra: &[&str]| {

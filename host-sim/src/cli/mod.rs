@@ -73,23 +73,22 @@ mod tests {
         assert_eq!(train.n_half, Some(-1.0));
     }
 
-    /// The recorded stream is linked into the firmware's flash, so its length is bounded.
+    /// Counts whose size the parser bounds: `reproduce --seeds` (every job is listed before the
+    /// first runs, so an unbounded count would exhaust memory) and `firmware-data
+    /// --stream-episodes` (the stream is linked into the firmware's flash).
     #[test]
-    fn firmware_data_takes_one_to_a_hundred_stream_episodes() {
-        let episodes = |n: &str| Cli::try_parse_from(["octo", "firmware-data", "--stream-episodes", n]);
-        for bad in ["0", "101", "1000000"] {
-            assert_eq!(episodes(bad).unwrap_err().kind(), ErrorKind::ValueValidation, "{bad}");
+    fn bounded_counts_are_refused_outside_their_range() {
+        for (command, flag, good, bad) in [
+            ("reproduce", "--seeds", ["1", "1000"], ["0", "1001", "18446744073709551615"]),
+            ("firmware-data", "--stream-episodes", ["1", "100"], ["0", "101", "1000000"]),
+        ] {
+            let parse = |n: &str| Cli::try_parse_from(["octo", command, flag, n]);
+            for n in bad {
+                assert_eq!(parse(n).unwrap_err().kind(), ErrorKind::ValueValidation, "{flag} {n}");
+            }
+            for n in good {
+                assert!(parse(n).is_ok(), "{flag} {n}");
+            }
         }
-        assert!(episodes("1").is_ok() && episodes("100").is_ok());
-    }
-
-    /// Every job is listed before the first runs, so an unbounded count would exhaust memory.
-    #[test]
-    fn reproduce_takes_one_to_a_thousand_seeds() {
-        let seeds = |n: &str| Cli::try_parse_from(["octo", "reproduce", "--seeds", n]);
-        for bad in ["0", "1001", "18446744073709551615"] {
-            assert_eq!(seeds(bad).unwrap_err().kind(), ErrorKind::ValueValidation, "{bad}");
-        }
-        assert!(seeds("1").is_ok() && seeds("1000").is_ok());
     }
 }
