@@ -13,8 +13,8 @@ mod common;
 
 use common::VecStorage;
 use gptd_core::{
-    FreezeError, FreezeOptions, FrozenModel, LearnError, Learner, LearnerConfig, Next, NoiseModel, Polynomial,
-    PredictError, Real, ScalarKind,
+    ActionKernel, FreezeError, FreezeOptions, FrozenModel, GpSarsa, LearnError, Learner, LearnerConfig, Next, NextPair,
+    NoiseModel, Polynomial, PredictError, Real, ScalarKind,
 };
 
 const D: usize = 4;
@@ -177,4 +177,49 @@ fn well_conditioned_f32_learning_does_not_trip_the_screen() {
         eprintln!("  worst relative mean error against f64: {worst:.2e}");
         assert!(worst < 0.1, "{noise:?}: f32 mean off by {worst:.2e}");
     }
+}
+
+/// GPSARSA learns through the same learner, so it shares the screen and the latch: on the
+/// ill-conditioned stream in f32, taking one action throughout (so that its pairs are as
+/// ill-conditioned as the states; different actions decorrelate them), a learning step
+/// latches it, and every step, query and freeze then refuses until reset.
+#[test]
+fn gpsarsa_shares_the_latch() {
+    let config =
+        LearnerConfig { discount: 1.0f32, noise_variance: 0.1, ald_threshold: 1e-3, noise: NoiseModel::MonteCarlo };
+    let mut q =
+        GpSarsa::new(Polynomial::paper(), ActionKernel { cross: 0.5 }, 3, config, VecStorage::<f32, D>::new(60));
+    let cast = |x: &[f64; D]| x.map(|v| v as f32);
+    let mut steps = 0;
+    'stream: for e in common::random_episodes::<D>(11, 40, 30, 0.05) {
+        if q.start_episode(&cast(&e.states[0]), 0).is_err() {
+            break;
+        }
+        for t in 0..e.transitions() {
+            let reward = e.rewards[t] as f32;
+            let next = match e.states.get(t + 1) {
+                Some(x) => q.observe(reward, NextPair::Pair(&cast(x), 0)),
+                None => q.observe(reward, NextPair::Terminal),
+            };
+            steps += 1;
+            if q.learner().precision_lost() {
+                assert_eq!(next, Err(LearnError::PrecisionLoss));
+                break 'stream;
+            }
+        }
+        q.end_episode();
+    }
+    assert!(q.learner().precision_lost(), "no learning step reported the loss in {steps} steps");
+    eprintln!("GPSARSA latched at learning step {steps}");
+    let x = [0.1f32, 0.2, 0.0, 0.0];
+    assert_eq!(q.posterior(&x, 1), Err(LearnError::PrecisionLoss));
+    assert_eq!(q.q_value(&x, 1), Err(LearnError::PrecisionLoss));
+    assert_eq!(q.q_value_by_weights(&x, 1), Err(LearnError::PrecisionLoss));
+    assert_eq!(q.start_episode(&x, 0), Err(LearnError::PrecisionLoss));
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: false, task_fingerprint: None };
+    let (mut bytes, mut scratch) = (vec![0u8; 1 << 16], vec![0.0f64; 64]);
+    assert_eq!(q.freeze_into(options, &mut bytes, &mut scratch), Err(FreezeError::PrecisionLoss));
+    q.reset();
+    assert!(!q.learner().precision_lost());
+    q.start_episode(&x, 0).unwrap();
 }
