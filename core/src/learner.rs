@@ -242,7 +242,8 @@ pub struct Learner<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> {
     covariance_bound: T,
     scaled: [T; D],
     stats: LearnerStats,
-    /// Set by the first [`LearnError::PrecisionLoss`]; cleared by [`Learner::reset`].
+    /// Set by the first [`LearnError::PrecisionLoss`] of a learning step; cleared by
+    /// [`Learner::reset`].
     precision_lost: bool,
 }
 
@@ -697,10 +698,13 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         outcome
     }
 
+    /// The latch's refusal, first thing in every learning step, query and weight refresh.
+    fn unless_latched(&self) -> Result<(), LearnError> {
+        if self.precision_lost { Err(LearnError::PrecisionLoss) } else { Ok(()) }
+    }
+
     fn validate(&self) -> Result<(), LearnError> {
-        if self.precision_lost {
-            return Err(LearnError::PrecisionLoss);
-        }
+        self.unless_latched()?;
         self.config.validate()?;
         self.kernel.validate()?;
         if let Some(ak) = &self.action_kernel {
@@ -802,9 +806,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     }
 
     fn try_observe(&mut self, reward: T, next: Option<(&[T; D], u16)>) -> Result<Admission, LearnError> {
-        if self.precision_lost {
-            return Err(LearnError::PrecisionLoss);
-        }
+        self.unless_latched()?;
         let Episode::Running { residual, inv_innovation } = self.episode else {
             return Err(LearnError::NoActiveEpisode);
         };
@@ -950,9 +952,7 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
     /// Recomputes the weights α̃ = K̃⁻¹μ̃ (two triangular solves) if an update or a growth
     /// made them stale.
     pub fn refresh_weights(&mut self) -> Result<(), LearnError> {
-        if self.precision_lost {
-            return Err(LearnError::PrecisionLoss);
-        }
+        self.unless_latched()?;
         if self.weights_fresh {
             return Ok(());
         }
