@@ -228,16 +228,20 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                 force: args.force,
             })
             .collect();
-        // With --reuse, the finished runs are read now too, so that an unreadable one is
-        // also refused before any training.
+        // With --reuse, the finished runs are read now too (summary and curve), so that an
+        // unreadable one is also refused before any training.
         let mut planned = Vec::new();
         for job in jobs {
             job.validate().with_context(|| format!("run {}", job.name))?;
             let finished =
                 if args.reuse { job.finished_run().with_context(|| format!("run {}", job.name))? } else { None };
-            if let Some((dir, _)) = &finished {
-                read_curve(&dir.join("curve.csv")).with_context(|| format!("run {}", job.name))?;
-            }
+            let finished = match finished {
+                Some((dir, summary)) => {
+                    let curve = read_curve(&dir.join("curve.csv")).with_context(|| format!("run {}", job.name))?;
+                    Some((summary, curve))
+                }
+                None => None,
+            };
             planned.push((job, finished));
         }
         plan.push((name, task, &PAPER[index], planned));
@@ -246,7 +250,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     let finished_runs =
         || plan.iter().flat_map(|(_, _, _, jobs)| jobs).filter_map(|(job, run)| Some((job, run.as_ref()?)));
     let reused: Vec<String> = finished_runs().map(|(job, _)| job.name.clone()).collect();
-    let reused_wall_s: f64 = finished_runs().map(|(_, (_, summary))| summary.wall_s).sum();
+    let reused_wall_s: f64 = finished_runs().map(|(_, (summary, _))| summary.wall_s).sum();
     // The report is written last. An older one left beside the curves and runs this command
     // replaces would pass for their report if the command stopped half-way, so it goes first.
     let report_path = args.out.join("report.md");
@@ -261,16 +265,16 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let mut curves = Vec::new();
         for (job, finished) in jobs {
             let seed = job.settings.seed;
-            let (dir, summary) = match finished {
+            let (summary, points) = match finished {
                 Some(run) => run,
                 None => {
                     let mut bar = Bar::new(job.settings.episodes, &format!("{name} s{seed}"), args.quiet);
                     let result = execute(&job, &mut bar, cancel_flag());
                     bar.finish();
-                    result.with_context(|| format!("run {}", job.name))?
+                    let (dir, summary) = result.with_context(|| format!("run {}", job.name))?;
+                    (summary, read_curve(&dir.join("curve.csv"))?)
                 }
             };
-            let points = read_curve(&dir.join("curve.csv"))?;
             curves.push((format!("seed {seed}"), points));
             summaries.push(summary);
         }
