@@ -728,6 +728,15 @@ fn the_command_line_reports_errors_plainly() {
     // record refuses it.
     std::fs::write(format!("{runs}/c/task.toml"), TASK.replace("x = 6.0", "x = 6.5")).unwrap();
     assert_fails(&octo(&["eval", &format!("{runs}/c/model.gptd")]), "trained on another problem");
+    // A run directory that lost its task.toml: the task given stands in, checked by the
+    // model's fingerprint; without one, the error says what to give.
+    std::fs::remove_file(format!("{runs}/c/task.toml")).unwrap();
+    assert_fails(&octo(&["eval", &format!("{runs}/c/model.gptd")]), "task.toml is missing: give the task");
+    let out = octo(&["eval", &format!("{runs}/c/model.gptd"), "--task-file", &scratch.task_file]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("task.toml is missing; evaluating on the task given"));
+    let out = octo(&["eval", &format!("{runs}/c/model.gptd"), "--task-file", &p("goal.toml")]);
+    assert_fails(&out, "trained on another problem");
     // A damaged test-state file in the run directory is an error, not silently replaced.
     std::fs::write(format!("{runs}/a/test-states.json"), b"{\"task\": \"test-reach\", \"spec\"").unwrap();
     assert_fails(&octo(&["eval", &model]), "parsing test states");
@@ -1014,8 +1023,8 @@ fn reproduce_reuses_finished_runs_of_the_same_job() {
 }
 
 /// A reproduce that fails half-way, after replacing the first task's run and curve, leaves
-/// no report: the old one would pass for the report of the new curves. The failure names
-/// its run.
+/// no report: the old one would pass for the report of the new curves. A task whose test
+/// states cannot be made is refused before any task trains, so it replaces nothing.
 #[test]
 fn a_reproduce_that_fails_half_way_leaves_no_report() {
     let (dir, tasks, tiny) = tiny_task_dir();
@@ -1026,13 +1035,21 @@ fn a_reproduce_that_fails_half_way_leaves_no_report() {
     };
     assert!(reproduce(&[]).status.success());
     assert!(out_dir.join("report.md").is_file());
-    // Task 2's random run cannot give this many test states, which is found when it starts.
-    std::fs::write(tasks.join("fixed-gravity.toml"), tiny.replace("count = 3", "count = 100000")).unwrap();
+    let first_run = out_dir.join("runs/fixed-zero-g-opi-seed1");
+    let episodes_of_first_run = || read_summary(&first_run)["episodes"].as_u64().unwrap();
     std::fs::write(tasks.join("fixed-zero-g.toml"), tiny.replace("episodes = 1", "episodes = 2")).unwrap();
-    assert_fails(&reproduce(&["--force"]), "run fixed-gravity-opi-seed1: ");
+    // Task 2's random run cannot give this many test states: found before task 1 trains again.
+    std::fs::write(tasks.join("fixed-gravity.toml"), tiny.replace("count = 3", "count = 100000")).unwrap();
+    let refused = reproduce(&["--force"]);
+    assert_fails(&refused, "task fixed-gravity: making the test states: the random run gave only");
+    assert!(out_dir.join("report.md").is_file(), "nothing was replaced, so the old report stays");
+    assert_eq!(episodes_of_first_run(), 1, "the first task's run was not replaced");
+    // A failure half way: task 2 trains, but its curve cannot be written.
+    std::fs::write(tasks.join("fixed-gravity.toml"), &tiny).unwrap();
+    std::fs::create_dir(out_dir.join("curve-fixed-gravity.svg")).unwrap();
+    assert_fails(&reproduce(&["--force"]), "curve-fixed-gravity.svg");
     assert!(!out_dir.join("report.md").exists(), "the old report is gone");
-    let summary = std::fs::read_to_string(out_dir.join("runs/fixed-zero-g-opi-seed1/summary.json")).unwrap();
-    assert!(summary.contains("\"episodes\": 2"), "the first task's run was replaced");
+    assert_eq!(episodes_of_first_run(), 2, "the first task's run was replaced");
 }
 
 /// `--kernel-length-scale` trains with a Gaussian kernel: the frozen models carry it, `octo

@@ -312,9 +312,42 @@ pub fn execute(job: &TrainJob, progress: &mut dyn Progress, cancel: &AtomicBool)
     let started = std::time::Instant::now();
     job.validate()?;
     let env = Environment::new(job.task.clone())?;
-    let tests = TestSet::generate_unless_cancelled(&env, &job.task.test_states, cancel)
+    let tests = make_test_states(&env, cancel)?;
+    run_job(job, &env, &tests, started, progress, cancel)
+}
+
+/// [`execute`] on test states made beforehand by [`make_test_states`] (`reproduce` makes
+/// each task's once, before its first run trains). They are checked against the job's task
+/// ([`TestSet::check`]).
+pub fn execute_on(
+    job: &TrainJob,
+    tests: &TestSet,
+    progress: &mut dyn Progress,
+    cancel: &AtomicBool,
+) -> Result<(PathBuf, Summary)> {
+    let started = std::time::Instant::now();
+    job.validate()?;
+    let env = Environment::new(job.task.clone())?;
+    tests.check(&env).context("the test states made for this run")?;
+    run_job(job, &env, tests, started, progress, cancel)
+}
+
+/// The test states of `env`'s task, as [`execute`] makes them; a raised `cancel` makes it
+/// an [`Interrupted`] run.
+pub fn make_test_states(env: &Environment, cancel: &AtomicBool) -> Result<TestSet> {
+    TestSet::generate_unless_cancelled(env, &env.task().test_states, cancel)
         .context("making the test states")
-        .map_err(|e| interrupted(e, 0))?;
+        .map_err(|e| interrupted(e, 0))
+}
+
+fn run_job(
+    job: &TrainJob,
+    env: &Environment,
+    tests: &TestSet,
+    started: std::time::Instant,
+    progress: &mut dyn Progress,
+    cancel: &AtomicBool,
+) -> Result<(PathBuf, Summary)> {
     check_cancel(cancel, 0)?;
     let episodes = job.settings.episodes;
     let writer = RunWriter::create(&job.runs_root, &job.name)?;
@@ -323,7 +356,7 @@ pub fn execute(job: &TrainJob, progress: &mut dyn Progress, cancel: &AtomicBool)
         writer.write("test-states.json", tests.to_json()?.as_bytes())?;
         // One evaluator for the whole job: the post-training evaluations reuse the successor
         // cache of the training run's evaluations.
-        let evaluator = Evaluator::new(&env, &tests).with_cancel(cancel);
+        let evaluator = Evaluator::new(env, tests).with_cancel(cancel);
         let outcome = train_with(&evaluator, &job.settings, job.reproducible, progress)?;
         check_cancel(cancel, episodes)?;
         writer.write("curve.csv", curve_csv(&outcome.curve).as_bytes())?;
@@ -337,11 +370,11 @@ pub fn execute(job: &TrainJob, progress: &mut dyn Progress, cancel: &AtomicBool)
         writer.write("model.gptd", &outcome.model_f32)?;
         writer.write("model-f64.gptd", &outcome.model_f64)?;
 
-        let shipped = Controller::new(ModelRef::parse(&outcome.model_f32)?, &env)?;
-        let reference = Controller::new(ModelRef::parse(&outcome.model_f64)?, &env)?;
+        let shipped = Controller::new(ModelRef::parse(&outcome.model_f32)?, env)?;
+        let reference = Controller::new(ModelRef::parse(&outcome.model_f64)?, env)?;
         let shipped_eval = evaluator.evaluate(&shipped).map_err(|e| interrupted(e, episodes))?;
         let (agree, tied) = first_decisions(&evaluator, &shipped, &reference).map_err(|e| interrupted(e, episodes))?;
-        writer.write("policy.svg", policy_picture(&env, &tests, &shipped_eval.episodes, &title)?.as_bytes())?;
+        writer.write("policy.svg", policy_picture(env, tests, &shipped_eval.episodes, &title)?.as_bytes())?;
 
         let curve = &outcome.curve;
         let last = curve.last().context("empty learning curve")?;

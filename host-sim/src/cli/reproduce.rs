@@ -9,7 +9,8 @@ use clap::Args;
 
 use super::train::{Bar, cancel_flag};
 use crate::arm::{BaseMode, ContactPart, Preset};
-use crate::pipeline::{TrainJob, execute, reaches};
+use crate::env::Environment;
+use crate::pipeline::{TrainJob, execute_on, make_test_states, reaches};
 use crate::plot::{Series, curve_svg};
 use crate::run::write_file;
 use crate::task::{BUILTIN_TASKS, TaskSpec, TimeOut};
@@ -244,11 +245,19 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             };
             planned.push((job, finished));
         }
-        plan.push((name, task, &PAPER[index], planned));
+        // The test states of a task are the same for every seed. Made now, once, a protocol
+        // the arm cannot satisfy is found before any task trains, not after the ones before it.
+        let tests = if planned.iter().any(|(_, finished)| finished.is_none()) {
+            let env = Environment::new(task.clone())?;
+            Some(make_test_states(&env, cancel_flag()).with_context(|| format!("task {name}"))?)
+        } else {
+            None
+        };
+        plan.push((name, task, &PAPER[index], planned, tests));
     }
-    let runs_in_plan: usize = plan.iter().map(|(_, _, _, jobs)| jobs.len()).sum();
+    let runs_in_plan: usize = plan.iter().map(|(_, _, _, jobs, _)| jobs.len()).sum();
     let finished_runs =
-        || plan.iter().flat_map(|(_, _, _, jobs)| jobs).filter_map(|(job, run)| Some((job, run.as_ref()?)));
+        || plan.iter().flat_map(|(_, _, _, jobs, _)| jobs).filter_map(|(job, run)| Some((job, run.as_ref()?)));
     let reused: Vec<String> = finished_runs().map(|(job, _)| job.name.clone()).collect();
     let reused_wall_s: f64 = finished_runs().map(|(_, (summary, _))| summary.wall_s).sum();
     // The report is written last. An older one left beside the curves and runs this command
@@ -260,16 +269,17 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         }
         _ => {}
     }
-    for (name, task, paper, jobs) in plan {
+    for (name, task, paper, jobs, tests) in plan {
         let mut summaries = Vec::new();
         let mut curves = Vec::new();
         for (job, finished) in jobs {
             let seed = job.settings.seed;
-            let (summary, points) = match finished {
-                Some(run) => run,
-                None => {
+            let (summary, points) = match (finished, &tests) {
+                (Some(run), _) => run,
+                (None, None) => bail!("run {}: no test states were made for task {name}", job.name),
+                (None, Some(tests)) => {
                     let mut bar = Bar::new(job.settings.episodes, &format!("{name} s{seed}"), args.quiet);
-                    let result = execute(&job, &mut bar, cancel_flag());
+                    let result = execute_on(&job, tests, &mut bar, cancel_flag());
                     bar.finish();
                     let (dir, summary) = result.with_context(|| format!("run {}", job.name))?;
                     (summary, read_curve(&dir.join("curve.csv"))?)
