@@ -15,7 +15,7 @@ use host_sim::controller::{Controller, ModelRef};
 use host_sim::env::Environment;
 use host_sim::eval::{Evaluator, TestSet, evaluate, random_policy, run_episode};
 use host_sim::pipeline::{TrainJob, execute};
-use host_sim::run::{INCOMPLETE_FILE, interrupted_runs, require_complete};
+use host_sim::run::{INCOMPLETE_FILE, RUN_FILES, SUMMARY_FILE, interrupted_runs, require_complete};
 use host_sim::task::{TaskSpec, TimeOut};
 use host_sim::train::{CurvePoint, Method, Noise, Progress, TrainOutcome, TrainSettings, train, train_with};
 
@@ -153,16 +153,14 @@ fn the_same_seed_gives_byte_identical_runs() {
     let root = tempfile::tempdir().unwrap();
     let (a, sa) = execute(&job(root.path(), "a", 4, Method::Opi), &mut (), &never()).unwrap();
     let (b, sb) = execute(&job(root.path(), "b", 4, Method::Opi), &mut (), &never()).unwrap();
-    for file in [
-        "curve.csv",
-        "curve.svg",
-        "episodes.csv",
-        "model.gptd",
-        "model-f64.gptd",
-        "test-states.json",
-        "policy.svg",
-        "task.toml",
-    ] {
+    // What `train` lists is what a run holds.
+    let mut listed: Vec<String> =
+        std::fs::read_dir(&a).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    listed.sort();
+    let mut expected = RUN_FILES.map(String::from).to_vec();
+    expected.sort();
+    assert_eq!(listed, expected);
+    for file in RUN_FILES.into_iter().filter(|&f| f != SUMMARY_FILE) {
         let (x, y) = (std::fs::read(a.join(file)).unwrap(), std::fs::read(b.join(file)).unwrap());
         assert!(x == y, "{file} differs between two runs with the same seed");
     }
@@ -744,7 +742,8 @@ fn the_command_line_reports_errors_plainly() {
 
 /// The built-in task 1 itself, on a small budget (20 test states, 30 episodes): learning must
 /// lift the success rate far above what a random policy and the untrained controller reach
-/// (both 6–7 % on the full test set).
+/// (both 6–7 % on the full test set; on these 20 states 7 % and 15 %, against a median best
+/// of 45 % after training, measured).
 #[test]
 fn short_training_on_task_one_learns_beyond_chance() {
     let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
@@ -753,16 +752,19 @@ fn short_training_on_task_one_learns_beyond_chance() {
     let tests = TestSet::generate(&env, &task.test_states).unwrap();
     let random = (0..3).map(|s| random_policy_success(&env, &tests, s)).sum::<f64>() / 3.0;
     let mut best = Vec::new();
+    let mut untrained = 0.0;
     for seed in 1..=3 {
         let mut settings = TrainSettings::from_task(&task, Method::Opi, seed);
         settings.episodes = 30;
         settings.eval_every = 5;
         let out = train(&env, &tests, &settings, true, &mut (), &never()).unwrap();
+        untrained = out.curve[0].success_rate;
         best.push(out.curve[1..].iter().map(|p| p.success_rate).fold(0.0, f64::max));
     }
     best.sort_by(f64::total_cmp);
-    eprintln!("task 1: random policy {random:.2}, best after training (per seed) {best:?}");
+    eprintln!("task 1: random policy {random:.2}, untrained {untrained:.2}, best after training (per seed) {best:?}");
     assert!(best[1] >= random + 0.3, "median best {} vs random {random}", best[1]);
+    assert!(best[1] >= untrained + 0.2, "median best {} vs untrained {untrained}", best[1]);
 }
 
 /// The `paper-si` task files under `tasks/paper-si/`, `tasks/paper-si-rotating/` and

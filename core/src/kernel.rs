@@ -359,4 +359,13 @@ mod tests {
         assert!(ActionKernel { cross: 1.0f64 }.validate().is_err());
         assert!(InputScaling::<f64, 2>::new([0.0; 2], [1.0, 0.0]).is_err());
     }
+
+    #[test]
+    fn scaling_centres_then_scales_and_reports_overflow() {
+        let scaling = InputScaling::new([1.0f64, 2.0], [2.0, -0.5]).unwrap();
+        let mut out = [0.0; 2];
+        assert!(scaling.apply(&[3.0, 1.0], &mut out));
+        assert_eq!(out, [4.0, 0.5]);
+        assert!(!scaling.apply(&[f64::MAX, 1.0], &mut out));
+    }
 }

@@ -302,12 +302,18 @@ mod tests {
 
         let mut s = p;
         let clamped = symmetric_rank1_downdate(&mut s, m, &x, 0.5);
+        let mut below_zero = 0;
         for i in 0..m {
             for j in 0..=i {
-                let expected = (full(i, j) - 0.5 * x[i] * x[j]).max(if i == j { 0.0 } else { f64::MIN });
+                let unclamped = full(i, j) - 0.5 * x[i] * x[j];
+                below_zero += usize::from(i == j && unclamped < 0.0);
+                let expected = unclamped.max(if i == j { 0.0 } else { f64::MIN });
                 assert!((s[row_start(i) + j] - expected).abs() < 1e-12);
             }
         }
-        assert!(clamped <= m);
+        // This matrix is not positive semi-definite, so some diagonals go below zero: each
+        // is clamped, and counted.
+        assert!(below_zero > 0);
+        assert_eq!(clamped, below_zero);
     }
 }

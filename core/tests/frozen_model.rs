@@ -143,6 +143,41 @@ fn frozen_f64_model_reproduces_the_learner() {
     assert_eq!((h.dimension, h.dictionary_len, h.scalar), (D as u32, l.len() as u32, ScalarKind::F64));
 }
 
+/// A learner with input scaling x ↦ (x − o)·s learns exactly what an unscaled learner learns
+/// from the mapped inputs, and its frozen model answers the same: the scaling is a change of
+/// coordinates, applied once at every entry point.
+#[test]
+fn input_scaling_is_the_map_centre_then_scale() {
+    let (offset, scale) = ([0.1, -0.2, 0.0, 0.3], [1.5, 0.8, 1.0, 2.0]);
+    let map = |x: &[f64; D]| std::array::from_fn(|i| (x[i] - offset[i]) * scale[i]);
+    let mut scaled = trained();
+    let mut plain: L64 = Learner::new(
+        Polynomial { offset: 1.0, degree: 3, amplitude: 0.5 },
+        config(NoiseModel::Deterministic),
+        VecStorage::new(40),
+    );
+    for e in random_episodes::<D>(5, 10, 6, 0.3) {
+        plain.start_episode(&map(&e.states[0])).unwrap();
+        for t in 0..e.transitions() {
+            match e.states.get(t + 1) {
+                Some(x) => plain.observe(e.rewards[t], Next::State(&map(x))).unwrap(),
+                None => plain.observe(e.rewards[t], Next::Terminal).unwrap(),
+            };
+        }
+    }
+    assert_eq!(plain.len(), scaled.len());
+    let bytes = freeze(&scaled, ScalarKind::F64, true);
+    let model = FrozenModel::<f64, D>::parse(&bytes).unwrap();
+    let mut scratch = vec![0.0; model.len()];
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + b.abs());
+    for x in uniform_points::<D>(2, 30, 1.2) {
+        let (p, q) = (scaled.posterior(&x).unwrap(), plain.posterior(&map(&x)).unwrap());
+        assert!(close(p.mean, q.mean) && close(p.variance, q.variance), "{p:?} vs {q:?}");
+        assert!(close(model.value(&x).unwrap(), q.mean));
+        assert!(close(model.variance(&x, &mut scratch).unwrap(), q.variance));
+    }
+}
+
 /// The Gaussian kernel's parameters travel through the f64 header (length scale in the
 /// polynomial-offset slot, degree 0) and its pair statistic is the squared distance: both
 /// must survive the round trip, in f64 (to rounding) and in f32.

@@ -124,6 +124,17 @@ fn ill_conditioned_f32_learning_reports_precision_loss() {
             let (f32_tally, a, mut broken) = replay::<f32>(noise, 1e-3, episodes);
             let (f64_tally, b, healthy) = replay::<f64>(noise, 1e-3, episodes);
             eprintln!("{noise:?}, {episodes} episodes, nu = 1e-3: f32 {f32_tally:?}, f64 {f64_tally:?}");
+            // The rounding guards (innovation floor, clamped diagonal, growth floor) count
+            // what they catch: none in f64, some in f32 before the breakdown is reported.
+            let guards = broken.stats().guard_activations;
+            eprintln!("  f32 guard activations {guards}");
+            assert_eq!(healthy.stats().guard_activations, 0, "{noise:?}: no guard fires in f64");
+            if (noise, episodes) == (NoiseModel::Deterministic, 40) {
+                assert!(
+                    guards > 0,
+                    "the guards catch this stream's f32 rounding (3 activations measured), but none was counted"
+                );
+            }
             // The screen sees variances only: what it lets through can still be far off.
             eprintln!("  worst relative mean error of the answered f32 queries: {:.2e}", worst_mean_error(&a, &b));
             assert!(f32_tally.precision_losses > 0, "{noise:?}, {episodes} episodes: f32 breakdown not reported");

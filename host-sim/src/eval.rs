@@ -585,17 +585,28 @@ mod tests {
     use crate::task::TaskSpec;
 
     /// A raised cancel flag stops a greedy episode at its next decision, not after all of
-    /// them.
+    /// them: raised before the first, it stops the episode before anything is simulated
+    /// (the successor cache counts every simulated interval).
     #[test]
     fn a_raised_cancel_flag_stops_an_evaluation_episode() {
         let task = TaskSpec::builtin("fixed-zero-g").unwrap();
         let env = Environment::new(task).unwrap();
         let controller = Controller::untrained(&env, false);
         let start = env.model().initial_state();
-        let err = episode(&env, &controller, &start, None, Some(&AtomicBool::new(true))).unwrap_err();
+        let tests =
+            TestSet { task: env.task().name.clone(), spec: env.task().test_states, states: vec![start.clone()] };
+        let evaluator = Evaluator::new(&env, &tests);
+        let run = |raised: bool| {
+            let mut root = evaluator.tree(0).unwrap();
+            let cursor = CacheCursor { node: &mut root, generation: 1, simulated: &evaluator.simulated };
+            episode(&env, &controller, &start, Some(cursor), Some(&AtomicBool::new(raised)))
+        };
+        let err = run(true).unwrap_err();
         assert!(err.is::<Cancelled>(), "{err:#}");
-        let ran = episode(&env, &controller, &start, None, Some(&AtomicBool::new(false))).unwrap();
+        assert_eq!(evaluator.simulated_intervals(), 0, "a cancelled episode simulated nothing");
+        let ran = run(false).unwrap();
         assert!(!ran.actions.is_empty());
+        assert!(evaluator.simulated_intervals() > 0);
     }
 
     /// When every step of the random run fails, the error names the simulator's failure, not
@@ -718,16 +729,16 @@ mod tests {
         wrong.spec.seed += 1;
         write(&wrong);
         assert!(format!("{:#}", TestSet::load(&path, &env).unwrap_err()).contains("protocol"));
+        let refusal = |t: &TestSet| format!("{:#}", t.check(&env).unwrap_err());
         let mut wrong = tests.clone();
         wrong.states.clear();
-        wrong.spec.count = 0;
-        assert!(wrong.check(&env).is_err());
+        assert!(refusal(&wrong).contains("there are no test states"));
         let mut wrong = tests.clone();
         wrong.states.pop();
-        assert!(wrong.check(&env).is_err());
+        assert!(refusal(&wrong).contains("19 test states, but the protocol makes 20"));
         let mut wrong = tests.clone();
         wrong.states[0].nodes_mut()[5][0] = f64::NAN;
-        assert!(wrong.check(&env).is_err());
+        assert!(refusal(&wrong).contains("test state 0 does not fit"));
         // A whole state moved off the fixed base would be evaluated as a valid one elsewhere.
         let mut wrong = tests.clone();
         wrong.states[0].nodes_mut().iter_mut().for_each(|node| node[0] += 100.0);

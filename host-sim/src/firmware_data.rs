@@ -726,9 +726,17 @@ mod tests {
         let (mut v, mut q) = trained();
         let cases: Vec<_> = (0..5).map(|i| case(0.1 * i as f32)).collect();
         let exp = host_expectations(&mut v, &mut q, 0.9, &cases).unwrap();
+        // The recorded action, best and runner-up are those of the scores recomputed by hand.
+        let check = |mut scores: Vec<f64>, decision: &HostDecision| {
+            let best = scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            assert_eq!(decision.best, best as f32);
+            assert_eq!(scores[decision.action as usize] as f32, decision.best);
+            scores.remove(decision.action as usize);
+            assert_eq!(decision.runner_up, scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max) as f32);
+            assert!(decision.margin() >= 0.0);
+        };
         for (c, e) in cases.iter().zip(&exp) {
-            // Recompute the lookahead scores by hand and check the recorded best/runner-up.
-            let mut scores: Vec<f64> = c
+            let lookahead = c
                 .outcomes
                 .iter()
                 .map(|o| {
@@ -736,13 +744,12 @@ mod tests {
                         + o.next.map_or(0.0, |x| f64::from(0.9f32) * v.value(&x.map(f64::from)).unwrap())
                 })
                 .collect();
-            let best = scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-            assert_eq!(e.opi.best, best as f32);
-            assert_eq!(scores[e.opi.action as usize] as f32, e.opi.best);
-            scores.remove(e.opi.action as usize);
-            assert_eq!(e.opi.runner_up, scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max) as f32);
-            assert!(e.opi.margin() >= 0.0 && e.sarsa.margin() >= 0.0);
+            check(lookahead, &e.opi);
+            let x = c.state.map(f64::from);
+            check((0..3).map(|a| QFunction::q_value(&mut q, &x, a).unwrap()).collect(), &e.sarsa);
         }
+        // The two rules differ somewhere, so neither expectation is a copy of the other.
+        assert!(exp.iter().any(|e| e.opi != e.sarsa));
         let bytes = encode_decisions(0.9, &cases, &exp).unwrap();
         assert_eq!(bytes.len(), 28 + cases.len() * (4 * D + 3 * (8 + 4 * D) + 24) + 4);
         let back = decode_decisions::<D>(&bytes).unwrap();

@@ -352,6 +352,16 @@ mod tests {
         assert_eq!(fs::read(&b).unwrap(), b"new b");
     }
 
+    /// The tests below check what happens to a dead process's directories only where
+    /// liveness can be told; on Linux it must be.
+    #[test]
+    fn process_liveness_is_known_on_linux() {
+        if cfg!(target_os = "linux") {
+            assert_eq!(process_alive(std::process::id()), Some(true));
+            assert_eq!(process_alive(DEAD_PID), Some(false));
+        }
+    }
+
     #[test]
     fn a_run_in_progress_is_not_reported_as_interrupted() {
         let root = tempfile::tempdir().unwrap();

@@ -78,3 +78,38 @@ fn refining_the_steps_moves_the_tip_less_than_one_percent_over_a_demanding_episo
         }
     }
 }
+
+/// The optional ROS2 integrator with the linear penalty law (`PressureLaw::LinearPenalty`,
+/// B = 10⁹ N/m²), used by no preset, on the same demanding episode: too stiff for the
+/// default 160 substeps a decision (a compartment twists within the first decision at up to
+/// 1,280, measured), it converges at fine steps: refining 5,120 → 10,240 substeps brings the
+/// tip nearer the default adaptive integrator, to within 1 % of the arm length (measured
+/// 0.97 → 0.55 % on the fixed base, 1.17 → 0.62 % on the rotating one; 0.39 % at 20,480,
+/// about the default's own error), with the penalty's area error near 10⁻⁴.
+#[test]
+fn ros2_with_the_penalty_law_converges_to_the_constrained_integrator() {
+    let sequence = demanding_sequence();
+    for base in [BaseMode::Fixed, BaseMode::Rotating] {
+        let cfg = ArmConfig::preset(Preset::PaperSi, base).with_gravity(9.8);
+        let reference = ArmModel::new(cfg.clone()).unwrap();
+        let len = reference.rest_length();
+        let (a, _) = tips(&reference, &sequence);
+        let mut ros2 = cfg.with_integrator(Integrator::Ros2);
+        ros2.pressure = PressureLaw::LinearPenalty { bulk_modulus: 1e9 };
+        let gaps: Vec<f64> = [5120, 10240]
+            .into_iter()
+            .map(|substeps| {
+                let (b, area) = tips(&ArmModel::new(ros2.clone().with_substeps(substeps)).unwrap(), &sequence);
+                let gap = tip_gap(&a, &b) / len;
+                eprintln!(
+                    "paper-si {base:?}, ROS2 at {substeps} substeps: tip gap {:.3} % of L, area error {area:.1e}",
+                    100.0 * gap
+                );
+                assert!(area < 1e-3, "{base:?}: the penalty keeps areas within 0.1 %: {area}");
+                gap
+            })
+            .collect();
+        assert!(gaps[1] < gaps[0], "{base:?}: refining ROS2 brings it nearer: {gaps:?}");
+        assert!(gaps[1] < 0.01, "{base:?}: {gaps:?}");
+    }
+}

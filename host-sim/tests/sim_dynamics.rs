@@ -224,8 +224,10 @@ fn area_conservation_rl_competition_dt_02() {
 fn area_conservation_paper_si_episodes() {
     for (seed, base, g) in [(1, BaseMode::Fixed, 0.0), (2, BaseMode::Rotating, 9.8)] {
         let m = ArmModel::new(ArmConfig::preset(Preset::PaperSi, base).with_gravity(g)).unwrap();
+        // The exact constraint projects the areas back to 10⁻¹² every substep (measured
+        // 3.5·10⁻¹⁴ here).
         let worst = random_run(&m, seed, 10, true);
-        assert!(worst < 1e-3, "area error {worst}");
+        assert!(worst < 1e-10, "area error {worst}");
     }
 }
 
