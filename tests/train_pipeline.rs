@@ -259,6 +259,63 @@ fn short_training_learns_beyond_chance() {
     assert!(median >= untrained + 0.3, "trained {median} vs untrained {untrained}");
 }
 
+/// The exploration schedule of the paper: episode k explores with ε = ε₀·N½/(N½ + N), N the
+/// goals reached in the training episodes before it, so that ε stays while episodes miss and
+/// falls with each goal.
+#[test]
+fn epsilon_falls_with_the_goals_reached_not_the_episodes_run() {
+    let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+    task.test_states.count = 5;
+    let env = Environment::new(task.clone()).unwrap();
+    let tests = TestSet::generate(&env, &task.test_states).unwrap();
+    let mut settings = TrainSettings::from_task(&task, Method::Opi, 1);
+    settings.episodes = 20;
+    settings.eval_every = 20;
+    settings.epsilon0 = 0.4;
+    settings.n_half = 2.0;
+    let out = train(&env, &tests, &settings, true, &mut (), &never()).unwrap();
+    let mut goals = 0.0;
+    for e in &out.episodes {
+        assert_eq!(e.epsilon, 0.4 * 2.0 / (2.0 + goals), "episode {}", e.episode);
+        goals += f64::from(u8::from(e.success));
+    }
+    let successes = out.episodes.iter().filter(|e| e.success).count();
+    assert!(0 < successes && successes < out.episodes.len(), "both kinds of episode occur: {successes}");
+    assert_eq!(out.curve.last().unwrap().epsilon, 0.4 * 2.0 / (2.0 + goals), "the curve's ε is the next one");
+}
+
+/// Exploration reaches every learner: ε₀ = 1 (held, N½ = 0) takes other actions than ε₀ = 0
+/// from the same seed, for the lookahead (OPI) and the model-free (GPSARSA) learner; and the
+/// actor-critic's actor explores with the bonus: the runs with and without it agree until
+/// the first swap (the untrained first actor takes no bonus) and part after it.
+#[test]
+fn exploration_and_the_bonus_reach_every_learner() {
+    let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+    task.test_states.count = 3;
+    let env = Environment::new(task.clone()).unwrap();
+    let tests = TestSet::generate(&env, &task.test_states).unwrap();
+    let actions = |settings: &TrainSettings| -> Vec<Vec<usize>> {
+        let out = train(&env, &tests, settings, true, &mut (), &never()).unwrap();
+        out.episodes.into_iter().map(|e| e.actions).collect()
+    };
+    for method in [Method::Opi, Method::Sarsa] {
+        let mut settings = TrainSettings::from_task(&task, method, 1);
+        (settings.episodes, settings.eval_every, settings.n_half, settings.variance_bonus) = (3, 3, 0.0, 0.0);
+        settings.epsilon0 = 0.0;
+        let greedy = actions(&settings);
+        settings.epsilon0 = 1.0;
+        assert_ne!(actions(&settings), greedy, "{method:?}: ε₀ = 1 explores");
+    }
+    let mut settings = TrainSettings::from_task(&task, Method::ActorCritic, 1);
+    (settings.episodes, settings.eval_every, settings.swap_min_episodes, settings.swap_max_episodes) = (4, 4, 2, 2);
+    settings.variance_bonus = 0.0;
+    let plain = actions(&settings);
+    settings.variance_bonus = 1.0;
+    let bonus = actions(&settings);
+    assert_eq!(plain[..2], bonus[..2], "before the first swap the actor is the untrained one");
+    assert_ne!(plain[2..], bonus[2..], "after it, the actor explores with the bonus");
+}
+
 /// Actor-critic with several swaps, the last one right after the last episode: every
 /// evaluation (also right after a swap, when the critic is empty) evaluates a real policy,
 /// and the run freezes and finishes.

@@ -211,3 +211,80 @@ impl Environment {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::task::{CircleSpec, TaskSpec};
+
+    /// Task 1 with a small circle where one action's first decision moves a node farthest,
+    /// as the goal or as the obstacle (the goal then elsewhere, where no first step reaches).
+    fn env_with_circle(as_obstacle: bool, energy_penalty: f64) -> Environment {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let plain = Environment::new(task.clone()).unwrap();
+        let start = plain.model().initial_state();
+        let (mut farthest, mut at) = (0.0, [0.0; 2]);
+        for t in first_steps(&plain) {
+            for (before, after) in start.nodes().iter().zip(t.state.nodes()) {
+                let moved = (after[0] - before[0]).hypot(after[1] - before[1]);
+                if moved > farthest {
+                    (farthest, at) = (moved, [after[0], after[1]]);
+                }
+            }
+        }
+        let near = CircleSpec { x: at[0], y: at[1], radius: 0.1 * farthest };
+        if as_obstacle {
+            task.obstacle = Some(near);
+        } else {
+            task.goal.circle = near;
+        }
+        task.rewards.energy_penalty = energy_penalty;
+        Environment::new(task).unwrap()
+    }
+
+    /// Each action's transition from the initial state.
+    fn first_steps(env: &Environment) -> Vec<Transition> {
+        let mut ws = env.workspace();
+        let start = env.model().initial_state();
+        (0..env.action_count()).map(|a| env.step(&start, a, &mut ws).unwrap()).collect()
+    }
+
+    /// The paper's rewards: +10 on the goal and −2 on the obstacle (both ending the episode),
+    /// −1 for any other step, each less the energy penalty times the interval's muscle energy.
+    #[test]
+    fn transitions_carry_the_task_rewards_less_the_energy_penalty() {
+        for penalty in [0.0, 0.5] {
+            for as_obstacle in [false, true] {
+                let env = env_with_circle(as_obstacle, penalty);
+                let r = env.task().rewards;
+                let steps = first_steps(&env);
+                let mut hits = 0;
+                for t in &steps {
+                    let base = match t.outcome {
+                        Outcome::Goal { .. } => {
+                            assert!(!as_obstacle);
+                            hits += 1;
+                            r.goal
+                        }
+                        Outcome::Obstacle { .. } => {
+                            assert!(as_obstacle);
+                            hits += 1;
+                            r.obstacle
+                        }
+                        Outcome::Running => r.step,
+                        Outcome::Failure(ref e) => panic!("{e}"),
+                    };
+                    assert!(t.energy >= 0.0);
+                    assert_eq!(t.reward, base - penalty * t.energy);
+                }
+                assert!(hits > 0, "some action reaches the circle");
+                assert!(steps.iter().any(|t| matches!(t.outcome, Outcome::Running)));
+                assert!(steps.iter().any(|t| t.energy > 0.0), "muscle work costs energy");
+            }
+        }
+        for name in crate::task::BUILTIN_TASKS {
+            let r = TaskSpec::builtin(name).unwrap().rewards;
+            assert_eq!((r.step, r.goal, r.obstacle), (-1.0, 10.0, -2.0), "{name}: the paper's rewards");
+        }
+    }
+}

@@ -609,6 +609,37 @@ mod tests {
         assert!(evaluator.simulated_intervals() > 0);
     }
 
+    /// The evaluation statistics: the rate counts goals only (an obstacle hit or a failed
+    /// simulation is a miss), the mean time counts every miss as the full episode (4 s on
+    /// this task) and the successful-only mean averages over the successes.
+    #[test]
+    fn evaluation_statistics_count_misses_as_full_episodes() {
+        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        let result = |success, obstacle, failure, time| EpisodeResult {
+            success,
+            obstacle,
+            failure,
+            time,
+            actions: vec![0],
+            total_reward: 0.0,
+        };
+        let e = Evaluation::of(
+            &env,
+            vec![
+                result(true, false, false, 2.0),
+                result(true, false, false, 1.0),
+                result(false, false, false, 4.0),
+                result(false, true, false, 1.0),
+                result(false, false, true, 0.5),
+            ],
+        );
+        assert_eq!(e.success_rate, 2.0 / 5.0);
+        assert_eq!(e.mean_time_to_goal_s, (2.0 + 1.0 + 3.0 * 4.0) / 5.0);
+        assert_eq!(e.mean_time_successful_s, Some(1.5));
+        assert_eq!((e.obstacle_hits, e.failures), (1, 1));
+        assert_eq!(Evaluation::of(&env, vec![result(false, false, false, 4.0)]).mean_time_successful_s, None);
+    }
+
     /// When every step of the random run fails, the error names the simulator's failure, not
     /// only the short run.
     #[test]

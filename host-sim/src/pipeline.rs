@@ -433,3 +433,29 @@ fn run_job(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Episodes to a rate are the first evaluated episode at or above it, not a later one
+    /// nor one below it.
+    #[test]
+    fn episodes_to_a_rate_are_the_first_evaluation_reaching_it() {
+        let point = |episode, success_rate| CurvePoint {
+            episode,
+            success_rate,
+            mean_time_to_goal_s: 0.0,
+            dictionary_size: 0,
+            epsilon: 0.0,
+            wall_s: 0.0,
+        };
+        let curve = [point(0, 0.5), point(5, 0.95), point(10, 1.0), point(15, 0.9), point(20, 1.0)];
+        assert_eq!(first_reaching(&curve, 0.9), Some(5));
+        assert_eq!(first_reaching(&curve, 0.99), Some(10));
+        assert_eq!(first_reaching(&curve, 1.0), Some(10));
+        assert_eq!(first_reaching(&curve[..2], 1.0), None);
+        // 99 of 100 written and read back still reaches 99 %.
+        assert_eq!(first_reaching(&[point(3, 99.0 / 100.0)], 0.99), Some(3));
+    }
+}

@@ -680,6 +680,29 @@ mod tests {
             &|t| t.obstacle = Some(CircleSpec { x: t.goal.circle.x, y: t.goal.circle.y, radius: 0.5 }),
             "obstacle overlaps the goal",
         );
+        // Overlapping in part, by a tenth of the goal's radius.
+        refused(
+            &|t| {
+                let g = t.goal.circle;
+                t.obstacle = Some(CircleSpec { x: g.x + 1.9 * g.radius, y: g.y, radius: g.radius });
+            },
+            "obstacle overlaps the goal",
+        );
+        refused(&|t| t.rewards.energy_penalty = -0.5, "energy penalty must be non-negative");
+        refused(&|t| t.episode.duration = 2.5 * t.episode.decision_interval, "whole number of decisions");
+        refused(&|t| t.goal.circle.radius = 0.0, "goal needs a finite centre and a finite, positive radius");
+        refused(
+            &|t| t.obstacle = Some(CircleSpec { x: -20.0, y: 0.0, radius: 0.0 }),
+            "obstacle needs a finite centre and a finite, positive radius",
+        );
+        refused(
+            &|t| {
+                t.arm.preset = Preset::PaperSi;
+                t.arm.surface_level = Some(0.0);
+            },
+            "surface_level applies to the rl-competition preset only",
+        );
+        refused(&|t| t.test_states.warmup_decisions = t.test_states.run_decisions, "longer than its warm-up");
         // Apart, even by a little, is fine.
         let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
         let g = t.goal.circle;

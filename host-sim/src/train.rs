@@ -1040,6 +1040,146 @@ fn greedy_decisions(evaluator: &Evaluator<'_>, estimators: &mut Estimators) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::Transition;
+
+    /// Every setting out of its range is refused by its own check, naming it (the command
+    /// line's ranges refuse most of these first; task files and library callers reach these).
+    #[test]
+    fn each_setting_out_of_range_is_refused_by_name() {
+        let task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let refused = |edit: &dyn Fn(&mut TrainSettings), needle: &str| {
+            let mut s = TrainSettings::from_task(&task, Method::Opi, 1);
+            s.validate().unwrap();
+            edit(&mut s);
+            let err = format!("{:#}", s.validate().unwrap_err());
+            assert!(err.contains(needle), "expected `{needle}` in: {err}");
+        };
+        refused(&|s| s.episodes = 0, "`--episodes`");
+        refused(&|s| s.eval_every = 0, "`--eval-every`");
+        refused(&|s| s.start_candidates = 0, "`--start-candidates`");
+        refused(&|s| s.epsilon0 = 1.5, "`--epsilon0`");
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            refused(&|s| s.n_half = bad, "`--n-half`");
+        }
+        refused(&|s| s.kernel_amplitude = 0.0, "`--kernel-amplitude`");
+        refused(&|s| s.kernel_length_scale = Some(-1.0), "`--kernel-length-scale`");
+        refused(&|s| s.noise_variance = f64::NAN, "`--noise-variance`");
+        refused(&|s| s.ald_threshold = -1e-3, "`--ald-threshold`");
+        refused(&|s| s.action_cross = 1.0, "`--action-cross`");
+        refused(&|s| s.variance_bonus = -0.5, "`--variance-bonus`");
+        refused(&|s| s.capacity = 0, "`--capacity`");
+        refused(&|s| s.capacity = 70_000, "`--capacity`");
+        refused(
+            &|s| {
+                s.method = Method::Sarsa;
+                s.variance_bonus = 0.5;
+            },
+            "not to sarsa",
+        );
+        refused(
+            &|s| {
+                s.method = Method::ActorCritic;
+                s.swap_variance_ratio = -1.0;
+            },
+            "`--swap-variance-ratio`",
+        );
+        refused(
+            &|s| {
+                s.method = Method::ActorCritic;
+                s.swap_min_episodes = s.swap_max_episodes + 1;
+            },
+            "`--swap-min-episodes`",
+        );
+    }
+
+    /// The paper's active start states: of `candidates` states drawn (uniformly, with the
+    /// run's generator) from the dictionary, the next episode starts from the one with the
+    /// largest posterior variance; more candidates start, on average, where the learner is
+    /// more uncertain.
+    #[test]
+    fn the_next_start_is_the_most_uncertain_of_the_drawn_dictionary_states() {
+        let task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let env = Environment::new(task.clone()).unwrap();
+        let mut estimators = Estimators::new(&TrainSettings::from_task(&task, Method::Opi, 1), &env).unwrap();
+        let initial = env.model().initial_state();
+        let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
+        {
+            let Estimators::Opi(learner) = &mut estimators else { unreachable!() };
+            let mut ws = env.workspace();
+            let mut state = initial.clone();
+            let admission = learner.start_episode(&env.features(&state)).unwrap();
+            starts.record(admission, &state);
+            for action in [2, 5, 3, 1, 4, 2, 0, 5] {
+                let t = env.step(&state, action, &mut ws).unwrap();
+                assert!(matches!(t.outcome, Outcome::Running));
+                let admission = learner.observe(-1.0, Next::State(&env.features(&t.state))).unwrap();
+                starts.record(admission, &t.state);
+                state = t.state;
+            }
+            learner.observe(-1.0, Next::Terminal).unwrap();
+        }
+        let Estimators::Opi(learner) = &estimators else { unreachable!() };
+        let m = learner.len();
+        assert!(m >= 5 && starts.learning.len() == m, "{m} dictionary states");
+        let variances: Vec<f64> = (0..m).map(|i| learner.dictionary_variance(i).unwrap()).collect();
+        let variance_of = |s: &ArmState| variances[starts.learning.iter().position(|d| d == s).unwrap()];
+        let mut mean_variance = Vec::new();
+        for candidates in [1, 10] {
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
+            let mut total = 0.0;
+            for _ in 0..200 {
+                let mut draws = rng.clone();
+                let drawn: Vec<usize> = (0..candidates).map(|_| (draws.next_u64() % m as u64) as usize).collect();
+                let (start, from_initial) = starts.next(&estimators, &env, candidates, &mut rng);
+                assert!(!from_initial);
+                let most = drawn.iter().map(|&i| variances[i]).fold(f64::MIN, f64::max);
+                assert_eq!(variance_of(&start), most, "the most uncertain of the drawn states {drawn:?}");
+                total += most;
+            }
+            mean_variance.push(total / 200.0);
+        }
+        assert!(mean_variance[1] > mean_variance[0], "{mean_variance:?}");
+    }
+
+    /// Training scores a running successor by r + V̂(x′) + β·σ(x′) and a terminal one (the
+    /// goal) by its reward alone, its value being known; β = 0 is the paper's r + V̂(x′).
+    #[test]
+    fn the_exploration_score_adds_the_bonus_to_running_successors_only() {
+        let task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let env = Environment::new(task.clone()).unwrap();
+        let mut learner = new_state_learner(&TrainSettings::from_task(&task, Method::Opi, 1), &env).unwrap();
+        let mut ws = env.workspace();
+        let start = env.model().initial_state();
+        let steps: Vec<Transition> = (0..2).map(|a| env.step(&start, a, &mut ws).unwrap()).collect();
+        // One episode learned, so that V̂ and σ at the running successor are not the prior's.
+        learner.start_episode(&env.features(&start)).unwrap();
+        learner.observe(-1.0, Next::State(&env.features(&steps[1].state))).unwrap();
+        learner.observe(10.0, Next::Terminal).unwrap();
+        let running = steps[1].clone();
+        assert!(matches!(running.outcome, Outcome::Running));
+        let goal = Transition { reward: 10.0, outcome: Outcome::Goal { time: 0.1 }, ..steps[0].clone() };
+        let look = Lookahead::from_transitions(vec![goal, running.clone()]);
+        let x = env.features(&running.state);
+        let p = learner.posterior(&x).unwrap();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        for bonus in [0.0, 0.5, 1e3] {
+            let expected = running.reward + p.mean + bonus * p.variance.sqrt();
+            let c = choose_with(&look, &mut learner, bonus, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+            let mut scores = [c.best_score, c.runner_up.unwrap()];
+            scores.sort_by(f64::total_cmp);
+            let mut want = [10.0, expected];
+            want.sort_by(f64::total_cmp);
+            assert!(
+                (scores[0] - want[0]).abs() < 1e-9 && (scores[1] - want[1]).abs() < 1e-9,
+                "β = {bonus}: {scores:?} vs {want:?}"
+            );
+            assert!(scores.contains(&10.0), "the goal scores its reward exactly");
+        }
+        assert!(
+            p.variance > 0.0 && running.reward + p.mean + 1e3 * p.variance.sqrt() > 10.0,
+            "the bonus can outbid the goal"
+        );
+    }
 
     /// The largest capacity needs two packed 65535-point f64 triangles, 34.4 GB.
     #[test]

@@ -245,8 +245,9 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             };
             planned.push((job, finished));
         }
-        // The test states of a task are the same for every seed. Made now, once, a protocol
-        // the arm cannot satisfy is found before any task trains, not after the ones before it.
+        // A task's test states are the same for every seed. Made here, once per task, a
+        // protocol its arm cannot satisfy is found before any task trains, not after the
+        // tasks before it have.
         let tests = if planned.iter().any(|(_, finished)| finished.is_none()) {
             let env = Environment::new(task.clone())?;
             Some(make_test_states(&env, cancel_flag()).with_context(|| format!("task {name}"))?)
