@@ -123,6 +123,15 @@ fn setup(test_states: usize) -> (Environment, TestSet) {
     (env, tests)
 }
 
+/// The built-in task 1 with a test set of `test_states` states (the first of its 100).
+fn builtin_task_one(test_states: usize) -> (TaskSpec, Environment, TestSet) {
+    let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+    task.test_states.count = test_states;
+    let env = Environment::new(task.clone()).unwrap();
+    let tests = TestSet::generate(&env, &task.test_states).unwrap();
+    (task, env, tests)
+}
+
 fn never() -> AtomicBool {
     AtomicBool::new(false)
 }
@@ -264,10 +273,7 @@ fn short_training_learns_beyond_chance() {
 /// falls with each goal.
 #[test]
 fn epsilon_falls_with_the_goals_reached_not_the_episodes_run() {
-    let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
-    task.test_states.count = 5;
-    let env = Environment::new(task.clone()).unwrap();
-    let tests = TestSet::generate(&env, &task.test_states).unwrap();
+    let (task, env, tests) = builtin_task_one(5);
     let mut settings = TrainSettings::from_task(&task, Method::Opi, 1);
     settings.episodes = 20;
     settings.eval_every = 20;
@@ -290,10 +296,7 @@ fn epsilon_falls_with_the_goals_reached_not_the_episodes_run() {
 /// the first swap (the untrained first actor takes no bonus) and part after it.
 #[test]
 fn exploration_and_the_bonus_reach_every_learner() {
-    let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
-    task.test_states.count = 3;
-    let env = Environment::new(task.clone()).unwrap();
-    let tests = TestSet::generate(&env, &task.test_states).unwrap();
+    let (task, env, tests) = builtin_task_one(3);
     let actions = |settings: &TrainSettings| -> Vec<Vec<usize>> {
         let out = train(&env, &tests, settings, true, &mut (), &never()).unwrap();
         out.episodes.into_iter().map(|e| e.actions).collect()
@@ -803,10 +806,7 @@ fn the_command_line_reports_errors_plainly() {
 /// of 45 % after training, measured).
 #[test]
 fn short_training_on_task_one_learns_beyond_chance() {
-    let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
-    task.test_states.count = 20;
-    let env = Environment::new(task.clone()).unwrap();
-    let tests = TestSet::generate(&env, &task.test_states).unwrap();
+    let (task, env, tests) = builtin_task_one(20);
     let random = (0..3).map(|s| random_policy_success(&env, &tests, s)).sum::<f64>() / 3.0;
     let mut best = Vec::new();
     let mut untrained = 0.0;
@@ -1290,4 +1290,23 @@ fn task_fingerprints_are_pinned_and_cover_the_problem_only() {
     assert_ne!(fingerprint(&|t| t.goal.circle.x += 0.5), same);
     assert_ne!(fingerprint(&|t| t.features.velocity_scale *= 2.0), same);
     assert_ne!(fingerprint(&|t| t.episode.duration *= 2.0), same);
+}
+
+/// The paired actor-critic's swap rule: with the episode bounds out of the way (at least 1,
+/// at most 100), the critic's mean posterior variance relative to the prior decides. A lower
+/// threshold needs a better-learned critic, so fewer of the eight one-episode phases swap
+/// (measured 0, 3 and 8 swaps at 0.05, 0.2 and 0.4).
+#[test]
+fn the_critics_relative_variance_decides_the_swap() {
+    let (task, env, tests) = builtin_task_one(3);
+    let swaps = |ratio: f64| {
+        let mut settings = TrainSettings::from_task(&task, Method::ActorCritic, 1);
+        (settings.episodes, settings.eval_every, settings.swap_min_episodes, settings.swap_max_episodes) =
+            (8, 8, 1, 100);
+        settings.swap_variance_ratio = ratio;
+        train(&env, &tests, &settings, true, &mut (), &never()).unwrap().swaps
+    };
+    let counts = [swaps(0.05), swaps(0.2), swaps(0.4)];
+    assert!(counts[0] < counts[1] && counts[1] < counts[2], "{counts:?}");
+    assert_eq!((counts[0], counts[2]), (0, 8), "{counts:?}");
 }

@@ -342,38 +342,31 @@ mod tests {
         let mut cb = Band::new(nd, 7);
         m.assemble_jacobians(&ws.nodes, &ws.forces, &act, &mut kb, &mut cb);
         let (q, u) = (ws.q.clone(), ws.u.clone());
-        let mut worst_k: f64 = 0.0;
-        let mut norm_k: f64 = 0.0;
-        for j in 0..nd {
-            let h = 1e-8 * if j < off { 1.0 / 0.0075 } else { 1.0 };
-            let (mut qp, mut qm) = (q.clone(), q.clone());
-            qp[j] += h;
-            qm[j] -= h;
-            let fp = generalised_forces(&m, &qp, &u, &act);
-            let fm = generalised_forces(&m, &qm, &u, &act);
-            for i in 0..nd {
-                let fd = (fp[i] - fm[i]) / (2.0 * h);
-                let an = kb.get(i, j);
-                worst_k = worst_k.max((fd - an).abs());
-                norm_k = norm_k.max(fd.abs());
+        // The largest |central difference − analytic entry| over the band's columns, and the
+        // largest difference, perturbing q (`velocity` false) or u by h per unit of coordinate.
+        let mismatch = |band: &Band, velocity: bool, step: f64| {
+            let (mut worst, mut norm): (f64, f64) = (0.0, 0.0);
+            for j in 0..nd {
+                let h = step * if j < off { 1.0 / 0.0075 } else { 1.0 };
+                let (mut plus, mut minus) = if velocity { (u.clone(), u.clone()) } else { (q.clone(), q.clone()) };
+                plus[j] += h;
+                minus[j] -= h;
+                let (fp, fm) = if velocity {
+                    (generalised_forces(&m, &q, &plus, &act), generalised_forces(&m, &q, &minus, &act))
+                } else {
+                    (generalised_forces(&m, &plus, &u, &act), generalised_forces(&m, &minus, &u, &act))
+                };
+                for i in 0..nd {
+                    let fd = (fp[i] - fm[i]) / (2.0 * h);
+                    worst = worst.max((fd - band.get(i, j)).abs());
+                    norm = norm.max(fd.abs());
+                }
             }
-        }
+            (worst, norm)
+        };
+        let (worst_k, norm_k) = mismatch(&kb, false, 1e-8);
         assert!(worst_k < 1e-5 * norm_k, "K mismatch {worst_k} of {norm_k}");
-        let (mut worst_c, mut norm_c): (f64, f64) = (0.0, 0.0);
-        for j in 0..nd {
-            let h = 1e-7 * if j < off { 1.0 / 0.0075 } else { 1.0 };
-            let (mut up, mut um) = (u.clone(), u.clone());
-            up[j] += h;
-            um[j] -= h;
-            let fp = generalised_forces(&m, &q, &up, &act);
-            let fm = generalised_forces(&m, &q, &um, &act);
-            for i in 0..nd {
-                let fd = (fp[i] - fm[i]) / (2.0 * h);
-                let an = cb.get(i, j);
-                worst_c = worst_c.max((fd - an).abs());
-                norm_c = norm_c.max(fd.abs());
-            }
-        }
+        let (worst_c, norm_c) = mismatch(&cb, true, 1e-7);
         // Measured: 3·10⁻¹⁰ (exact constraint) and 3·10⁻⁸ (penalty) of the largest entry.
         assert!(worst_c < 1e-6 * norm_c, "C mismatch {worst_c} of {norm_c}");
     }
