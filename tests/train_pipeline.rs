@@ -1202,7 +1202,8 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
 /// The exploration bonus r + V̂(x′) + β·σ(x′) changes what training explores, not how it is
 /// evaluated: with ε₀ = 0, one episode with a large β takes other actions than without one
 /// (at the first decision V̂ ≡ 0 everywhere, so without a bonus the choice is the first
-/// action on an exact tie, with one it is the most uncertain successor), and the run's last
+/// action on an exact tie, with one the successors' uncertainties decide; the score itself is
+/// checked in `train::tests::the_exploration_score_adds_the_bonus_to_running_successors_only`), and the run's last
 /// curve point is what its frozen, mean-only model scores on the test states. Bad values are
 /// refused; GPSARSA drops a task's bonus and refuses an explicit one; 0 is not written into a
 /// run's settings, so older runs still compare equal.

@@ -223,6 +223,11 @@ fn first_reaching(curve: &[CurvePoint], rate: f64) -> Option<usize> {
     curve.iter().find(|p| reaches(p.success_rate, rate)).map(|p| p.episode)
 }
 
+/// The summary's episodes to 90, 99 and 100 % success.
+fn episodes_to_targets(curve: &[CurvePoint]) -> [Option<usize>; 3] {
+    [0.9, 0.99, 1.0].map(|rate| first_reaching(curve, rate))
+}
+
 /// The learning curve as CSV: one row per evaluation, from `episode` 0 (the untrained
 /// estimator) on; `epsilon` is the ε of the next training episode, `wall_s` the seconds since
 /// training started (0 with `reproducible`).
@@ -378,15 +383,16 @@ fn run_job(
 
         let curve = &outcome.curve;
         let last = curve.last().context("empty learning curve")?;
+        let [to_90, to_99, to_100] = episodes_to_targets(curve);
         let stats = outcome.stats;
         Ok(Summary {
             task: job.task.name.clone(),
             method: job.settings.method.name().to_string(),
             seed: job.settings.seed,
             episodes: outcome.episodes.len(),
-            episodes_to_90: first_reaching(curve, 0.9),
-            episodes_to_99: first_reaching(curve, 0.99),
-            episodes_to_100: first_reaching(curve, 1.0),
+            episodes_to_90: to_90,
+            episodes_to_99: to_99,
+            episodes_to_100: to_100,
             best_success_rate: curve.iter().map(|p| p.success_rate).fold(0.0, f64::max),
             final_success_rate: last.success_rate,
             final_mean_time_to_goal_s: last.mean_time_to_goal_s,
@@ -438,8 +444,8 @@ fn run_job(
 mod tests {
     use super::*;
 
-    /// Episodes to a rate are the first evaluated episode at or above it, not a later one
-    /// nor one below it.
+    /// Episodes to a rate (the summary's 90, 99 and 100 %) are the first evaluated episode
+    /// at or above it, not a later one nor one below it.
     #[test]
     fn episodes_to_a_rate_are_the_first_evaluation_reaching_it() {
         let point = |episode, success_rate| CurvePoint {
@@ -451,9 +457,9 @@ mod tests {
             wall_s: 0.0,
         };
         let curve = [point(0, 0.5), point(5, 0.95), point(10, 1.0), point(15, 0.9), point(20, 1.0)];
-        assert_eq!(first_reaching(&curve, 0.9), Some(5));
-        assert_eq!(first_reaching(&curve, 0.99), Some(10));
-        assert_eq!(first_reaching(&curve, 1.0), Some(10));
+        assert_eq!(episodes_to_targets(&curve), [Some(5), Some(10), Some(10)]);
+        let curve = [point(0, 0.5), point(5, 0.85), point(10, 0.95), point(15, 0.99), point(20, 1.0)];
+        assert_eq!(episodes_to_targets(&curve), [Some(10), Some(15), Some(20)]);
         assert_eq!(first_reaching(&curve[..2], 1.0), None);
         // 99 of 100 written and read back still reaches 99 %.
         assert_eq!(first_reaching(&[point(3, 99.0 / 100.0)], 0.99), Some(3));
