@@ -291,7 +291,8 @@ fn epsilon_falls_with_the_goals_reached_not_the_episodes_run() {
 }
 
 /// Exploration reaches every learner: ε₀ = 1 (held, N½ = 0) takes other actions than ε₀ = 0
-/// from the same seed, for the lookahead (OPI) and the model-free (GPSARSA) learner; and the
+/// from the same seed, from the first decision on, for the lookahead (OPI) and the model-free
+/// (GPSARSA) learner; and the
 /// actor-critic's actor explores with the bonus: the runs with and without it agree until
 /// the first swap (the untrained first actor takes no bonus) and part after it.
 #[test]
@@ -307,7 +308,10 @@ fn exploration_and_the_bonus_reach_every_learner() {
         settings.epsilon0 = 0.0;
         let greedy = actions(&settings);
         settings.epsilon0 = 1.0;
-        assert_ne!(actions(&settings), greedy, "{method:?}: ε₀ = 1 explores");
+        let explored = actions(&settings);
+        assert_ne!(explored, greedy, "{method:?}: ε₀ = 1 explores");
+        // ε = 1 never takes the greedy action, the very first one included.
+        assert_ne!(explored[0][0], greedy[0][0], "{method:?}: the first decision explores");
     }
     let mut settings = TrainSettings::from_task(&task, Method::ActorCritic, 1);
     (settings.episodes, settings.eval_every, settings.swap_min_episodes, settings.swap_max_episodes) = (4, 4, 2, 2);
