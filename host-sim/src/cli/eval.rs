@@ -73,21 +73,18 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
     if let Some(dir) = &run_dir {
         require_complete(dir)?;
     }
-    let task_given = args.task.is_some() || args.task_file.is_some();
-    let mut missing_run_task = None;
-    let run_task = match run_dir.as_ref().map(|d| d.join("task.toml")) {
-        // A run directory that lost its task.toml: the task given stands in for it, and the
-        // model's task fingerprint (checked below) still refuses one it was not trained on.
-        Some(path) if task_given && !path.exists() => {
-            missing_run_task = Some(path);
-            None
-        }
-        Some(path) if !path.exists() => {
-            bail!("{} is missing: give the task the model was trained on with --task or --task-file", path.display())
-        }
-        Some(path) => Some(TaskSpec::load(&path)?),
-        None => None,
-    };
+    let run_task_file = run_dir.as_ref().map(|d| d.join("task.toml"));
+    // A run directory that lost its task.toml: a task given stands in for it, and the model's
+    // task fingerprint (checked below) still refuses one it was not trained on.
+    let lost_task_file = run_task_file.clone().filter(|path| !path.exists());
+    if let Some(path) = &lost_task_file {
+        ensure!(
+            args.task.is_some() || args.task_file.is_some(),
+            "{} is missing: give the task the model was trained on with --task or --task-file",
+            path.display()
+        );
+    }
+    let run_task = run_task_file.filter(|_| lost_task_file.is_none()).map(|path| TaskSpec::load(&path)).transpose()?;
     let task = match (&args.task_file, &args.task, &run_task) {
         (Some(p), _, _) => TaskSpec::load(p)?,
         (None, Some(name), _) => TaskSpec::builtin(name)?,
@@ -117,7 +114,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
     model
         .check_matches(&env, &trained_with, DISCOUNT)
         .with_context(|| format!("{} does not fit task `{}`", args.model.display(), env.task().name))?;
-    if let Some(path) = missing_run_task {
+    if let Some(path) = lost_task_file {
         eprintln!("note: {} is missing; evaluating on the task given, which fits the model", path.display());
     }
     // A model file records its input scaling, kernel and discount, and since the task

@@ -3,6 +3,7 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 use anyhow::{Context, Result, bail, ensure};
 use clap::Args;
@@ -10,7 +11,8 @@ use clap::Args;
 use super::train::{Bar, cancel_flag};
 use crate::arm::{BaseMode, ContactPart, Preset};
 use crate::env::Environment;
-use crate::pipeline::{TrainJob, execute_on, make_test_states, reaches};
+use crate::eval::TestSet;
+use crate::pipeline::{Summary, TrainJob, execute_on, make_test_states, reaches};
 use crate::plot::{Series, curve_svg};
 use crate::run::write_file;
 use crate::task::{BUILTIN_TASKS, TaskSpec, TimeOut};
@@ -33,6 +35,17 @@ const PAPER: [PaperResult; 4] = [
 
 /// Where `octo reproduce` writes unless told otherwise.
 const DEFAULT_OUT: &str = "docs/reproduce";
+
+/// A run's (episode, success rate, mean time to goal) points, as `curve.csv` holds them.
+type Curve = Vec<(f64, f64, f64)>;
+
+/// What a planned run of `reproduce` does.
+enum Work {
+    /// Take this finished run's summary and curve (`--reuse`).
+    Reuse(Box<(Summary, Curve)>),
+    /// Train it on its task's test states, shared by the task's runs.
+    Train(Rc<TestSet>),
+}
 
 /// The most seeds a reproduce takes (every job is listed before the first runs, and a
 /// thousand seeds of the four tasks would already train for weeks).
@@ -245,20 +258,34 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             };
             planned.push((job, finished));
         }
-        // A task's test states are the same for every seed. Made here, once per task, a
-        // protocol its arm cannot satisfy is found before any task trains, not after the
-        // tasks before it have.
-        let tests = if planned.iter().any(|(_, finished)| finished.is_none()) {
-            let env = Environment::new(task.clone())?;
-            Some(make_test_states(&env, cancel_flag()).with_context(|| format!("task {name}"))?)
-        } else {
-            None
-        };
-        plan.push((name, task, &PAPER[index], planned, tests));
+        // A task's test states are the same for every seed. Made here, once per task that
+        // trains, a protocol its arm cannot satisfy is found before any task trains, not
+        // after the tasks before it have.
+        let mut tests: Option<Rc<TestSet>> = None;
+        let mut work = Vec::with_capacity(planned.len());
+        for (job, finished) in planned {
+            let next = match finished {
+                Some(run) => Work::Reuse(Box::new(run)),
+                None => Work::Train(match &tests {
+                    Some(made) => Rc::clone(made),
+                    None => {
+                        let env = Environment::new(task.clone())?;
+                        let made = make_test_states(&env, cancel_flag()).with_context(|| format!("task {name}"))?;
+                        Rc::clone(tests.insert(Rc::new(made)))
+                    }
+                }),
+            };
+            work.push((job, next));
+        }
+        plan.push((name, task, &PAPER[index], work));
     }
-    let runs_in_plan: usize = plan.iter().map(|(_, _, _, jobs, _)| jobs.len()).sum();
-    let finished_runs =
-        || plan.iter().flat_map(|(_, _, _, jobs, _)| jobs).filter_map(|(job, run)| Some((job, run.as_ref()?)));
+    let runs_in_plan: usize = plan.iter().map(|(_, _, _, jobs)| jobs.len()).sum();
+    let finished_runs = || {
+        plan.iter().flat_map(|(_, _, _, jobs)| jobs).filter_map(|(job, work)| match work {
+            Work::Reuse(run) => Some((job, &**run)),
+            Work::Train(_) => None,
+        })
+    };
     let reused: Vec<String> = finished_runs().map(|(job, _)| job.name.clone()).collect();
     let reused_wall_s: f64 = finished_runs().map(|(_, (summary, _))| summary.wall_s).sum();
     // The report is written last. An older one left beside the curves and runs this command
@@ -270,17 +297,16 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         }
         _ => {}
     }
-    for (name, task, paper, jobs, tests) in plan {
+    for (name, task, paper, jobs) in plan {
         let mut summaries = Vec::new();
         let mut curves = Vec::new();
-        for (job, finished) in jobs {
+        for (job, work) in jobs {
             let seed = job.settings.seed;
-            let (summary, points) = match (finished, &tests) {
-                (Some(run), _) => run,
-                (None, None) => bail!("run {}: no test states were made for task {name}", job.name),
-                (None, Some(tests)) => {
+            let (summary, points) = match work {
+                Work::Reuse(run) => *run,
+                Work::Train(tests) => {
                     let mut bar = Bar::new(job.settings.episodes, &format!("{name} s{seed}"), args.quiet);
-                    let result = execute_on(&job, tests, &mut bar, cancel_flag());
+                    let result = execute_on(&job, &tests, &mut bar, cancel_flag());
                     bar.finish();
                     let (dir, summary) = result.with_context(|| format!("run {}", job.name))?;
                     (summary, read_curve(&dir.join("curve.csv"))?)
@@ -415,7 +441,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
 /// The (episode, success rate, mean time to goal) points of a run's `curve.csv`: every line
 /// after the header must hold three finite numbers first (a reused run's curve is read back,
 /// and a line that does not parse would otherwise drop out of the episodes to target).
-fn read_curve(path: &Path) -> Result<Vec<(f64, f64, f64)>> {
+fn read_curve(path: &Path) -> Result<Curve> {
     let csv = crate::input::read_text(path)?;
     let mut points = Vec::new();
     for (index, line) in csv.lines().enumerate().skip(1) {
