@@ -92,8 +92,16 @@ fn build_firmware(bin: &str) -> PathBuf {
 }
 
 /// Runs an ELF under QEMU exactly as firmware/.cargo/config.toml's runner does (same
-/// machine, semihosting, -icount shift), killing it after QEMU_TIMEOUT.
+/// machine, semihosting, -icount shift), killing it after QEMU_TIMEOUT; the program must
+/// succeed.
 fn run_qemu(elf: &Path) -> String {
+    let (status, output, err) = run_qemu_to_exit(elf);
+    assert!(status.success(), "firmware exited with {status}\nstdout:\n{output}\nstderr:\n{err}");
+    output
+}
+
+/// As [`run_qemu`], whatever the program's exit status: (status, stdout, stderr).
+fn run_qemu_to_exit(elf: &Path) -> (std::process::ExitStatus, String, String) {
     let mut child = Command::new("qemu-system-arm")
         .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
         .args(["-semihosting-config", "enable=on,target=native", "-icount", "shift=6", "-kernel"])
@@ -126,8 +134,19 @@ fn run_qemu(elf: &Path) -> String {
     if let Some(mut e) = child.stderr.take() {
         let _ = e.read_to_string(&mut err);
     }
-    assert!(status.success(), "firmware exited with {status}\nstdout:\n{output}\nstderr:\n{err}");
-    output
+    (status, output, err)
+}
+
+/// The on-target runner that `cd firmware && cargo test` relies on fails a program with a
+/// failing test: exit status 1 through semihosting, and the failure counted in the summary.
+#[test]
+fn the_on_target_runner_fails_a_program_whose_test_fails() {
+    require_tools();
+    let (status, output, err) = run_qemu_to_exit(&build_firmware("runner_check"));
+    assert_eq!(status.code(), Some(1), "stdout:\n{output}\nstderr:\n{err}");
+    assert!(output.contains("test passes ... ok") && output.contains("test fails_on_purpose ... FAILED"), "{output}");
+    assert!(output.contains("the deliberate failure"), "{output}");
+    assert!(output.contains("test result: FAILED. 1 passed; 1 failed;"), "{output}");
 }
 
 /// A decision line: `decision KIND INDEX ACTION best=… runner_up=… instructions=…`.

@@ -348,6 +348,22 @@ mod tests {
         for stat in [PairStatistic::Dot, PairStatistic::SquaredDistance] {
             assert_eq!(pair_statistic(stat, &x, &y), pair_statistic_le(stat, &x, &bytes));
         }
+        // Bit for bit at every length and remainder, on values whose sums round: the two
+        // paths must add the same terms into the same lanes in the same order.
+        let value = |i: usize, salt: f32| ((i as f32 + salt) * 0.618_034).sin() * 3.3;
+        for n in 1..=12 {
+            let x: [f32; 12] = core::array::from_fn(|i| value(i, 0.1));
+            let y: [f32; 12] = core::array::from_fn(|i| value(i, 7.3));
+            let mut bytes = [0u8; 48];
+            for (i, v) in y.iter().enumerate() {
+                v.write_le(&mut bytes[4 * i..]);
+            }
+            for stat in [PairStatistic::Dot, PairStatistic::SquaredDistance] {
+                let (direct, from_bytes) =
+                    (pair_statistic(stat, &x[..n], &y[..n]), pair_statistic_le(stat, &x[..n], &bytes[..4 * n]));
+                assert_eq!(direct.to_bits(), from_bytes.to_bits(), "n = {n}, {stat:?}");
+            }
+        }
     }
 
     #[test]
@@ -357,6 +373,10 @@ mod tests {
         assert!(Polynomial { offset: 1.0f32, degree: 3, amplitude: f32::NAN }.validate().is_err());
         assert!(Gaussian { length_scale: 0.0f64, amplitude: 1.0 }.validate().is_err());
         assert!(ActionKernel { cross: 1.0f64 }.validate().is_err());
+        assert!(ActionKernel { cross: -0.1f64 }.validate().is_err());
+        assert!(ActionKernel { cross: 0.0f64 }.validate().is_ok());
+        let degree = |degree| Polynomial { offset: 1.0f64, degree, amplitude: 1.0 }.validate().is_ok();
+        assert!(degree(1) && degree(Polynomial::<f64>::MAX_DEGREE) && !degree(Polynomial::<f64>::MAX_DEGREE + 1));
         assert!(InputScaling::<f64, 2>::new([0.0; 2], [1.0, 0.0]).is_err());
     }
 

@@ -141,6 +141,8 @@ fn frozen_f64_model_reproduces_the_learner() {
     }
     let h = ModelHeader::parse(&bytes).unwrap();
     assert_eq!((h.dimension, h.dictionary_len, h.scalar), (D as u32, l.len() as u32, ScalarKind::F64));
+    // The lookahead of a frozen controller discounts with the header's γ.
+    assert_eq!(h.discount, config(NoiseModel::Deterministic).discount);
 }
 
 /// A learner with input scaling x ↦ (x − o)·s learns exactly what an unscaled learner learns
@@ -469,12 +471,88 @@ fn malformed_files_give_typed_errors() {
     assert_eq!(parse(&put(layout.covariance, f32::NAN)), Err(ModelError::NonFinite(Section::Covariance)));
     assert_eq!(parse(&put(layout.covariance, -1.0)), Err(ModelError::OutOfRange(Section::Covariance)));
 
+    // Every pivot zero: no pivot is small beside the largest, yet the factor is singular.
+    let zero_factor = vec![0.0; (layout.covariance - layout.cholesky) / 4];
+    let mut bad = good.clone();
+    bad[layout.cholesky..layout.covariance]
+        .copy_from_slice(&zero_factor.iter().flat_map(|v: &f32| v.to_le_bytes()).collect::<Vec<u8>>());
+    reseal(&mut bad);
+    assert_eq!(parse(&bad), Err(ModelError::OutOfRange(Section::Cholesky)));
+
+    // Header fields at the edges of their ranges (the header is read before the checksum).
+    let header_edit = |at: usize, value: &[u8]| {
+        let mut b = good.clone();
+        b[at..at + value.len()].copy_from_slice(value);
+        b
+    };
+    assert_eq!(parse(&header_edit(8, &0u16.to_le_bytes())), Err(ModelError::UnsupportedVersion(0)));
+    assert_eq!(
+        parse(&header_edit(16, &65536u32.to_le_bytes())),
+        Err(ModelError::InvalidShape(ShapeField::DictionaryLen(65536)))
+    );
+    // A state-value model has no action kernel.
+    assert_eq!(parse(&header_edit(48, &0.5f64.to_le_bytes())), Err(ModelError::InvalidKernel));
+    // A Gaussian kernel has no degree.
+    let gaussian = freeze(&trained_gaussian(NoiseModel::Deterministic), ScalarKind::F32, true);
+    assert_eq!(FrozenModel::<f32, D>::parse(&gaussian).map(|_| ()), Ok(()));
+    let mut bad = gaussian.clone();
+    bad[28..32].copy_from_slice(&3u32.to_le_bytes());
+    assert_eq!(FrozenModel::<f32, D>::parse(&bad).map(|_| ()), Err(ModelError::InvalidKernel));
+
     let sarsa = sarsa_model();
+    let parse_sarsa = |b: &[u8]| FrozenModel::<f32, D>::parse(b).map(|_| ());
     let sl = ModelHeader::parse(&sarsa).unwrap().layout().unwrap();
     let mut bad = sarsa.clone();
     bad[sl.actions..sl.actions + 4].copy_from_slice(&3u32.to_le_bytes());
     reseal(&mut bad);
-    assert_eq!(FrozenModel::<f32, D>::parse(&bad).map(|_| ()), Err(ModelError::OutOfRange(Section::Actions)));
+    assert_eq!(parse_sarsa(&bad), Err(ModelError::OutOfRange(Section::Actions)));
+    let mut bad = sarsa.clone();
+    bad[20..24].copy_from_slice(&65536u32.to_le_bytes());
+    assert_eq!(
+        parse_sarsa(&bad),
+        Err(ModelError::InvalidShape(ShapeField::ActionCount { found: 65536, state_action: true }))
+    );
+    // ρ valid in f64 but 1 once read as the model's f32: the actions would be one.
+    let mut bad = sarsa.clone();
+    bad[48..56].copy_from_slice(&(1.0f64 - 1e-9).to_le_bytes());
+    reseal(&mut bad);
+    assert!(ModelHeader::parse(&bad).is_ok());
+    assert_eq!(parse_sarsa(&bad), Err(ModelError::InvalidKernel));
+}
+
+/// Queries that do not fit the model are typed errors, never a number or a panic.
+#[test]
+fn mismatched_queries_are_typed_errors() {
+    let x = [0.3f32, -0.1, 0.2, 0.5];
+    let value_bytes = freeze(&trained(), ScalarKind::F32, true);
+    let value_model = FrozenModel::<f32, D>::parse(&value_bytes).unwrap();
+    let sarsa_bytes = sarsa_model();
+    let sarsa = FrozenModel::<f32, D>::parse(&sarsa_bytes).unwrap();
+    let mut scratch = vec![0.0f32; value_model.len().max(sarsa.len())];
+    assert_eq!(sarsa.variance(&x, &mut scratch), Err(PredictError::WrongKind));
+    assert_eq!(sarsa.value(&x), Err(PredictError::WrongKind));
+    assert_eq!(value_model.q_variance(&x, 0, &mut scratch), Err(PredictError::WrongKind));
+    assert!(sarsa.q_variance(&x, 2, &mut scratch).is_ok());
+    assert_eq!(sarsa.q_variance(&x, 3, &mut scratch), Err(PredictError::InvalidAction));
+    assert_eq!(sarsa.q_value(&x, 3), Err(PredictError::InvalidAction));
+    let m = value_model.len();
+    assert_eq!(value_model.variance(&x, &mut scratch[..m - 1]), Err(PredictError::ScratchTooSmall { needed: m }));
+    let m = sarsa.len();
+    assert_eq!(sarsa.q_variance(&x, 0, &mut scratch[..m - 1]), Err(PredictError::ScratchTooSmall { needed: m }));
+}
+
+/// A learner whose values are finite in f64 but not in f32 is refused as such when frozen
+/// to f32 (the narrowed value is checked, not the wide one).
+#[test]
+fn values_that_overflow_f32_are_refused_when_frozen_to_it() {
+    let mut l: L64 = Learner::new(Polynomial::paper(), config(NoiseModel::Deterministic), VecStorage::new(8));
+    l.set_scaling(gptd_core::InputScaling::new([1e39, 0.0, 0.0, 0.0], [1.0; D]).unwrap()).unwrap();
+    l.start_episode(&[1e39 + 1e24, 0.2, 0.3, 0.4]).unwrap();
+    l.observe(-1.0, Next::Terminal).unwrap();
+    assert!(FrozenModel::<f64, D>::parse(&freeze(&l, ScalarKind::F64, false)).is_ok());
+    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: false, task_fingerprint: None };
+    let mut out = vec![0u8; l.frozen_len(options).unwrap()];
+    assert_eq!(l.freeze_into(options, &mut out, &mut [0.0; 8]), Err(FreezeError::NonFinite));
 }
 
 /// 100,000+ random and mutated inputs: the parser must never panic, and every input it

@@ -75,6 +75,38 @@ fn the_paper_schedule_halves_epsilon_after_n_half_successes() {
     assert_eq!(epsilon_schedule(0.4, 10.0, 0), 0.4);
     assert!((epsilon_schedule(0.4, 10.0, 10) - 0.2).abs() < 1e-15);
     assert!((epsilon_schedule(0.4, 10.0, 30) - 0.1).abs() < 1e-15);
+    // No schedule: ε₀ whatever the successes.
+    for (n_half, successes) in [(0.0, 0), (0.0, 5), (-1.0, 5)] {
+        assert_eq!(epsilon_schedule(0.4, n_half, successes), 0.4, "N½ = {n_half}, {successes} goals");
+    }
+}
+
+/// A generator that returns one fixed 32-bit draw, for the boundary draws a random stream
+/// meets once in 2³².
+struct Fixed(u32);
+
+impl TryRng for Fixed {
+    type Error = Infallible;
+    fn try_next_u32(&mut self) -> Result<u32, Infallible> {
+        Ok(self.0)
+    }
+    fn try_next_u64(&mut self) -> Result<u64, Infallible> {
+        panic!("the policy draws 32-bit values only");
+    }
+    fn try_fill_bytes(&mut self, _: &mut [u8]) -> Result<(), Infallible> {
+        panic!("the policy draws 32-bit values only");
+    }
+}
+
+/// ε = 0 never explores, even on the lowest draw, and ε = 1 always does, even on the highest.
+#[test]
+fn the_exploration_threshold_is_exact_at_its_ends() {
+    let scores = |a: usize| Ok::<f64, ()>(a as f64);
+    let never = choose(3, scores, EpsilonGreedy::GREEDY, &mut Fixed(0)).unwrap();
+    assert!(!never.explored && never.action == 2);
+    let always = choose(3, scores, EpsilonGreedy::new(1.0).unwrap(), &mut Fixed(u32::MAX)).unwrap();
+    assert!(always.explored && always.action == 1, "{always:?}");
+    assert_eq!(EpsilonGreedy::new(1.0).unwrap().epsilon(), 1.0);
 }
 
 /// A value table on one-dimensional "states" and successors with rewards.
@@ -129,11 +161,14 @@ fn failures_are_typed_errors() {
         choose_by_lookahead(&mut Table, &mut nan_state, 1.0, EpsilonGreedy::GREEDY, &mut rng),
         Err(PolicyError::Value("bad state"))
     );
-    let mut nan_reward = Model { successors: vec![(f64::NAN, None)], calls: 0 };
-    assert_eq!(
-        choose_by_lookahead(&mut Table, &mut nan_reward, 1.0, EpsilonGreedy::GREEDY, &mut rng),
-        Err(PolicyError::NonFiniteScore)
-    );
+    for reward in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let mut bad_reward = Model { successors: vec![(0.0, None), (reward, None)], calls: 0 };
+        assert_eq!(
+            choose_by_lookahead(&mut Table, &mut bad_reward, 1.0, EpsilonGreedy::GREEDY, &mut rng),
+            Err(PolicyError::NonFiniteScore),
+            "reward {reward}"
+        );
+    }
 }
 
 /// A generator that counts the 32-bit draws taken from it (and fails the test on any other

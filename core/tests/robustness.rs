@@ -509,6 +509,9 @@ fn sizes_and_indices_never_overflow() {
         assert_eq!(model.dictionary_value(i, 1), None, "dictionary_value({i}, 1)");
     }
     assert_eq!(model.dictionary_value(0, usize::MAX), None);
+    // Coordinate D of point 0 would be coordinate 0 of point 1.
+    assert_eq!(model.dictionary_value(1, 0), Some(0.8));
+    assert_eq!(model.dictionary_value(0, D), None);
 }
 
 fn fill_and_snapshot<S: Storage<f64, D>>(l: &mut L<S>) -> Snapshot {

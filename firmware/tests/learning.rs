@@ -10,7 +10,7 @@ use gptd_core::packed_len;
 use gptd_firmware::data::Transitions;
 use gptd_firmware::embedded::{LEARN_M, TRANSITIONS};
 use gptd_firmware::harness::{self, Context, Outcome, Test};
-use gptd_firmware::learn::{self, LEARNER_BYTES, STORAGE_BYTES, with_learner};
+use gptd_firmware::learn::{self, LEARNER_BYTES, ReplayError, STORAGE_BYTES, with_learner};
 use gptd_firmware::{D, ensure, outln, stack};
 use panic_semihosting as _;
 
@@ -22,6 +22,28 @@ fn stream_matches_the_firmware_learner(_: &mut Context) -> Outcome {
     ensure!((32..=64).contains(&LEARN_M), "issue 5 asks for 32 ≤ M ≤ 64, learner has M = {}", LEARN_M);
     ensure!(file.capacity == LEARN_M, "file capacity {} vs learner {}", file.capacity, LEARN_M);
     ensure!(file.dictionary_len <= LEARN_M, "host dictionary {} exceeds M", file.dictionary_len);
+    Ok(())
+}
+
+/// A stream recorded with other learner settings than the firmware was built with (a stale
+/// build) is refused before the learner is touched.
+fn a_stream_with_other_settings_is_refused(_: &mut Context) -> Outcome {
+    let file = Transitions::parse(TRANSITIONS)?;
+    const NAMES: [&str; 5] = ["kernel offset", "amplitude", "discount", "noise variance", "ALD threshold"];
+    for (k, name) in NAMES.iter().enumerate() {
+        let mut other = file;
+        other.params[k] = f32::from_bits(other.params[k].to_bits() ^ 1);
+        ensure!(learn::configure(&other) == Err(ReplayError::ConfigMismatch), "{} one bit off is accepted", name);
+    }
+    let (mut degree, mut noise, mut capacity) = (file, file, file);
+    degree.degree += 1;
+    noise.noise ^= 1;
+    capacity.capacity += 1;
+    ensure!(learn::configure(&degree) == Err(ReplayError::ConfigMismatch), "another degree is accepted");
+    ensure!(learn::configure(&noise) == Err(ReplayError::ConfigMismatch), "another noise model is accepted");
+    let expected = ReplayError::Capacity { file: LEARN_M + 1, firmware: LEARN_M };
+    ensure!(learn::configure(&capacity) == Err(expected), "another capacity is accepted");
+    ensure!(with_learner(|l| l.is_empty())?, "a refused stream touched the learner");
     Ok(())
 }
 
@@ -85,7 +107,29 @@ fn replay_ends_within_tolerance_of_host_f64(cx: &mut Context) -> Outcome {
     let file = Transitions::parse(TRANSITIONS)?;
     learn::configure(&file)?;
     let costs = learn::replay(&file, &cx.clock)?;
-    let errors = learn::compare_probes(&file, |_, _, _| ())?;
+    // The error figures, recomputed here from what each probe saw.
+    let (mut mean_error, mut mean_scale, mut variance_error, mut variance_scale) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let errors = learn::compare_probes(&file, |_, firmware, host| {
+        mean_error = mean_error.max((f64::from(firmware.mean) - f64::from(host.mean)).abs());
+        mean_scale = mean_scale.max(f64::from(host.mean).abs());
+        variance_error = variance_error.max((f64::from(firmware.variance) - f64::from(host.variance)).abs());
+        variance_scale = variance_scale.max(f64::from(host.variance));
+    })?;
+    ensure!(
+        mean_scale > 0.0 && variance_scale > 0.0 && mean_error > 0.0,
+        "degenerate probes: mean scale {:e}, variance scale {:e}, f32 mean error {:e}",
+        mean_scale,
+        variance_scale,
+        mean_error
+    );
+    ensure!(
+        errors.mean == mean_error / mean_scale && errors.variance == variance_error / variance_scale,
+        "reported errors {:e} / {:e}, recomputed {:e} / {:e}",
+        errors.mean,
+        errors.variance,
+        mean_error / mean_scale,
+        variance_error / variance_scale
+    );
     let (len, stats) = with_learner(|l| (l.len(), l.stats()))?;
     outln!(
         "  M={} records={} dictionary={} (host {}) max_rel_mean_error={:e} (tol {:e}) max_rel_variance_error={:e} (tol {:e}) capacity_refusals={} guards={}",
@@ -120,6 +164,7 @@ fn main() -> ! {
     harness::run(&[
         Test { name: "stream_matches_the_firmware_learner", run: stream_matches_the_firmware_learner },
         Test { name: "learner_is_a_static_of_the_documented_size", run: learner_is_a_static_of_the_documented_size },
+        Test { name: "a_stream_with_other_settings_is_refused", run: a_stream_with_other_settings_is_refused },
         Test { name: "replay_ends_within_tolerance_of_host_f64", run: replay_ends_within_tolerance_of_host_f64 },
         harness::STACK_TEST,
     ])

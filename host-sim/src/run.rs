@@ -185,14 +185,37 @@ impl Drop for RunWriter {
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same directory (created
 /// if missing), flushed, then renamed over the target, so a reader never sees a
-/// half-written file. The temporary file is removed if anything fails.
+/// half-written file. The temporary file is removed if anything fails. A symbolic link is
+/// written through, as the shell's `>` would, rather than replaced by a file.
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    let path = &through_links(path)?;
     let tmp = stage(path, bytes)?;
     fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display())).inspect_err(
         |_| {
             let _ = fs::remove_file(&tmp);
         },
     )
+}
+
+/// The file that `path` names once its symbolic links (if any) are followed; it need not
+/// exist. The rename of an atomic write would otherwise replace the link itself.
+pub(crate) fn through_links(path: &Path) -> Result<PathBuf> {
+    // As many links as Linux follows before it gives up (ELOOP).
+    const MAX_LINKS: usize = 40;
+    let mut current = path.to_path_buf();
+    for _ in 0..MAX_LINKS {
+        match fs::symlink_metadata(&current) {
+            Ok(meta) if meta.file_type().is_symlink() => {
+                let target = fs::read_link(&current).with_context(|| format!("reading link {}", current.display()))?;
+                current = match current.parent() {
+                    Some(dir) if target.is_relative() => dir.join(target),
+                    _ => target,
+                };
+            }
+            _ => return Ok(current),
+        }
+    }
+    bail!("{}: more than {MAX_LINKS} symbolic links to follow", path.display())
 }
 
 /// Writes `bytes` beside `path` under a hidden temporary name and syncs it; returns that name
@@ -223,7 +246,9 @@ fn stage(path: &Path, bytes: &[u8]) -> Result<PathBuf> {
 /// succeeded (which the checks before make unlikely) is reported with the files it had
 /// already replaced.
 pub fn write_files(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
-    for (path, _) in files {
+    let files: Vec<(PathBuf, &[u8])> =
+        files.iter().map(|(path, bytes)| Ok((through_links(path)?, bytes.as_slice()))).collect::<Result<_>>()?;
+    for (path, _) in &files {
         ensure!(!path.is_dir(), "{} is a directory, not a file to replace", path.display());
     }
     let discard = |staged: &[(PathBuf, &PathBuf)]| {
@@ -232,7 +257,7 @@ pub fn write_files(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
         }
     };
     let mut staged = Vec::with_capacity(files.len());
-    for (path, bytes) in files {
+    for (path, bytes) in &files {
         match stage(path, bytes) {
             Ok(tmp) => staged.push((tmp, path)),
             Err(e) => {
@@ -354,6 +379,28 @@ mod tests {
 
     /// The tests below check what happens to a dead process's directories only where
     /// liveness can be told; on Linux it must be.
+    #[test]
+    fn atomic_writes_go_through_symbolic_links() {
+        let dir = tempfile::tempdir().unwrap();
+        let (kept, later) = (dir.path().join("kept.txt"), dir.path().join("later.txt"));
+        std::fs::write(&kept, "old").unwrap();
+        let (to_kept, to_later) = (dir.path().join("to-kept"), dir.path().join("to-later"));
+        std::os::unix::fs::symlink("kept.txt", &to_kept).unwrap();
+        std::os::unix::fs::symlink(&later, &to_later).unwrap();
+        let chained = dir.path().join("chained");
+        std::os::unix::fs::symlink(&to_kept, &chained).unwrap();
+        write_file(&chained, b"new").unwrap();
+        write_files(&[(to_later.clone(), b"made".to_vec())]).unwrap();
+        assert_eq!(std::fs::read_to_string(&kept).unwrap(), "new");
+        assert_eq!(std::fs::read_to_string(&later).unwrap(), "made");
+        for link in [&to_kept, &to_later, &chained] {
+            assert!(std::fs::symlink_metadata(link).unwrap().file_type().is_symlink(), "{}", link.display());
+        }
+        let looped = dir.path().join("loop");
+        std::os::unix::fs::symlink("loop", &looped).unwrap();
+        assert!(format!("{:#}", write_file(&looped, b"x").unwrap_err()).contains("symbolic links"));
+    }
+
     #[test]
     fn process_liveness_is_known_on_linux() {
         if cfg!(target_os = "linux") {

@@ -107,7 +107,11 @@ fn records_csv_and_json_lines_atomically() {
     let b = both.to_str().unwrap();
     let dotted = dir.path().join(".").join("both.svg");
     let d = dotted.to_str().unwrap();
-    for (record, svg) in [(b, b), (b, d)] {
+    // A link is written through, so one to the record's file is that file before it exists.
+    let link = dir.path().join("link.svg");
+    std::os::unix::fs::symlink(&both, &link).unwrap();
+    let l = link.to_str().unwrap();
+    for (record, svg) in [(b, b), (b, d), (b, l), (l, b)] {
         let a = parse(&[
             "--preset",
             "rl-competition",

@@ -72,10 +72,11 @@ fn parse_floats(s: &str, what: &str) -> Result<Vec<f64>> {
 }
 
 /// Whether two output paths name one file however they are spelled (`a.svg`, `./a.svg`, an
-/// absolute path, a symbolic link to it once it exists). The files need not exist yet: their directories
-/// are compared resolved, with the file names.
+/// absolute path, a symbolic link to it, even one whose target does not exist yet). The files
+/// need not exist yet: their directories are compared resolved, with the file names.
 fn same_target(a: &Path, b: &Path) -> bool {
     let resolved = |p: &Path| {
+        let p = &crate::run::through_links(p).ok()?;
         if let Ok(file) = std::fs::canonicalize(p) {
             return Some(file);
         }
