@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use gptd_core::{QFunction, ValueFunction};
+use gptd_core::{FrozenModel, QFunction, ValueFunction};
 use host_sim::controller::{Controller, ModelRef};
 use host_sim::env::Environment;
 use host_sim::eval::{Evaluator, TestSet, evaluate, random_policy, run_episode};
@@ -453,9 +453,20 @@ fn a_terminated_train_leaves_its_run_incomplete() {
     assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(host_sim::cli::train::INTERRUPTED_EXIT_CODE), "{stderr}");
+    // 128 + SIGINT, the shell's status for a Ctrl-C'd command (2 would be a usage error).
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert_eq!(host_sim::cli::train::INTERRUPTED_EXIT_CODE, 130);
     assert!(stderr.contains("training interrupted after"), "{stderr}");
     assert_left_incomplete(runs, "cut");
+    // The next train in the same runs directory points the leftover out.
+    let next = scratch.train(&["--name", "next", "--episodes", "1"]);
+    let stderr = String::from_utf8_lossy(&next.stderr);
+    assert!(next.status.success(), "{stderr}");
+    let leftover = interrupted_runs(runs).pop().unwrap();
+    assert!(
+        stderr.contains(&format!("{} looks like the leftover of an interrupted run", leftover.display())),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -639,6 +650,34 @@ impl CliScratch {
     }
 }
 
+/// `octo simulate` reports each circle's first contact in the interval that made it, at a
+/// time inside that interval (5 time units each on rl-competition), not from its start.
+#[test]
+fn simulate_times_a_first_contact_on_the_whole_run() {
+    let out = octo(&[
+        "simulate",
+        "--preset",
+        "rl-competition",
+        "--steps",
+        "6",
+        "--action",
+        "all-dorsal",
+        "--json",
+        "--circle",
+        "8.0,0.62,0.08",
+        "--circle",
+        "7.6,0.8,0.1",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let printed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let contacts = printed["contacts"].as_array().unwrap();
+    assert_eq!(contacts.len(), 2, "{printed}");
+    for contact in contacts {
+        let (step, time) = (contact["step"].as_f64().unwrap(), contact["time"].as_f64().unwrap());
+        assert!(step >= 2.0 && (step - 1.0) * 5.0 < time && time <= step * 5.0, "{contact}");
+    }
+}
+
 #[test]
 fn the_command_line_reports_errors_plainly() {
     let scratch = CliScratch::new();
@@ -733,7 +772,29 @@ fn the_command_line_reports_errors_plainly() {
     let model = format!("{runs}/a/model.gptd");
     let out = octo(&["eval", &model]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stdout).starts_with("test-reach: success"));
+    let printed = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(printed.starts_with("test-reach: success"));
+    // "success X% (k of n)": k successes of the n test states, as the run's own final check of
+    // the shipped model found.
+    let counts = printed.split_once('(').and_then(|(_, rest)| rest.split_once(')')).map(|(inside, _)| inside);
+    let (k, n) = counts.and_then(|c| c.split_once(" of ")).expect("(k of n)");
+    let (k, n): (f64, f64) = (k.parse().unwrap(), n.parse().unwrap());
+    assert_eq!(n, 3.0);
+    let shipped = &read_summary(format!("{runs}/a"))["shipped_model"]["success_rate"];
+    assert_eq!(Some(k / n), shipped.as_f64(), "{printed}");
+    assert!(printed.contains(&format!("success {:.1}%", 100.0 * k / n)), "{printed}");
+    // A run directory marked incomplete is not evaluated as a finished one.
+    std::fs::write(format!("{runs}/a/INCOMPLETE"), "stopped\n").unwrap();
+    assert_fails(&octo(&["eval", &model]), "is an incomplete run");
+    std::fs::remove_file(format!("{runs}/a/INCOMPLETE")).unwrap();
+    // The run's own test states are checked, not trusted: one state with a node missing.
+    let states_file = format!("{runs}/a/test-states.json");
+    let states_text = std::fs::read_to_string(&states_file).unwrap();
+    let mut states: serde_json::Value = serde_json::from_str(&states_text).unwrap();
+    states["states"][1]["nodes"].as_array_mut().unwrap().pop();
+    std::fs::write(&states_file, states.to_string()).unwrap();
+    assert_fails(&octo(&["eval", &model]), "test state 1 does not fit");
+    std::fs::write(&states_file, states_text).unwrap();
     std::fs::write(p("b.toml"), TASK.replace("position_scale = 0.05", "position_scale = 0.07")).unwrap();
     assert_fails(&octo(&["eval", &model, "--task-file", &p("b.toml")]), "differs from the given task");
     assert_fails(&octo(&["eval", &model, "--task", "fixed-zero-g"]), "differs from the given task");
@@ -1189,6 +1250,7 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
         refused("model.gptd is not a valid model");
     }
     std::fs::write(&shipped, &intact).unwrap();
+    firmware_data_is_what_its_runs_hold(&p_run, &s, &p("firmware-data-made"));
     let move_goal = |run: &str| {
         let path = format!("{run}/task.toml");
         let mut task = TaskSpec::load(Path::new(&path)).unwrap();
@@ -1201,6 +1263,44 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
     // Both edited alike: they agree with each other but not with what the models record.
     move_goal(&p_run);
     refused("trained on another task than its run's task.toml");
+}
+
+/// `octo firmware-data` on two finished runs: the shipped models are the runs' own bytes,
+/// each successor is terminal exactly when its reward is a terminal one (the scratch task has
+/// no energy penalty, so a running step pays −1), the host's lookahead decisions are the f64
+/// model's greedy choices on that table, and the learning stream decodes.
+fn firmware_data_is_what_its_runs_hold(opi_run: &str, sarsa_run: &str, out: &str) {
+    use host_sim::firmware_data::{read_decisions, read_transitions};
+    const D: usize = 88;
+    let made = octo(&["firmware-data", "--opi-run", opi_run, "--sarsa-run", sarsa_run, "--out", out]);
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let bytes = |path: String| std::fs::read(path).unwrap();
+    assert!(bytes(format!("{out}/model-opi.gptd")) == bytes(format!("{opi_run}/model.gptd")));
+    assert!(bytes(format!("{out}/model-sarsa.gptd")) == bytes(format!("{sarsa_run}/model.gptd")));
+    let decisions = read_decisions::<D>(&Path::new(out).join("decisions.bin")).unwrap();
+    assert_eq!(decisions.cases.len(), 3, "one case per test state of the run");
+    let f64_bytes = bytes(format!("{opi_run}/model-f64.gptd"));
+    let value_model = FrozenModel::<f64, D>::parse(&f64_bytes).unwrap();
+    let gamma = f64::from(decisions.discount);
+    assert_eq!(gamma, value_model.header().discount);
+    let mut terminal = 0;
+    for (case, expected) in decisions.cases.iter().zip(&decisions.expectations) {
+        let mut scores = Vec::new();
+        for outcome in &case.outcomes {
+            let reward = f64::from(outcome.reward);
+            assert_eq!(outcome.next.is_none(), reward != -1.0, "reward {reward}");
+            terminal += usize::from(outcome.next.is_none());
+            let future = outcome.next.map_or(0.0, |x| gamma * value_model.value(&x.map(f64::from)).unwrap());
+            scores.push(reward + future);
+        }
+        let best = scores.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let greedy = scores.iter().position(|&s| s == best).unwrap();
+        assert_eq!(expected.opi.action as usize, greedy, "scores {scores:?}");
+        assert!((f64::from(expected.opi.best) - best).abs() <= 1e-6 * (1.0 + best.abs()), "scores {scores:?}");
+    }
+    assert!(terminal < 3 * decisions.cases[0].outcomes.len(), "not every successor ends the episode");
+    let stream = read_transitions::<D>(&Path::new(out).join("transitions.bin")).unwrap();
+    assert!(stream.records.len() > 2, "{} records", stream.records.len());
 }
 
 /// The exploration bonus r + V̂(x′) + β·σ(x′) changes what training explores, not how it is

@@ -763,9 +763,27 @@ mod tests {
         let exp = host_expectations(&mut v, &mut q, 0.9, &cases).unwrap();
         let mut bytes = encode_decisions(0.9, &cases, &exp).unwrap();
         assert!(decode_decisions::<4>(&bytes).unwrap_err().to_string().contains("d = 3"));
+        let intact = bytes.clone();
         bytes[40] ^= 1;
         assert!(decode_decisions::<D>(&bytes).unwrap_err().to_string().contains("CRC"));
         assert!(encode_decisions(0.9, &cases, &[]).is_err());
+        // Resealed edits reach the content checks: a terminal flag, an expected action, and
+        // a body longer than its header says.
+        let refusal = |at: usize, value: u32| {
+            let mut edited = intact[..intact.len() - 4].to_vec();
+            match at {
+                usize::MAX => edited.extend_from_slice(&value.to_le_bytes()),
+                at => edited[at..at + 4].copy_from_slice(&value.to_le_bytes()),
+            }
+            edited.extend_from_slice(&CRC.checksum(&edited).to_le_bytes());
+            format!("{:#}", decode_decisions::<D>(&edited).unwrap_err())
+        };
+        let first_outcome = 28 + 4 * D;
+        let expectations = first_outcome + 3 * (8 + 4 * D);
+        assert!(refusal(first_outcome + 4, 2).contains("terminal flag 2 is neither 0 nor 1"));
+        assert!(refusal(expectations, 3).contains("expected action 3 out of range"));
+        assert!(refusal(expectations + 12, 3).contains("expected action 3 out of range"));
+        assert!(refusal(usize::MAX, 0).contains("4 trailing bytes"));
     }
 
     #[test]
@@ -800,6 +818,10 @@ mod tests {
         assert_eq!(bytes.len(), 52 + 8 * D + (records.len() + probes.len()) * (8 + 4 * D) + 8);
         let back = decode_transitions::<D>(&bytes).unwrap();
         assert_eq!(back, TransitionsFile { config, records, reference });
+        let mut longer = bytes[..bytes.len() - 4].to_vec();
+        longer.extend_from_slice(&[0; 4]);
+        longer.extend_from_slice(&CRC.checksum(&longer).to_le_bytes());
+        assert!(format!("{:#}", decode_transitions::<D>(&longer).unwrap_err()).contains("4 trailing bytes"));
     }
 
     #[test]

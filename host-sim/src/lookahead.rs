@@ -163,6 +163,16 @@ mod tests {
             let c = look.choose(&mut MinusThree, 1.0, always_explore, &mut rng).unwrap();
             assert_eq!(c.action, 2, "exploration may only pick the other viable action");
         }
+        // Actions are reported by their own index, the greedy one too, past a failed action.
+        let look = Lookahead::from_transitions(vec![
+            transition(-1.0, failure()),
+            transition(-1.0, Outcome::Running),
+            transition(-2.0, Outcome::Running),
+        ]);
+        let greedy = look.choose(&mut MinusThree, 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        assert_eq!((greedy.action, greedy.greedy), (1, 1));
+        let explored = look.choose(&mut MinusThree, 1.0, always_explore, &mut rng).unwrap();
+        assert_eq!((explored.action, explored.greedy, explored.explored), (2, 1, true));
     }
 
     #[test]

@@ -79,3 +79,47 @@ pub fn curve_svg(title: &str, series: &[Series<'_>], max_time: f64) -> Result<St
     }
     Ok(svg)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{Series, curve_svg};
+
+    /// The vertices of every `<polyline>` drawn in `colour` with `width`.
+    fn polylines(svg: &str, colour: &str, width: &str) -> Vec<Vec<(f64, f64)>> {
+        let attributes = (format!("stroke=\"{colour}\""), format!("stroke-width=\"{width}\""));
+        svg.lines()
+            .filter(|l| l.starts_with("<polyline") && l.contains(&attributes.0) && l.contains(&attributes.1))
+            .map(|l| {
+                let points = l.split("points=\"").nth(1).and_then(|rest| rest.split('"').next()).unwrap();
+                points
+                    .split_whitespace()
+                    .map(|p| {
+                        let (x, y) = p.split_once(',').unwrap();
+                        (x.parse().unwrap(), y.parse().unwrap())
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Success 0 → 1 spans the left axis from bottom to top (a percentage axis, so the rate is
+    /// drawn ×100), and time to goal 4 s → 0 spans the right axis from top to bottom.
+    #[test]
+    fn each_curve_spans_its_own_axis() {
+        let points = [(0.0, 0.0, 4.0), (10.0, 1.0, 0.0)];
+        let svg = curve_svg("t", &[Series { label: "", points: &points }], 4.0).unwrap();
+        // The left axis: the first black vertical line.
+        let axis = polylines(&svg, "#000000", "1").into_iter().find(|p| p.len() == 2 && p[0].0 == p[1].0).unwrap();
+        let (top, bottom) = (axis[0].1.min(axis[1].1), axis[0].1.max(axis[1].1));
+        assert!(bottom - top > 200.0, "axis {axis:?}");
+        let near = |a: f64, b: f64| (a - b).abs() <= 1.5;
+        let solid = polylines(&svg, "#1F77B4", "2");
+        assert_eq!(solid.len(), 1, "{solid:?}");
+        let (first, last) = (solid[0][0], solid[0][solid[0].len() - 1]);
+        assert!(near(first.1, bottom) && near(last.1, top), "success {first:?} → {last:?}, axis {top}–{bottom}");
+        let dashes = polylines(&svg, "#1F77B4", "1");
+        let (first, last) = (dashes[0][0], *dashes.last().unwrap().last().unwrap());
+        assert!(near(first.1, top) && near(last.1, bottom), "time {first:?} → {last:?}, axis {top}–{bottom}");
+        assert!(first.0 < last.0);
+    }
+}

@@ -171,3 +171,57 @@ pub fn trajectory_svg(model: &ArmModel, states: &[ArmState], circles: &[Circle],
 pub fn state_svg(model: &ArmModel, state: &ArmState, circles: &[Circle], opts: &RenderOptions) -> String {
     trajectory_svg(model, std::slice::from_ref(state), circles, opts)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{RenderOptions, trajectory_svg};
+    use crate::arm::{ArmConfig, ArmModel, BaseMode, Circle, Preset};
+
+    /// A numeric attribute of an SVG element line.
+    fn attribute(line: &str, name: &str) -> f64 {
+        let value = line.split(&format!(" {name}=\"")).nth(1).and_then(|rest| rest.split('"').next());
+        value.unwrap_or_else(|| panic!("no {name} in {line}")).parse().unwrap()
+    }
+
+    /// The goal is drawn green and the obstacle red, where they are: y grows upwards in the
+    /// scene and downwards in the picture, and one scale serves both axes.
+    #[test]
+    fn the_circles_are_drawn_where_they_are_in_their_colours() {
+        let model = ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed)).unwrap();
+        let base = model.base_center();
+        let (goal, obstacle) =
+            (Circle::new(base[0] + 6.0, base[1] + 5.0, 1.0), Circle::new(base[0] + 3.0, base[1] - 2.0, 0.5));
+        let title = Some("a < b & c".to_string());
+        let svg = trajectory_svg(
+            &model,
+            &[model.initial_state()],
+            &[goal, obstacle],
+            &RenderOptions { title, ..RenderOptions::default() },
+        );
+        let filled = |colour: &str| -> Vec<&str> {
+            svg.lines()
+                .filter(|l| l.starts_with("<circle") && l.contains(&format!("fill=\"{colour}\" fill-opacity")))
+                .collect()
+        };
+        let (green, red) = (filled("#2e9e44"), filled("#c8323c"));
+        assert_eq!((green.len(), red.len()), (1, 1), "{svg}");
+        // The base cross: `M{x − d} {y}H… M{x} {y − d}V…`.
+        let cross = svg.lines().find(|l| l.starts_with("<path d=\"M")).unwrap();
+        let path = cross["<path d=\"M".len()..].split('"').next().unwrap();
+        let numbers: Vec<f64> = path
+            .split(|c: char| !(c.is_ascii_digit() || c == '.' || c == '-'))
+            .filter(|t| !t.is_empty())
+            .map(|t| t.parse().unwrap())
+            .collect();
+        let (cross_x, cross_y) = (numbers[3], numbers[1]);
+        let at = |line: &str| (attribute(line, "cx") - cross_x, attribute(line, "cy") - cross_y, attribute(line, "r"));
+        let ((gx, gy, gr), (ox, oy, or)) = (at(green[0]), at(red[0]));
+        let scale = gr / goal.r;
+        let near = |a: f64, b: f64| (a - b).abs() <= 0.02 * scale;
+        assert!(near(or, obstacle.r * scale), "one scale for every circle: {gr} and {or}");
+        assert!(near(gx, 6.0 * scale) && near(gy, -5.0 * scale), "goal at ({gx}, {gy}) from the base");
+        assert!(near(ox, 3.0 * scale) && near(oy, 2.0 * scale), "obstacle at ({ox}, {oy}) from the base");
+        assert!(svg.contains(">a &lt; b &amp; c</text>"));
+        assert!(attribute(svg.lines().next().unwrap(), "width") == 640.0);
+    }
+}

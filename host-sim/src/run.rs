@@ -380,6 +380,47 @@ mod tests {
     /// The tests below check what happens to a dead process's directories only where
     /// liveness can be told; on Linux it must be.
     #[test]
+    fn only_a_finished_run_directory_is_complete() {
+        let root = tempfile::tempdir().unwrap();
+        let refusal = |dir: &Path| format!("{:#}", require_complete(dir).unwrap_err());
+        // Killed between writing its summary and moving into place: the name still tells.
+        let partial = root.path().join(format!(".r{PARTIAL_TAG}{DEAD_PID}"));
+        fs::create_dir(&partial).unwrap();
+        fs::write(partial.join(SUMMARY_FILE), "{}").unwrap();
+        assert!(refusal(&partial).contains("is an incomplete run"));
+        let unfinished = root.path().join("r");
+        fs::create_dir(&unfinished).unwrap();
+        fs::write(unfinished.join("task.toml"), "").unwrap();
+        assert!(refusal(&unfinished).contains("is not a finished run (no summary.json)"));
+        fs::write(unfinished.join(SUMMARY_FILE), "{}").unwrap();
+        require_complete(&unfinished).unwrap();
+        fs::write(unfinished.join(INCOMPLETE_FILE), "stopped\n").unwrap();
+        assert!(refusal(&unfinished).contains("is an incomplete run (stopped)"));
+        assert!(refusal(&root.path().join("missing")).contains("there is no run directory"));
+    }
+
+    /// A reader holding the old file keeps reading the old bytes: the new file replaces it
+    /// whole (a rename), it is not written into it.
+    #[test]
+    fn an_atomic_write_replaces_the_file_instead_of_rewriting_it() {
+        use std::io::Read;
+        use std::os::unix::fs::MetadataExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("f.txt");
+        fs::write(&path, "old contents").unwrap();
+        let mut reader = fs::File::open(&path).unwrap();
+        let inode = fs::metadata(&path).unwrap().ino();
+        write_file(&path, b"new").unwrap();
+        let mut seen = String::new();
+        reader.read_to_string(&mut seen).unwrap();
+        assert_eq!(seen, "old contents");
+        assert_ne!(fs::metadata(&path).unwrap().ino(), inode);
+        assert_eq!(fs::read_to_string(&path).unwrap(), "new");
+        let names: Vec<_> = fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, ["f.txt"], "no temporary file is left");
+    }
+
+    #[test]
     fn atomic_writes_go_through_symbolic_links() {
         let dir = tempfile::tempdir().unwrap();
         let (kept, later) = (dir.path().join("kept.txt"), dir.path().join("later.txt"));

@@ -53,6 +53,8 @@ fn flags_are_validated() {
 #[test]
 fn records_csv_and_json_lines_atomically() {
     let dir = tempfile::tempdir().unwrap();
+    // The last frame as each format gives it: the same numbers in the same order.
+    let mut last_rows: Vec<Vec<f64>> = Vec::new();
     for ext in ["csv", "jsonl"] {
         let file = dir.path().join(format!("traj.{ext}"));
         let svg = dir.path().join("traj.svg");
@@ -79,13 +81,26 @@ fn records_csv_and_json_lines_atomically() {
         let lines: Vec<&str> = text.lines().collect();
         if ext == "csv" {
             assert_eq!(lines.len(), 1 + 4, "header + initial state + 3 steps");
+            assert!(
+                lines[0].starts_with(
+                    "step,time,energy,max_area_error,base_angle,base_omega,u0_x,u0_y,u0_vx,u0_vy,l0_x,l0_y,l0_vx,l0_vy,u1_x,"
+                ),
+                "{}",
+                lines[0]
+            );
+            assert!(lines[0].ends_with(",l10_vy"), "{}", lines[0]);
             assert_eq!(lines[0].split(',').count(), 6 + 88);
             assert_eq!(lines[4].split(',').count(), 6 + 88);
+            last_rows.push(lines[4].split(',').map(|v| v.parse::<f64>().unwrap()).collect::<Vec<_>>());
         } else {
             assert_eq!(lines.len(), 4);
             let v: serde_json::Value = serde_json::from_str(lines[3]).unwrap();
             assert_eq!(v["step"], 3);
             assert_eq!(v["nodes"].as_array().unwrap().len(), 22);
+            let number = |v: &serde_json::Value| v.as_f64().unwrap();
+            let nodes = v["nodes"].as_array().unwrap().iter().flat_map(|n| n.as_array().unwrap().iter().map(number));
+            let row = [&v["step"], &v["time"], &v["energy"], &v["max_area_error"], &v["base_angle"], &v["base_omega"]];
+            last_rows.push(row.into_iter().map(number).chain(nodes).collect());
         }
         let pic = std::fs::read_to_string(&svg).unwrap();
         assert!(pic.starts_with("<svg") && pic.trim_end().ends_with("</svg>"));
@@ -96,6 +111,8 @@ fn records_csv_and_json_lines_atomically() {
             .collect();
         assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
     }
+    assert_eq!(last_rows[0], last_rows[1]);
+    assert!(last_rows[0][4] != last_rows[0][5], "base angle and angular velocity tell apart");
     let bad = dir.path().join("traj.txt");
     let a =
         parse(&["--preset", "rl-competition", "--steps", "1", "--action", "zero", "--record", bad.to_str().unwrap()])

@@ -118,6 +118,7 @@ fn record_stream(
 ) -> Result<(Vec<Record<STATE_DIM>>, Vec<[f32; STATE_DIM]>)> {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     let explore = EpsilonGreedy::new(0.3).context("ε")?;
+    let discount = model.header().discount;
     let mut ws = env.workspace();
     let mut records = Vec::new();
     let mut visited = Vec::new();
@@ -129,8 +130,9 @@ fn record_stream(
         let mut ended = false;
         for _ in 0..env.task().episode.max_decisions() {
             let look = Lookahead::simulate(env, &state, false, &mut ws)?;
-            let choice =
-                look.choose(model, 1.0, explore, &mut rng).map_err(|e| anyhow::anyhow!("action selection: {e}"))?;
+            let choice = look
+                .choose(model, discount, explore, &mut rng)
+                .map_err(|e| anyhow::anyhow!("action selection: {e}"))?;
             let t = look.into_transition(choice.action);
             match t.outcome {
                 Outcome::Running => {
@@ -152,7 +154,7 @@ fn record_stream(
             records.push(Record::TimeOut);
         }
     }
-    // Probes: every 15th visited state and the first few test states.
+    // Probes: every 15th visited state and the last eight test states.
     let mut probes: Vec<[f32; STATE_DIM]> = visited.iter().step_by(15).copied().collect();
     probes.extend(tests.states.iter().rev().take(8).map(|s| features_f32(&env.features(s))));
     Ok((records, probes))

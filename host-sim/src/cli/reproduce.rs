@@ -129,6 +129,44 @@ fn censored_stat(values: &[Option<usize>], budget: usize) -> String {
     if n == 1 { median } else { format!("{median} ({}–{})", show(v[0]), show(v[n - 1])) }
 }
 
+/// What the report's table takes from one seed's run.
+struct SeedResult {
+    /// The first evaluated episode at or above the paper's target (`None`: never).
+    to_target: Option<usize>,
+    final_success: f64,
+    best_success: f64,
+    dictionary: usize,
+    time_to_goal_s: f64,
+    wall_s: f64,
+}
+
+/// The report table's row of a task: median and range over the seeds of each column, beside
+/// the paper's figures; `episode_budget` is what a seed that never reached the target ran.
+fn table_row(name: &str, paper: &PaperResult, episode_budget: usize, seeds: &[SeedResult]) -> String {
+    let pct = |v: f64| format!("{:.0} %", 100.0 * v);
+    let column = |f: fn(&SeedResult) -> f64| seeds.iter().map(f).collect::<Vec<f64>>();
+    let to_target: Vec<Option<usize>> = seeds.iter().map(|s| s.to_target).collect();
+    let reached = format!("{}/{} seeds reached it", to_target.iter().flatten().count(), seeds.len());
+    let peak = paper.target < 0.99;
+    let target = if peak { format!("peak ≥ {}", pct(paper.target)) } else { pct(paper.target) };
+    let episodes_cell = format!(
+        "{} ({reached}; paper {}{})",
+        censored_stat(&to_target, episode_budget),
+        if peak { "≈ " } else { "" },
+        paper.episodes
+    );
+    format!(
+        "| {name} | {} | {target} | {episodes_cell} | {} | {} | {} ({}) | {} | {} |",
+        paper.note,
+        stat(&column(|s| s.final_success), pct),
+        stat(&column(|s| s.best_success), pct),
+        stat(&column(|s| s.dictionary as f64), |v| format!("{v:.0}")),
+        paper.dictionary.map_or("–".into(), |d| format!("≈ {d}")),
+        stat(&column(|s| s.time_to_goal_s), |v| format!("{v:.2}")),
+        stat(&column(|s| s.wall_s), |v| format!("{v:.0}")),
+    )
+}
+
 /// The episode of the first curve point (episode, success rate, time to goal) whose success
 /// rate reaches `target`: the rule by which the pipeline writes a summary's `episodes_to_99`
 /// and `episodes_to_100`, applied to every target, the obstacle task's 40 % included.
@@ -315,34 +353,19 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             curves.push((format!("seed {seed}"), points));
             summaries.push(summary);
         }
-        let to_target: Vec<Option<usize>> =
-            curves.iter().map(|(_, curve)| first_at_or_above(curve, paper.target)).collect();
-        let reached = format!("{}/{} seeds reached it", to_target.iter().flatten().count(), summaries.len());
-        let pct = |v: f64| format!("{:.0} %", 100.0 * v);
-        let int = |v: f64| format!("{v:.0}");
-        let finals: Vec<f64> = summaries.iter().map(|s| s.final_success_rate).collect();
-        let bests: Vec<f64> = summaries.iter().map(|s| s.best_success_rate).collect();
-        let dicts: Vec<f64> = summaries.iter().map(|s| s.final_dictionary_size as f64).collect();
-        let times: Vec<f64> = summaries.iter().map(|s| s.final_mean_time_to_goal_s).collect();
-        let walls: Vec<f64> = summaries.iter().map(|s| s.wall_s).collect();
-        let target = if paper.target < 0.99 { format!("peak ≥ {}", pct(paper.target)) } else { pct(paper.target) };
-        let episodes_cell = format!(
-            "{} ({reached}; paper {}{})",
-            censored_stat(&to_target, task.training.episodes),
-            if paper.target < 0.99 { "≈ " } else { "" },
-            paper.episodes
-        );
-        let _ = writeln!(
-            report,
-            "| {name} | {} | {target} | {episodes_cell} | {} | {} | {} ({}) | {} | {} |",
-            paper.note,
-            stat(&finals, pct),
-            stat(&bests, pct),
-            stat(&dicts, int),
-            paper.dictionary.map_or("–".into(), |d| format!("≈ {d}")),
-            stat(&times, |v| format!("{v:.2}")),
-            stat(&walls, |v| format!("{v:.0}")),
-        );
+        let seeds: Vec<SeedResult> = summaries
+            .iter()
+            .zip(&curves)
+            .map(|(s, (_, curve))| SeedResult {
+                to_target: first_at_or_above(curve, paper.target),
+                final_success: s.final_success_rate,
+                best_success: s.best_success_rate,
+                dictionary: s.final_dictionary_size,
+                time_to_goal_s: s.final_mean_time_to_goal_s,
+                wall_s: s.wall_s,
+            })
+            .collect();
+        let _ = writeln!(report, "{}", table_row(name, paper, task.training.episodes, &seeds));
         let series: Vec<Series<'_>> = curves.iter().map(|(l, p)| Series { label: l, points: p }).collect();
         let svg = curve_svg(
             &format!("{name} ({})", args.method.name()),
@@ -462,7 +485,7 @@ fn read_curve(path: &Path) -> Result<Curve> {
 
 #[cfg(test)]
 mod tests {
-    use super::{censored_stat, first_at_or_above, read_curve};
+    use super::{PAPER, SeedResult, censored_stat, first_at_or_above, read_curve, stat, table_row};
 
     #[test]
     fn a_curve_line_that_does_not_parse_is_an_error_not_a_missing_point() {
@@ -490,6 +513,48 @@ mod tests {
         assert_eq!(censored_stat(&[Some(4), Some(8)], 50), "6 (4–8)");
         assert_eq!(censored_stat(&[Some(10), None], 50), ">30 (10–>50)");
         assert_eq!(censored_stat(&[], 50), "–");
+    }
+
+    #[test]
+    fn a_statistic_is_the_median_and_the_range_of_the_values_in_any_order() {
+        let show = |v: f64| v.to_string();
+        assert_eq!(stat(&[3.0, 1.0, 10.0, 2.0], show), "2.5 (1–10)");
+        assert_eq!(stat(&[7.0, 1.0, 4.0], show), "4 (1–7)");
+        assert_eq!(stat(&[5.0], show), "5");
+        assert_eq!(stat(&[], show), "–");
+    }
+
+    #[test]
+    fn a_table_row_puts_each_figure_in_its_column() {
+        let seed = |to_target, final_success, best_success, dictionary| SeedResult {
+            to_target,
+            final_success,
+            best_success,
+            dictionary,
+            time_to_goal_s: dictionary as f64 / 100.0,
+            wall_s: dictionary as f64 / 4.0,
+        };
+        let seeds = [seed(Some(8), 0.9, 1.0, 120), seed(None, 0.5, 0.75, 100), seed(Some(12), 0.95, 1.0, 140)];
+        let row = table_row("fixed-zero-g", &PAPER[0], 60, &seeds);
+        let cells: Vec<&str> = row.trim_matches('|').split(" | ").map(str::trim).collect();
+        assert_eq!(
+            cells,
+            [
+                "fixed-zero-g",
+                "100 % after 10 episodes",
+                "100 %",
+                "12 (8–>60) (2/3 seeds reached it; paper 10)",
+                "90 % (50 %–95 %)",
+                "100 % (75 %–100 %)",
+                "120 (100–140) (≈ 200)",
+                "1.20 (1.00–1.40)",
+                "30 (25–35)",
+            ],
+            "{row}"
+        );
+        // The obstacle task's target is a peak, and its paper figure approximate.
+        let row = table_row("rotating-obstacle", &PAPER[3], 40, &seeds[1..2]);
+        assert!(row.contains("| peak ≥ 40 % | >40 (0/1 seeds reached it; paper ≈ 1000) |"), "{row}");
     }
 
     #[test]
