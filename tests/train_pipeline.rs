@@ -832,6 +832,15 @@ fn the_command_line_reports_errors_plainly() {
         "a loose model's evaluation says that its task is the user's word: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // With no fingerprint the input scaling is the model's only tie to its task: a base centre
+    // (the scaling's offset) moved by 0.5 is refused, though the scales agree.
+    let mut moved = std::fs::read(p("unmarked.gptd")).unwrap();
+    moved[64..68].copy_from_slice(&0.5f32.to_le_bytes());
+    let body = moved.len() - 4;
+    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&moved[..body]);
+    moved[body..].copy_from_slice(&crc.to_le_bytes());
+    std::fs::write(p("moved-base.gptd"), moved).unwrap();
+    assert_fails(&octo(&["eval", &p("moved-base.gptd"), "--task-file", &p("a.toml")]), "input scaling");
     // The run's own task file, whose test-state count the run overrode: the task's own test
     // states are used instead of the run's.
     let out = octo(&["eval", &model, "--task-file", &p("a.toml")]);

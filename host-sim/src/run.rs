@@ -130,7 +130,7 @@ impl RunWriter {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
             Err(e) => return Err(e).with_context(|| format!("moving aside {}", self.final_dir.display())),
         };
-        if let Err(e) = fs::rename(&self.temp_dir, &self.final_dir) {
+        if let Err(e) = rename_into_place(&self.temp_dir, &self.final_dir) {
             // Put the previous complete run back rather than leave it stranded aside.
             if moved_aside {
                 let _ = fs::rename(&old, &self.final_dir);
@@ -181,6 +181,22 @@ impl Drop for RunWriter {
             let _ = write_file(&self.temp_dir.join(INCOMPLETE_FILE), b"the run stopped before it finished\n");
         }
     }
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Makes the next [`rename_into_place`] on this thread fail, as a full disk or a lost
+    /// mount would: the one failure of `finish` a test cannot otherwise provoke.
+    static FAIL_NEXT_RENAME_INTO_PLACE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// The rename that makes a finished run visible under its name.
+fn rename_into_place(from: &Path, to: &Path) -> std::io::Result<()> {
+    #[cfg(test)]
+    if FAIL_NEXT_RENAME_INTO_PLACE.with(|fail| fail.replace(false)) {
+        return Err(std::io::Error::other("injected failure"));
+    }
+    fs::rename(from, to)
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same directory (created
@@ -379,6 +395,28 @@ mod tests {
 
     /// The tests below check what happens to a dead process's directories only where
     /// liveness can be told; on Linux it must be.
+    /// A replacement that cannot be moved into place leaves the previous run where it was,
+    /// whole, and the new one behind under its hidden name.
+    #[test]
+    fn a_replacement_that_fails_at_the_last_step_keeps_the_old_run() {
+        let root = tempfile::tempdir().unwrap();
+        let first = RunWriter::create(root.path(), "r").unwrap();
+        first.write("a.txt", b"old").unwrap();
+        let dir = first.finish(b"{\"old\": true}").unwrap();
+        let second = RunWriter::create(root.path(), "r").unwrap();
+        second.write("a.txt", b"new").unwrap();
+        FAIL_NEXT_RENAME_INTO_PLACE.with(|fail| fail.set(true));
+        let err = second.finish(b"{\"old\": false}").unwrap_err();
+        assert!(format!("{err:#}").contains("injected failure"), "{err:#}");
+        assert_eq!(fs::read_to_string(dir.join("a.txt")).unwrap(), "old");
+        assert_eq!(fs::read_to_string(dir.join(SUMMARY_FILE)).unwrap(), "{\"old\": true}");
+        require_complete(&dir).unwrap();
+        let left: Vec<String> =
+            fs::read_dir(root.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        assert_eq!(left.len(), 2, "the run and the failed replacement, nothing moved aside: {left:?}");
+        assert_eq!(interrupted_runs(root.path()).len(), 1, "the failed replacement is a leftover");
+    }
+
     #[test]
     fn only_a_finished_run_directory_is_complete() {
         let root = tempfile::tempdir().unwrap();
