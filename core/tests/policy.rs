@@ -81,30 +81,13 @@ fn the_paper_schedule_halves_epsilon_after_n_half_successes() {
     }
 }
 
-/// A generator that returns one fixed 32-bit draw, for the boundary draws a random stream
-/// meets once in 2³².
-struct Fixed(u32);
-
-impl TryRng for Fixed {
-    type Error = Infallible;
-    fn try_next_u32(&mut self) -> Result<u32, Infallible> {
-        Ok(self.0)
-    }
-    fn try_next_u64(&mut self) -> Result<u64, Infallible> {
-        panic!("the policy draws 32-bit values only");
-    }
-    fn try_fill_bytes(&mut self, _: &mut [u8]) -> Result<(), Infallible> {
-        panic!("the policy draws 32-bit values only");
-    }
-}
-
 /// ε = 0 never explores, even on the lowest draw, and ε = 1 always does, even on the highest.
 #[test]
 fn the_exploration_threshold_is_exact_at_its_ends() {
     let scores = |a: usize| Ok::<f64, ()>(a as f64);
-    let never = choose(3, scores, EpsilonGreedy::GREEDY, &mut Fixed(0)).unwrap();
+    let never = choose(3, scores, EpsilonGreedy::GREEDY, &mut Draws32::fixed(0)).unwrap();
     assert!(!never.explored && never.action == 2);
-    let always = choose(3, scores, EpsilonGreedy::new(1.0).unwrap(), &mut Fixed(u32::MAX)).unwrap();
+    let always = choose(3, scores, EpsilonGreedy::new(1.0).unwrap(), &mut Draws32::fixed(u32::MAX)).unwrap();
     assert!(always.explored && always.action == 1, "{always:?}");
     assert_eq!(EpsilonGreedy::new(1.0).unwrap().epsilon(), 1.0);
 }
@@ -173,13 +156,23 @@ fn failures_are_typed_errors() {
 
 /// A generator that counts the 32-bit draws taken from it (and fails the test on any other
 /// kind of draw, which the policy must not use).
-struct Counting(Xoshiro256PlusPlus, usize);
+struct Draws32<F: FnMut() -> u32> {
+    next: F,
+    taken: usize,
+}
 
-impl TryRng for Counting {
+impl Draws32<Box<dyn FnMut() -> u32>> {
+    /// The same draw every time, for the boundary draws a random stream meets once in 2³².
+    fn fixed(draw: u32) -> Self {
+        Draws32 { next: Box::new(move || draw), taken: 0 }
+    }
+}
+
+impl<F: FnMut() -> u32> TryRng for Draws32<F> {
     type Error = Infallible;
     fn try_next_u32(&mut self) -> Result<u32, Infallible> {
-        self.1 += 1;
-        Ok(self.0.next_u32())
+        self.taken += 1;
+        Ok((self.next)())
     }
     fn try_next_u64(&mut self) -> Result<u64, Infallible> {
         panic!("the policy draws 32-bit values only");
@@ -194,12 +187,13 @@ impl TryRng for Counting {
 /// exploratory action. Identical consumption keeps seeded runs reproducible across changes.
 #[test]
 fn each_choice_consumes_a_documented_number_of_draws() {
-    let mut rng = Counting(Xoshiro256PlusPlus::seed_from_u64(6), 0);
+    let mut source = Xoshiro256PlusPlus::seed_from_u64(6);
+    let mut rng = Draws32 { next: move || source.next_u32(), taken: 0 };
     for (n, epsilon) in [(1usize, 0.0), (1, 1.0), (2, 0.0), (5, 0.0), (2, 1.0), (5, 1.0), (4, 0.5)] {
         for _ in 0..200 {
-            let before = rng.1;
+            let before = rng.taken;
             let c = choose(n, |a| Ok::<f64, ()>(a as f64), EpsilonGreedy::new(epsilon).unwrap(), &mut rng).unwrap();
-            let draws = rng.1 - before;
+            let draws = rng.taken - before;
             let expected = if n == 1 {
                 0
             } else if c.explored {
@@ -212,12 +206,12 @@ fn each_choice_consumes_a_documented_number_of_draws() {
         }
     }
     // An empty action set draws nothing either.
-    let before = rng.1;
+    let before = rng.taken;
     assert_eq!(
         choose(0, |_| Ok::<f64, ()>(0.0), EpsilonGreedy::new(1.0).unwrap(), &mut rng),
         Err(PolicyError::NoActions)
     );
-    assert_eq!(rng.1, before);
+    assert_eq!(rng.taken, before);
 }
 
 /// A Q table over 1-dimensional states.
