@@ -137,8 +137,10 @@ fn run_qemu_to_exit(elf: &Path) -> (std::process::ExitStatus, String, String) {
     (status, output, err)
 }
 
-/// The on-target runner that `cd firmware && cargo test` relies on fails a program with a
-/// failing test: exit status 1 through semihosting, and the failure counted in the summary.
+/// The on-target test runner (`gptd_firmware::harness::run`, which every `firmware/tests`
+/// program uses) fails a program with a failing test: exit status 1 through semihosting,
+/// and the failure counted in the summary. Run with the QEMU command line of
+/// firmware/.cargo/config.toml's runner, as copied in [`run_qemu`].
 #[test]
 fn the_on_target_runner_fails_a_program_whose_test_fails() {
     require_tools();

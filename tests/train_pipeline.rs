@@ -10,7 +10,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use gptd_core::frozen::format::ModelHeader;
 use gptd_core::{FrozenModel, QFunction, ValueFunction};
+use host_sim::arm::{ArmConfig, ArmModel, BaseMode, Preset};
 use host_sim::controller::{Controller, ModelRef};
 use host_sim::env::Environment;
 use host_sim::eval::{Evaluator, TestSet, evaluate, random_policy, run_episode};
@@ -651,7 +653,8 @@ impl CliScratch {
 }
 
 /// `octo simulate` reports each circle's first contact in the interval that made it, at a
-/// time inside that interval (5 time units each on rl-competition), not from its start.
+/// time inside that interval, not from its start (the circles are met in intervals 4 and 5
+/// of an all-dorsal bend).
 #[test]
 fn simulate_times_a_first_contact_on_the_whole_run() {
     let out = octo(&[
@@ -672,9 +675,11 @@ fn simulate_times_a_first_contact_on_the_whole_run() {
     let printed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let contacts = printed["contacts"].as_array().unwrap();
     assert_eq!(contacts.len(), 2, "{printed}");
+    let arm = ArmConfig::preset(Preset::RlCompetition, BaseMode::Rotating);
+    let interval = ArmModel::new(arm).unwrap().decision_interval();
     for contact in contacts {
         let (step, time) = (contact["step"].as_f64().unwrap(), contact["time"].as_f64().unwrap());
-        assert!(step >= 2.0 && (step - 1.0) * 5.0 < time && time <= step * 5.0, "{contact}");
+        assert!(step >= 2.0 && (step - 1.0) * interval < time && time <= step * interval, "{contact}");
     }
 }
 
@@ -835,7 +840,8 @@ fn the_command_line_reports_errors_plainly() {
     // With no fingerprint the input scaling is the model's only tie to its task: a base centre
     // (the scaling's offset) moved by 0.5 is refused, though the scales agree.
     let mut moved = std::fs::read(p("unmarked.gptd")).unwrap();
-    moved[64..68].copy_from_slice(&0.5f32.to_le_bytes());
+    let offset_0 = ModelHeader::parse(&moved).unwrap().layout().unwrap().scaling;
+    moved[offset_0..offset_0 + 4].copy_from_slice(&0.5f32.to_le_bytes());
     let body = moved.len() - 4;
     let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&moved[..body]);
     moved[body..].copy_from_slice(&crc.to_le_bytes());
@@ -1259,7 +1265,6 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
         refused("model.gptd is not a valid model");
     }
     std::fs::write(&shipped, &intact).unwrap();
-    firmware_data_is_what_its_runs_hold(&p_run, &s, &p("firmware-data-made"));
     let move_goal = |run: &str| {
         let path = format!("{run}/task.toml");
         let mut task = TaskSpec::load(Path::new(&path)).unwrap();
@@ -1276,11 +1281,20 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
 
 /// `octo firmware-data` on two finished runs: the shipped models are the runs' own bytes,
 /// each successor is terminal exactly when its reward is a terminal one (the scratch task has
-/// no energy penalty, so a running step pays −1), the host's lookahead decisions are the f64
+/// no energy penalty, so a running step pays exactly the step reward), the host's lookahead decisions are the f64
 /// model's greedy choices on that table, and the learning stream decodes.
-fn firmware_data_is_what_its_runs_hold(opi_run: &str, sarsa_run: &str, out: &str) {
+#[test]
+fn firmware_data_writes_what_its_runs_hold() {
     use host_sim::firmware_data::{read_decisions, read_transitions};
     const D: usize = 88;
+    let scratch = CliScratch::new();
+    let train = |extra: &[&str]| scratch.train(&[&["--episodes", "2", "--test-states", "3"], extra].concat());
+    for (name, method) in [("p", "opi"), ("s", "sarsa")] {
+        let out = train(&["--name", name, "--method", method]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let (opi_run, sarsa_run) = (&format!("{}/p", scratch.runs), &format!("{}/s", scratch.runs));
+    let out = &scratch.path("firmware-data");
     let made = octo(&["firmware-data", "--opi-run", opi_run, "--sarsa-run", sarsa_run, "--out", out]);
     assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
     let bytes = |path: String| std::fs::read(path).unwrap();
@@ -1290,14 +1304,16 @@ fn firmware_data_is_what_its_runs_hold(opi_run: &str, sarsa_run: &str, out: &str
     assert_eq!(decisions.cases.len(), 3, "one case per test state of the run");
     let f64_bytes = bytes(format!("{opi_run}/model-f64.gptd"));
     let value_model = FrozenModel::<f64, D>::parse(&f64_bytes).unwrap();
+    assert_eq!(decisions.discount, value_model.header().discount as f32);
     let gamma = f64::from(decisions.discount);
-    assert_eq!(gamma, value_model.header().discount);
+    let rewards = TaskSpec::load(&Path::new(opi_run).join("task.toml")).unwrap().rewards;
+    assert_eq!(rewards.energy_penalty, 0.0, "a running step pays exactly rewards.step");
     let mut terminal = 0;
     for (case, expected) in decisions.cases.iter().zip(&decisions.expectations) {
         let mut scores = Vec::new();
         for outcome in &case.outcomes {
             let reward = f64::from(outcome.reward);
-            assert_eq!(outcome.next.is_none(), reward != -1.0, "reward {reward}");
+            assert_eq!(outcome.next.is_none(), reward != rewards.step as f32 as f64, "reward {reward}");
             terminal += usize::from(outcome.next.is_none());
             let future = outcome.next.map_or(0.0, |x| gamma * value_model.value(&x.map(f64::from)).unwrap());
             scores.push(reward + future);

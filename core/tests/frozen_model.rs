@@ -541,8 +541,9 @@ fn mismatched_queries_are_typed_errors() {
     assert_eq!(sarsa.q_variance(&x, 0, &mut scratch[..m - 1]), Err(PredictError::ScratchTooSmall { needed: m }));
 }
 
-/// A learner whose values are finite in f64 but not in f32 is refused as such when frozen
-/// to f32 (the narrowed value is checked, not the wide one).
+/// A learner with a stored value finite in f64 but not in f32 (here its input scaling's
+/// offset, 1e39) is refused as such when frozen to f32: the narrowed value is checked, not
+/// the wide one.
 #[test]
 fn values_that_overflow_f32_are_refused_when_frozen_to_it() {
     let mut l: L64 = Learner::new(Polynomial::paper(), config(NoiseModel::Deterministic), VecStorage::new(8));

@@ -117,9 +117,10 @@ mod tests {
         assert_eq!(solid.len(), 1, "{solid:?}");
         let (first, last) = (solid[0][0], solid[0][solid[0].len() - 1]);
         assert!(near(first.1, bottom) && near(last.1, top), "success {first:?} → {last:?}, axis {top}–{bottom}");
-        let dashes = polylines(&svg, "#1F77B4", "1");
-        let (first, last) = (dashes[0][0], *dashes.last().unwrap().last().unwrap());
-        assert!(near(first.1, top) && near(last.1, bottom), "time {first:?} → {last:?}, axis {top}–{bottom}");
-        assert!(first.0 < last.0);
+        // Dashed: the line may end in a gap, up to one dash pattern (6 + 4 px) short.
+        let dashes: Vec<(f64, f64)> = polylines(&svg, "#1F77B4", "1").concat();
+        let lowest = dashes.iter().map(|p| p.1).fold(f64::MIN, f64::max);
+        assert!(near(dashes[0].1, top), "time starts at {:?}, axis {top}–{bottom}", dashes[0]);
+        assert!(lowest <= bottom + 1.5 && lowest >= bottom - 10.0, "time ends at y = {lowest}, axis {top}–{bottom}");
     }
 }

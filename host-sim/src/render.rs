@@ -174,7 +174,7 @@ pub fn state_svg(model: &ArmModel, state: &ArmState, circles: &[Circle], opts: &
 
 #[cfg(test)]
 mod tests {
-    use super::{RenderOptions, trajectory_svg};
+    use super::{CIRCLE_COLOURS, RenderOptions, trajectory_svg};
     use crate::arm::{ArmConfig, ArmModel, BaseMode, Circle, Preset};
 
     /// A numeric attribute of an SVG element line.
@@ -183,7 +183,7 @@ mod tests {
         value.unwrap_or_else(|| panic!("no {name} in {line}")).parse().unwrap()
     }
 
-    /// The goal is drawn green and the obstacle red, where they are: y grows upwards in the
+    /// The goal is drawn in the first colour (green) and the obstacle in the second (red), where they are: y grows upwards in the
     /// scene and downwards in the picture, and one scale serves both axes.
     #[test]
     fn the_circles_are_drawn_where_they_are_in_their_colours() {
@@ -203,7 +203,7 @@ mod tests {
                 .filter(|l| l.starts_with("<circle") && l.contains(&format!("fill=\"{colour}\" fill-opacity")))
                 .collect()
         };
-        let (green, red) = (filled("#2e9e44"), filled("#c8323c"));
+        let (green, red) = (filled(CIRCLE_COLOURS[0]), filled(CIRCLE_COLOURS[1]));
         assert_eq!((green.len(), red.len()), (1, 1), "{svg}");
         // The base cross: `M{x − d} {y}H… M{x} {y − d}V…`.
         let cross = svg.lines().find(|l| l.starts_with("<path d=\"M")).unwrap();
@@ -222,6 +222,6 @@ mod tests {
         assert!(near(gx, 6.0 * scale) && near(gy, -5.0 * scale), "goal at ({gx}, {gy}) from the base");
         assert!(near(ox, 3.0 * scale) && near(oy, 2.0 * scale), "obstacle at ({ox}, {oy}) from the base");
         assert!(svg.contains(">a &lt; b &amp; c</text>"));
-        assert!(attribute(svg.lines().next().unwrap(), "width") == 640.0);
+        assert_eq!(attribute(svg.lines().next().unwrap(), "width"), RenderOptions::default().width_px);
     }
 }

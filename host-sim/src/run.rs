@@ -202,8 +202,11 @@ fn rename_into_place(from: &Path, to: &Path) -> std::io::Result<()> {
 /// Writes `bytes` to `path` atomically: a temporary file in the same directory (created
 /// if missing), flushed, then renamed over the target, so a reader never sees a
 /// half-written file. The temporary file is removed if anything fails. A symbolic link is
-/// written through, as the shell's `>` would, rather than replaced by a file.
+/// followed: the file it points to is replaced and the link kept (rather than the link
+/// replaced by a file). Missing directories are created for `path` as given, not for a
+/// link's target.
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    create_parent(path)?;
     let path = &through_links(path)?;
     let tmp = stage(path, bytes)?;
     fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display())).inspect_err(
@@ -234,11 +237,35 @@ pub(crate) fn through_links(path: &Path) -> Result<PathBuf> {
     bail!("{}: more than {MAX_LINKS} symbolic links to follow", path.display())
 }
 
-/// Writes `bytes` beside `path` under a hidden temporary name and syncs it; returns that name
-/// (removed again if the write fails).
+/// The directory `path` is in (`.` for a bare file name).
+fn parent_of(path: &Path) -> &Path {
+    path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
+}
+
+/// Creates the directory `path` is in, if missing.
+fn create_parent(path: &Path) -> Result<()> {
+    let dir = parent_of(path);
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
+}
+
+/// Whether two paths name one file however they are spelled (`a.svg`, `./a.svg`, an absolute
+/// path, a symbolic link to it, even one whose target does not exist yet). The files need not
+/// exist: their directories are compared resolved, with the file names.
+pub(crate) fn same_file(a: &Path, b: &Path) -> bool {
+    let resolved = |p: &Path| {
+        let p = &through_links(p).ok()?;
+        if let Ok(file) = fs::canonicalize(p) {
+            return Some(file);
+        }
+        Some(fs::canonicalize(parent_of(p)).ok()?.join(p.file_name()?))
+    };
+    a == b || matches!((resolved(a), resolved(b)), (Some(x), Some(y)) if x == y)
+}
+
+/// Writes `bytes` beside `path` (whose directory exists) under a hidden temporary name and
+/// syncs it; returns that name (removed again if the write fails).
 fn stage(path: &Path, bytes: &[u8]) -> Result<PathBuf> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let dir = parent_of(path);
     let name = path.file_name().with_context(|| format!("{} has no file name", path.display()))?;
     let tmp = dir.join(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
     let result = (|| -> Result<()> {
@@ -262,6 +289,13 @@ fn stage(path: &Path, bytes: &[u8]) -> Result<PathBuf> {
 /// succeeded (which the checks before make unlikely) is reported with the files it had
 /// already replaced.
 pub fn write_files(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
+    for (i, (path, _)) in files.iter().enumerate() {
+        // Two names of one file (one through a link) would share a temporary name too.
+        if let Some((other, _)) = files[..i].iter().find(|(other, _)| same_file(other, path)) {
+            bail!("{} and {} name the same file", other.display(), path.display());
+        }
+        create_parent(path)?;
+    }
     let files: Vec<(PathBuf, &[u8])> =
         files.iter().map(|(path, bytes)| Ok((through_links(path)?, bytes.as_slice()))).collect::<Result<_>>()?;
     for (path, _) in &files {
@@ -393,8 +427,6 @@ mod tests {
         assert_eq!(fs::read(&b).unwrap(), b"new b");
     }
 
-    /// The tests below check what happens to a dead process's directories only where
-    /// liveness can be told; on Linux it must be.
     /// A replacement that cannot be moved into place leaves the previous run where it was,
     /// whole, and the new one behind under its hidden name.
     #[test]
@@ -478,8 +510,19 @@ mod tests {
         let looped = dir.path().join("loop");
         std::os::unix::fs::symlink("loop", &looped).unwrap();
         assert!(format!("{:#}", write_file(&looped, b"x").unwrap_err()).contains("symbolic links"));
+        // No directory is made for a link's target.
+        let nowhere = dir.path().join("to-nowhere");
+        std::os::unix::fs::symlink(dir.path().join("missing/x.txt"), &nowhere).unwrap();
+        assert!(write_file(&nowhere, b"x").is_err());
+        assert!(!dir.path().join("missing").exists());
+        // A set naming one file twice is refused before anything is written.
+        let twice = [(kept.clone(), b"a".to_vec()), (to_kept.clone(), b"b".to_vec())];
+        assert!(format!("{:#}", write_files(&twice).unwrap_err()).contains("name the same file"));
+        assert_eq!(std::fs::read_to_string(&kept).unwrap(), "new");
     }
 
+    /// The tests below check what happens to a dead process's directories only where
+    /// liveness can be told; on Linux it must be.
     #[test]
     fn process_liveness_is_known_on_linux() {
         if cfg!(target_os = "linux") {

@@ -216,6 +216,8 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     let config = StreamConfig {
         noise: NoiseModel::Deterministic,
         kernel: Polynomial { offset: 1.0, degree: 3, amplitude: training.kernel_amplitude as f32 },
+        // The firmware's compiled-in learner (firmware/src/learn.rs) learns undiscounted, as
+        // every task does, and refuses a stream recorded with another γ.
         discount: 1.0,
         noise_variance: training.noise_variance as f32,
         ald_threshold: training.ald_threshold as f32,

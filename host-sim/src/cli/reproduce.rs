@@ -485,7 +485,7 @@ fn read_curve(path: &Path) -> Result<Curve> {
 
 #[cfg(test)]
 mod tests {
-    use super::{PAPER, SeedResult, censored_stat, first_at_or_above, read_curve, stat, table_row};
+    use super::{PaperResult, SeedResult, censored_stat, first_at_or_above, read_curve, stat, table_row};
 
     #[test]
     fn a_curve_line_that_does_not_parse_is_an_error_not_a_missing_point() {
@@ -535,13 +535,14 @@ mod tests {
             wall_s: dictionary as f64 / 4.0,
         };
         let seeds = [seed(Some(8), 0.9, 1.0, 120), seed(None, 0.5, 0.75, 100), seed(Some(12), 0.95, 1.0, 140)];
-        let row = table_row("fixed-zero-g", &PAPER[0], 60, &seeds);
+        let paper = PaperResult { target: 1.0, episodes: 10, dictionary: Some(200), note: "the paper's note" };
+        let row = table_row("fixed-zero-g", &paper, 60, &seeds);
         let cells: Vec<&str> = row.trim_matches('|').split(" | ").map(str::trim).collect();
         assert_eq!(
             cells,
             [
                 "fixed-zero-g",
-                "100 % after 10 episodes",
+                "the paper's note",
                 "100 %",
                 "12 (8–>60) (2/3 seeds reached it; paper 10)",
                 "90 % (50 %–95 %)",
@@ -553,8 +554,10 @@ mod tests {
             "{row}"
         );
         // The obstacle task's target is a peak, and its paper figure approximate.
-        let row = table_row("rotating-obstacle", &PAPER[3], 40, &seeds[1..2]);
+        let paper = PaperResult { target: 0.4, episodes: 1000, dictionary: None, note: "peak" };
+        let row = table_row("rotating-obstacle", &paper, 40, &seeds[1..2]);
         assert!(row.contains("| peak ≥ 40 % | >40 (0/1 seeds reached it; paper ≈ 1000) |"), "{row}");
+        assert!(row.contains("| 100 (–) |"), "no paper dictionary size: {row}");
     }
 
     #[test]

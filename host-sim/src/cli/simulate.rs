@@ -71,21 +71,6 @@ fn parse_floats(s: &str, what: &str) -> Result<Vec<f64>> {
         .collect()
 }
 
-/// Whether two output paths name one file however they are spelled (`a.svg`, `./a.svg`, an
-/// absolute path, a symbolic link to it, even one whose target does not exist yet). The files
-/// need not exist yet: their directories are compared resolved, with the file names.
-fn same_target(a: &Path, b: &Path) -> bool {
-    let resolved = |p: &Path| {
-        let p = &crate::run::through_links(p).ok()?;
-        if let Ok(file) = std::fs::canonicalize(p) {
-            return Some(file);
-        }
-        let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        Some(std::fs::canonicalize(dir).ok()?.join(p.file_name()?))
-    };
-    a == b || matches!((resolved(a), resolved(b)), (Some(x), Some(y)) if x == y)
-}
-
 /// One row of a recorded trajectory.
 struct Row {
     step: u64,
@@ -157,7 +142,7 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     }
     if let (Some(record), Some(svg)) = (&args.record, &args.svg) {
         // Both are written whole to a temporary name and renamed: the second would replace the first.
-        ensure!(!same_target(record, svg), "--record and --svg name the same file {}", record.display());
+        ensure!(!crate::run::same_file(record, svg), "--record and --svg name the same file {}", record.display());
     }
     let model = ArmModel::new(config.clone()).context("invalid simulator configuration")?;
     // Frames split each interval into equal parts integrated back to back: the same substeps.
