@@ -218,7 +218,7 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// The file that `path` names once its symbolic links (if any) are followed; it need not
 /// exist. The rename of an atomic write would otherwise replace the link itself.
-pub(crate) fn through_links(path: &Path) -> Result<PathBuf> {
+fn through_links(path: &Path) -> Result<PathBuf> {
     // As many links as Linux follows before it gives up (ELOOP).
     const MAX_LINKS: usize = 40;
     let mut current = path.to_path_buf();
