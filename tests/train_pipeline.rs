@@ -142,11 +142,17 @@ fn never() -> AtomicBool {
 /// 64-byte header removed, checksum recomputed), as a freezer that records none writes it.
 fn without_task_fingerprint(model: &[u8]) -> Vec<u8> {
     assert_ne!(model[11] & 8, 0, "the model records a task fingerprint");
-    let mut out = [&model[..64], &model[72..model.len() - 4]].concat();
+    let mut out = [&model[..64], &model[72..]].concat();
     out[11] &= !8;
-    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&out);
-    out.extend_from_slice(&crc.to_le_bytes());
+    reseal(&mut out);
     out
+}
+
+/// Recomputes a model file's trailing CRC-32 after an edit.
+fn reseal(model: &mut [u8]) {
+    let body = model.len() - 4;
+    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&model[..body]);
+    model[body..].copy_from_slice(&crc.to_le_bytes());
 }
 
 fn read_summary(dir: impl AsRef<Path>) -> serde_json::Value {
@@ -650,6 +656,11 @@ impl CliScratch {
         args.extend(extra);
         octo(&args)
     }
+
+    /// [`CliScratch::train`] for two episodes on three test states.
+    fn train_briefly(&self, extra: &[&str]) -> Output {
+        self.train(&[&["--episodes", "2", "--test-states", "3"], extra].concat())
+    }
 }
 
 /// `octo simulate` reports each circle's first contact in the interval that made it, at a
@@ -842,9 +853,7 @@ fn the_command_line_reports_errors_plainly() {
     let mut moved = std::fs::read(p("unmarked.gptd")).unwrap();
     let offset_0 = ModelHeader::parse(&moved).unwrap().layout().unwrap().scaling;
     moved[offset_0..offset_0 + 4].copy_from_slice(&0.5f32.to_le_bytes());
-    let body = moved.len() - 4;
-    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&moved[..body]);
-    moved[body..].copy_from_slice(&crc.to_le_bytes());
+    reseal(&mut moved);
     std::fs::write(p("moved-base.gptd"), moved).unwrap();
     assert_fails(&octo(&["eval", &p("moved-base.gptd"), "--task-file", &p("a.toml")]), "input scaling");
     // The run's own task file, whose test-state count the run overrode: the task's own test
@@ -1199,7 +1208,7 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
     let scratch = CliScratch::new();
     let p = |f: &str| scratch.path(f);
     let (runs, task_file) = (scratch.runs.clone(), scratch.task_file.clone());
-    let train = |extra: &[&str]| scratch.train(&[&["--episodes", "2", "--test-states", "3"], extra].concat());
+    let train = |extra: &[&str]| scratch.train_briefly(extra);
     for bad in ["0", "-1", "NaN", "inf"] {
         assert_fails(&train(&[&format!("--kernel-length-scale={bad}"), "--name", "bad"]), "length scale");
     }
@@ -1288,7 +1297,7 @@ fn firmware_data_writes_what_its_runs_hold() {
     use host_sim::firmware_data::{read_decisions, read_transitions};
     const D: usize = 88;
     let scratch = CliScratch::new();
-    let train = |extra: &[&str]| scratch.train(&[&["--episodes", "2", "--test-states", "3"], extra].concat());
+    let train = |extra: &[&str]| scratch.train_briefly(extra);
     for (name, method) in [("p", "opi"), ("s", "sarsa")] {
         let out = train(&["--name", name, "--method", method]);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

@@ -775,8 +775,7 @@ mod tests {
                 usize::MAX => edited.extend_from_slice(&value.to_le_bytes()),
                 at => edited[at..at + 4].copy_from_slice(&value.to_le_bytes()),
             }
-            edited.extend_from_slice(&CRC.checksum(&edited).to_le_bytes());
-            format!("{:#}", decode_decisions::<D>(&edited).unwrap_err())
+            format!("{:#}", decode_decisions::<D>(&seal(edited)).unwrap_err())
         };
         let first_outcome = 28 + 4 * D;
         let expectations = first_outcome + 3 * (8 + 4 * D);
@@ -820,8 +819,7 @@ mod tests {
         assert_eq!(back, TransitionsFile { config, records, reference });
         let mut longer = bytes[..bytes.len() - 4].to_vec();
         longer.extend_from_slice(&[0; 4]);
-        longer.extend_from_slice(&CRC.checksum(&longer).to_le_bytes());
-        assert!(format!("{:#}", decode_transitions::<D>(&longer).unwrap_err()).contains("4 trailing bytes"));
+        assert!(format!("{:#}", decode_transitions::<D>(&seal(longer)).unwrap_err()).contains("4 trailing bytes"));
     }
 
     #[test]
