@@ -112,13 +112,32 @@ pub struct Decisions<'a> {
     pub discount: f32,
 }
 
-const DECISIONS_HEADER: usize = 28;
-
 impl<'a> Decisions<'a> {
+    /// Bytes before the first record.
+    pub const HEADER_LEN: usize = 28;
+    /// Where the header's discount γ (`f32`) is.
+    pub const DISCOUNT_AT: usize = 24;
+
+    /// Bytes of one test state's record with `actions` actions.
+    pub const fn record_len(actions: usize) -> usize {
+        4 * D + actions * (8 + 4 * D) + 24
+    }
+
+    /// Bytes of a whole file of `states` records with `actions` actions, checksum included.
+    pub const fn file_len(states: usize, actions: usize) -> usize {
+        Self::HEADER_LEN + states * Self::record_len(actions) + 4
+    }
+
+    /// Where, within a record, `action`'s outcome (reward, terminal flag, successor) starts;
+    /// `action` = `actions` gives the host's decisions, which follow the last outcome.
+    pub const fn outcome_at(action: usize) -> usize {
+        4 * D + action * (8 + 4 * D)
+    }
+
     /// Validates the whole file.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, DataError> {
-        if bytes.len() < DECISIONS_HEADER + 4 {
-            return Err(DataError::Truncated { needed: DECISIONS_HEADER + 4, found: bytes.len() });
+        if bytes.len() < Self::HEADER_LEN + 4 {
+            return Err(DataError::Truncated { needed: Self::HEADER_LEN + 4, found: bytes.len() });
         }
         if &bytes[..8] != b"OCTODECI" || u16::from_le_bytes([bytes[8], bytes[9]]) != 1 || bytes[10..12] != [0, 0] {
             return Err(DataError::BadHeader);
@@ -129,18 +148,18 @@ impl<'a> Decisions<'a> {
         }
         let states = u32_at(bytes, 16) as usize;
         let actions = u32_at(bytes, 20) as usize;
-        let discount = f32_at(bytes, 24);
+        let discount = f32_at(bytes, Self::DISCOUNT_AT);
         if states == 0 || !(2..=64).contains(&actions) || !(0.0..=1.0).contains(&discount) {
             return Err(DataError::Shape);
         }
         let record = Self::record_len(actions);
         let needed =
-            states.checked_mul(record).and_then(|n| n.checked_add(DECISIONS_HEADER + 4)).ok_or(DataError::Shape)?;
+            states.checked_mul(record).and_then(|n| n.checked_add(Self::HEADER_LEN + 4)).ok_or(DataError::Shape)?;
         check_tail(bytes, needed)?;
         let file = Decisions { bytes, states, actions, discount };
         for i in 0..states {
             let case = file.case(i);
-            let bad_terminal = (0..actions).any(|a| u32_at(case.bytes, case.outcome_offset(a) + 4) > 1);
+            let bad_terminal = (0..actions).any(|a| u32_at(case.bytes, Self::outcome_at(a) + 4) > 1);
             let e = case.expectations();
             if bad_terminal || e.0.action >= actions || e.1.action >= actions {
                 return Err(DataError::Shape);
@@ -149,14 +168,10 @@ impl<'a> Decisions<'a> {
         Ok(file)
     }
 
-    fn record_len(actions: usize) -> usize {
-        4 * D + actions * (8 + 4 * D) + 24
-    }
-
     /// Test case `i` (0 ≤ i < states).
     pub fn case(&self, i: usize) -> Case<'a> {
         let len = Self::record_len(self.actions);
-        let start = DECISIONS_HEADER + i * len;
+        let start = Self::HEADER_LEN + i * len;
         Case { bytes: &self.bytes[start..start + len], actions: self.actions }
     }
 }
@@ -174,10 +189,6 @@ impl Case<'_> {
         state_at(self.bytes, 0, out);
     }
 
-    fn outcome_offset(&self, action: usize) -> usize {
-        4 * D + action * (8 + 4 * D)
-    }
-
     /// Number of actions.
     pub fn actions(&self) -> usize {
         self.actions
@@ -186,7 +197,7 @@ impl Case<'_> {
     /// The reward of `action` and, unless the successor is terminal, the successor decoded
     /// into `out` (returns `true` when there is one).
     pub fn outcome(&self, action: usize, out: &mut [f32; D]) -> (f32, bool) {
-        let o = self.outcome_offset(action);
+        let o = Decisions::outcome_at(action);
         let reward = f32_at(self.bytes, o);
         let terminal = u32_at(self.bytes, o + 4) == 1;
         if !terminal {
@@ -197,7 +208,7 @@ impl Case<'_> {
 
     /// The host's (state-value lookahead, GPSARSA) decisions.
     pub fn expectations(&self) -> (HostDecision, HostDecision) {
-        let o = self.outcome_offset(self.actions);
+        let o = Decisions::outcome_at(self.actions);
         let read = |at: usize| HostDecision {
             action: u32_at(self.bytes, at) as usize,
             best: f32_at(self.bytes, at + 4),

@@ -138,10 +138,10 @@ fn tie_and_agreement_rules(_: &mut Context) -> Outcome {
 }
 
 const SMALL_ACTIONS: usize = 2;
-const SMALL_LEN: usize = 28 + 4 * D + SMALL_ACTIONS * (8 + 4 * D) + 24 + 4;
+const SMALL_LEN: usize = Decisions::file_len(1, SMALL_ACTIONS);
 /// Where the record's parts start in the one-state file.
-const SMALL_TERMINAL_0: usize = 28 + 4 * D + 4;
-const SMALL_OPI: usize = 28 + 4 * D + SMALL_ACTIONS * (8 + 4 * D);
+const SMALL_TERMINAL_0: usize = Decisions::HEADER_LEN + Decisions::outcome_at(0) + 4;
+const SMALL_OPI: usize = Decisions::HEADER_LEN + Decisions::outcome_at(SMALL_ACTIONS);
 /// `.bss`, not the stack: the file is 1.1 KiB and the stack budget is 8 KiB.
 static SMALL: ConstStaticCell<[u8; SMALL_LEN]> = ConstStaticCell::new([0; SMALL_LEN]);
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
@@ -219,7 +219,7 @@ fn a_small_decisions_file_is_read_and_checked(cx: &mut Context) -> Outcome {
     refused(SMALL_TERMINAL_0, 2u32.to_le_bytes(), "terminal flag 2")?;
     refused(SMALL_OPI, 2u32.to_le_bytes(), "expected lookahead action 2")?;
     refused(SMALL_OPI + 12, 2u32.to_le_bytes(), "expected GPSARSA action 2")?;
-    refused(24, 1.5f32.to_le_bytes(), "discount 1.5")?;
+    refused(Decisions::DISCOUNT_AT, 1.5f32.to_le_bytes(), "discount 1.5")?;
     ensure!(Decisions::parse(bytes).is_ok(), "the restored file parses");
     Ok(())
 }

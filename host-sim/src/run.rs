@@ -186,8 +186,29 @@ impl Drop for RunWriter {
 #[cfg(test)]
 thread_local! {
     /// Makes the next [`rename_into_place`] on this thread fail, as a full disk or a lost
-    /// mount would: the one failure of `finish` a test cannot otherwise provoke.
+    /// mount would: the one failure of `finish` a test cannot otherwise provoke. Set only
+    /// through [`FailNextRenameIntoPlace`].
     static FAIL_NEXT_RENAME_INTO_PLACE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Arms [`FAIL_NEXT_RENAME_INTO_PLACE`] while it lives: a test that stops before the rename
+/// it meant to fail leaves the hook disarmed for whatever runs next on its thread.
+#[cfg(test)]
+struct FailNextRenameIntoPlace;
+
+#[cfg(test)]
+impl FailNextRenameIntoPlace {
+    fn arm() -> Self {
+        FAIL_NEXT_RENAME_INTO_PLACE.with(|fail| fail.set(true));
+        Self
+    }
+}
+
+#[cfg(test)]
+impl Drop for FailNextRenameIntoPlace {
+    fn drop(&mut self) {
+        FAIL_NEXT_RENAME_INTO_PLACE.with(|fail| fail.set(false));
+    }
 }
 
 /// The rename that makes a finished run visible under its name.
@@ -437,8 +458,9 @@ mod tests {
         let dir = first.finish(b"{\"old\": true}").unwrap();
         let second = RunWriter::create(root.path(), "r").unwrap();
         second.write("a.txt", b"new").unwrap();
-        FAIL_NEXT_RENAME_INTO_PLACE.with(|fail| fail.set(true));
+        let failing = FailNextRenameIntoPlace::arm();
         let err = second.finish(b"{\"old\": false}").unwrap_err();
+        drop(failing);
         assert!(format!("{err:#}").contains("injected failure"), "{err:#}");
         assert_eq!(fs::read_to_string(dir.join("a.txt")).unwrap(), "old");
         assert_eq!(fs::read_to_string(dir.join(SUMMARY_FILE)).unwrap(), "{\"old\": true}");
