@@ -287,4 +287,88 @@ mod tests {
             assert_eq!((r.step, r.goal, r.obstacle), (-1.0, 10.0, -2.0), "{name}: the paper's rewards");
         }
     }
+
+    #[test]
+    fn kernel_inputs_are_positions_about_the_base_centre_and_velocities() {
+        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        let [cx, cy] = env.model().base_center();
+        assert_ne!(cx, cy, "a swap of x and y must show");
+        let f = env.task().features;
+        let scaling = env.scaling();
+        for node in 0..STATE_DIM / 4 {
+            let at = 4 * node;
+            assert_eq!(scaling.offset[at..at + 4], [cx, cy, 0.0, 0.0], "node {node}");
+            let (p, v) = (f.position_scale, f.velocity_scale);
+            assert_eq!(scaling.scale[at..at + 4], [p, p, v, v], "node {node}");
+        }
+    }
+
+    /// A failure is no outcome of the task: the step reports the state it started from, no
+    /// energy, and the task's `failure` reward (not the step's).
+    #[test]
+    fn a_failing_simulation_ends_with_the_failure_reward_from_the_start_state() {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        task.rewards.failure = -7.0;
+        let env = Environment::new(task).unwrap();
+        let mut start = env.model().initial_state();
+        start.nodes_mut()[2][3] = 1e200;
+        let t = env.step(&start, 0, &mut env.workspace()).unwrap();
+        assert!(matches!(t.outcome, Outcome::Failure(SimError::NonFinite { .. })), "{:?}", t.outcome);
+        assert_eq!((t.reward, t.energy), (-7.0, 0.0));
+        assert_eq!(t.state.nodes(), start.nodes());
+    }
+
+    /// Task 1 with a tip-contact goal and a small obstacle where some action's first
+    /// decision moves a node far from the tip, and that action's transition into it.
+    fn tip_goal_and_an_obstacle_off_the_tip() -> (Environment, Transition) {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        task.goal.contact = ContactPart::Tip;
+        let plain = Environment::new(task.clone()).unwrap();
+        let start = plain.model().initial_state();
+        let before = start.nodes();
+        let mut candidates: Vec<(f64, CircleSpec)> = Vec::new();
+        for t in first_steps(&plain) {
+            // The last three pairs of nodes make up and neighbour the tip segment.
+            for (b, a) in before.iter().zip(t.state.nodes()).take(before.len() - 6) {
+                let moved = (a[0] - b[0]).hypot(a[1] - b[1]);
+                candidates.push((moved, CircleSpec { x: a[0], y: a[1], radius: 0.2 * moved }));
+            }
+        }
+        candidates.sort_by(|a, b| b.0.total_cmp(&a.0));
+        for (_, obstacle) in candidates {
+            let mut with = task.clone();
+            with.obstacle = Some(obstacle);
+            // Circles that touch the initial arm or the goal are not tasks.
+            let Ok(env) = Environment::new(with) else { continue };
+            if let Some(hit) = first_steps(&env).into_iter().find(|t| matches!(t.outcome, Outcome::Obstacle { .. })) {
+                assert!(!crate::arm::contact::tip_touches(hit.state.nodes(), &env.circles()[1]));
+                return (env, hit);
+            }
+        }
+        panic!("no first step reaches an obstacle placed off the tip");
+    }
+
+    /// The obstacle stops the arm wherever it touches, whatever part the goal asks for.
+    #[test]
+    fn the_obstacle_stops_any_part_of_the_arm_under_a_tip_goal() {
+        let (env, hit) = tip_goal_and_an_obstacle_off_the_tip();
+        assert_eq!(hit.reward, env.task().rewards.obstacle);
+        assert!(env.in_contact(&hit.state), "a state touching the obstacle cannot start an episode");
+        let start = env.model().initial_state();
+        assert!(!env.in_contact(&start));
+    }
+
+    /// A tip-contact goal is touched by the tip only: over the middle of the arm it leaves
+    /// the initial state free to start an episode.
+    #[test]
+    fn a_tip_goal_over_the_middle_of_the_arm_is_not_in_contact() {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let start = Environment::new(task.clone()).unwrap().model().initial_state();
+        let mid = start.nodes()[start.nodes().len() / 2];
+        task.goal.circle = CircleSpec { x: mid[0], y: mid[1], radius: 0.05 };
+        task.goal.contact = ContactPart::Tip;
+        let env = Environment::new(task).unwrap();
+        assert!(crate::arm::contact::arm_touches(start.nodes(), &env.circles()[0]));
+        assert!(!env.in_contact(&start));
+    }
 }

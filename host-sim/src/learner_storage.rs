@@ -15,9 +15,13 @@ pub fn triangle_bytes(capacity: usize) -> u64 {
 /// `SwapTotal` from /proc/meminfo, about the most its default overcommit heuristic lets one
 /// allocation have); `None` elsewhere.
 pub fn memory_and_swap_bytes() -> Option<u64> {
-    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    meminfo_memory_and_swap_bytes(&std::fs::read_to_string("/proc/meminfo").ok()?)
+}
+
+/// `MemTotal` plus `SwapTotal` (absent: none) in bytes, from the text of /proc/meminfo.
+fn meminfo_memory_and_swap_bytes(meminfo: &str) -> Option<u64> {
     let kib = |key: &str| -> Option<u64> {
-        let line = info.lines().find(|l| l.starts_with(key))?;
+        let line = meminfo.lines().find(|l| l.starts_with(key))?;
         line[key.len()..].trim().trim_end_matches("kB").trim().parse().ok()
     };
     Some((kib("MemTotal:")? + kib("SwapTotal:").unwrap_or(0)) * 1024)
@@ -64,5 +68,22 @@ impl<T: Real, const D: usize> Storage<T, D> for HeapStorage<T, D> {
             &mut self.covariance,
             vectors,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn memory_and_swap_sum_the_meminfo_totals_in_bytes() {
+        // The layout of /proc/meminfo: `SwapFree` and `MemFree` must not be taken for totals.
+        let meminfo = "MemTotal:       24576000 kB\nMemFree:         1000000 kB\n\
+                       SwapFree:          12000 kB\nSwapTotal:        2048000 kB\n";
+        assert_eq!(meminfo_memory_and_swap_bytes(meminfo), Some((24_576_000 + 2_048_000) * 1024));
+        let no_swap = "MemTotal:       24576000 kB\nMemFree:         1000000 kB\n";
+        assert_eq!(meminfo_memory_and_swap_bytes(no_swap), Some(24_576_000 * 1024));
+        assert_eq!(meminfo_memory_and_swap_bytes("SwapTotal: 5 kB\n"), None);
+        assert_eq!(meminfo_memory_and_swap_bytes("MemTotal: lots\n"), None);
     }
 }

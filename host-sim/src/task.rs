@@ -749,4 +749,131 @@ mod tests {
         t.actions[1].cw = 1.0;
         assert!(t.validate().is_err());
     }
+
+    /// Each limit is a largest allowed value, not a first refused one: a task at the limit
+    /// validates, one past it is refused.
+    #[test]
+    fn limits_admit_their_own_value() {
+        let at_limit = |edit: &dyn Fn(&mut TaskSpec), what: &str| {
+            let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+            edit(&mut t);
+            t.validate().unwrap_or_else(|e| panic!("{what} at its limit: {e:#}"));
+        };
+        at_limit(&|t| t.episode.duration = MAX_DECISIONS as f64 * t.episode.decision_interval, "decisions");
+        at_limit(&|t| t.rewards.goal = MAX_REWARD, "goal reward");
+        at_limit(&|t| t.rewards.step = -MAX_REWARD, "step reward");
+        at_limit(&|t| t.test_states.run_decisions = MAX_TEST_RUN_DECISIONS, "test-state run");
+        let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+        t.arm.dt = Some(t.episode.decision_interval / MAX_SUBSTEPS_PER_DECISION as f64);
+        assert_eq!(t.arm_model().unwrap().substeps_per_decision(), MAX_SUBSTEPS_PER_DECISION);
+        t.validate().unwrap();
+
+        let refused = |edit: &dyn Fn(&mut TaskSpec), needle: &str| {
+            let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+            edit(&mut t);
+            let err = format!("{:#}", t.validate().unwrap_err());
+            assert!(err.contains(needle), "expected `{needle}` in: {err}");
+        };
+        refused(
+            &|t| t.episode.duration = (MAX_DECISIONS + 1) as f64 * t.episode.decision_interval,
+            "at most 1000 decisions, this one has 1001",
+        );
+        refused(&|t| t.rewards.goal = MAX_REWARD * (1.0 + f64::EPSILON), "reward `goal`");
+        refused(&|t| t.test_states.run_decisions = MAX_TEST_RUN_DECISIONS + 1, "at most 100000 decisions");
+        refused(&|t| t.actions.clear(), "the action set is empty");
+        // Frozen models store actions as u16 indices.
+        refused(&|t| t.actions = vec![t.actions[0].clone(); u16::MAX as usize + 1], "too many actions");
+        refused(&|t| t.episode.decision_interval = 0.0, "decision interval must be finite and positive, not 0.0");
+    }
+
+    /// Durations are whole numbers of decisions up to rounding (0.3 / 0.1 is 2.9999999999999996
+    /// in f64), but never fewer than one, nor off by a visible fraction either way.
+    #[test]
+    fn an_episode_is_a_whole_number_of_decisions_up_to_rounding() {
+        let episode = EpisodeSpec { duration: 0.3, decision_interval: 0.1 };
+        assert!(episode.duration / episode.decision_interval < 3.0);
+        assert_eq!(episode.max_decisions(), 3);
+        let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+        t.episode.duration = 3.0 * t.episode.decision_interval * (1.0 + 1e-12);
+        t.validate().unwrap();
+        for ratio in [10.01, 9.99, 1e-12] {
+            let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+            t.episode.duration = ratio * t.episode.decision_interval;
+            let err = format!("{:#}", t.validate().unwrap_err());
+            assert!(err.contains("whole number of decisions"), "ratio {ratio}: {err}");
+        }
+    }
+
+    /// Touching circles are not apart: an arm could touch both in one substep.
+    #[test]
+    fn an_obstacle_tangent_to_the_goal_is_refused() {
+        let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let g = t.goal.circle;
+        // 2 apart centre to centre, radii summing to 2: the gap computes to exactly 0.
+        let o = CircleSpec { x: g.x + 2.0, y: g.y, radius: 2.0 - g.radius };
+        assert_eq!((o.x - g.x).hypot(o.y - g.y) - (o.radius + g.radius), 0.0);
+        t.obstacle = Some(o);
+        let err = format!("{:#}", t.validate().unwrap_err());
+        assert!(err.contains("obstacle overlaps the goal"), "{err}");
+    }
+
+    /// The reach limit is on the goal's nearest point, so a large goal whose centre lies
+    /// beyond it is still a task.
+    #[test]
+    fn goal_reach_is_measured_to_the_nearest_point_of_the_circle() {
+        let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let model = t.arm_model().unwrap();
+        let (base, rest) = (model.base_center(), model.rest_length());
+        // Along the built-in goal's direction, which the initial arm does not touch.
+        let (dx, dy) = (t.goal.circle.x - base[0], t.goal.circle.y - base[1]);
+        let norm = dx.hypot(dy);
+        let place = |t: &mut TaskSpec, nearest_in_rest_lengths: f64| {
+            let radius = rest;
+            let centre = nearest_in_rest_lengths * rest + radius;
+            t.goal.circle = CircleSpec { x: base[0] + dx / norm * centre, y: base[1] + dy / norm * centre, radius };
+        };
+        place(&mut t, 2.9);
+        t.validate().unwrap();
+        place(&mut t, 3.1);
+        let err = format!("{:#}", t.validate().unwrap_err());
+        assert!(err.contains("beyond the 3 rest lengths"), "{err}");
+    }
+
+    #[test]
+    fn an_action_maps_its_rows_and_base_torques_onto_the_activation_vector() {
+        let pattern: Vec<f64> = (0..10).map(|i| 0.05 * i as f64).collect();
+        let action = ActionSpec {
+            name: "probe".into(),
+            ccw: 0.25,
+            cw: 0.75,
+            dorsal: Pattern::PerCompartment(pattern.clone()),
+            transverse: Pattern::Uniform(0.5),
+            ventral: Pattern::Uniform(1.0),
+        };
+        let a = action.activations(10).unwrap();
+        assert_eq!((a.ccw(), a.cw()), (0.25, 0.75));
+        for (i, &d) in pattern.iter().enumerate() {
+            assert_eq!(a.dorsal(i + 1), Some(d), "compartment {}", i + 1);
+            assert_eq!(a.transverse(i + 1), Some(0.5));
+            assert_eq!(a.ventral(i + 1), Some(1.0));
+        }
+        for len in [9, 11] {
+            let wrong = ActionSpec { dorsal: Pattern::PerCompartment(vec![0.5; len]), ..action.clone() };
+            let err = format!("{:#}", wrong.activations(10).unwrap_err());
+            assert!(err.contains(&format!("pattern has {len} values, the arm has 10 compartments")), "{err}");
+        }
+    }
+
+    #[test]
+    fn base_torque_and_damping_overrides_reach_the_simulator() {
+        let mut t = TaskSpec::builtin("rotating-gravity").unwrap();
+        t.arm.base_torque = Some(0.5);
+        t.arm.base_damping = Some(2.0);
+        let c = t.arm_config();
+        assert_eq!((c.base.torque_coefficient, c.base.angular_damping), (0.5, 2.0));
+        t.arm.base_torque = None;
+        let preset = ArmConfig::preset(t.arm.preset, t.arm.base);
+        let c = t.arm_config();
+        assert_eq!((c.base.torque_coefficient, c.base.angular_damping), (preset.base.torque_coefficient, 2.0));
+    }
 }
