@@ -1011,3 +1011,77 @@ impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D
         views(&self.storage, self.len)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::storage::VECTOR_COUNT;
+
+    #[test]
+    fn posterior_variance_allows_the_slack_around_the_prior_and_clamps_at_zero() {
+        // Inside [−slack, k + slack], slack = VARIANCE_SLACK·k: accepted, a negative value as zero.
+        assert_eq!(posterior_variance(0.0f64, -5e-4, 1.0), Ok(Some(0.0)));
+        assert_eq!(posterior_variance(0.0f64, 1.0005, 1.0), Ok(Some(1.0005)));
+        // The slack is relative to k(x,x): 2e-3 below zero or above k is rounding at k = 4.
+        assert_eq!(posterior_variance(0.0f64, -2e-3, 4.0), Ok(Some(0.0)));
+        assert_eq!(posterior_variance(0.0f64, 4.002, 4.0), Ok(Some(4.002)));
+        // A negative δ is rounding of zero: it neither adds to nor takes from the spread.
+        assert_eq!(posterior_variance(-0.5f64, 0.25, 1.0), Ok(Some(0.25)));
+        assert_eq!(posterior_variance(0.5f64, 0.25, 1.0), Ok(Some(0.75)));
+        // Beyond the slack on either side the precision is lost.
+        assert_eq!(posterior_variance(0.0f64, -2e-3, 1.0), Ok(None));
+        assert_eq!(posterior_variance(0.0f64, 1.002, 1.0), Ok(None));
+        assert_eq!(posterior_variance(0.0f64, f64::NAN, 1.0), Err(()));
+        assert_eq!(posterior_variance(0.0f64, f64::INFINITY, 1.0), Err(()));
+    }
+
+    #[test]
+    fn a_residual_equal_to_the_ald_threshold_is_projected() {
+        // The docs say growth needs δ > ν.
+        assert_eq!(decide(0.5f64, 1.0, 0.5, 1, 4), Decision::Project);
+        assert_eq!(decide(f64::from_bits(0.5f64.to_bits() + 1), 1.0, 0.5, 1, 4), Decision::Grow);
+        // With ν = 0, a state in the span of the dictionary (δ = 0) is projected.
+        assert_eq!(decide(0.0f64, 1.0, 0.0, 1, 4), Decision::Project);
+    }
+
+    #[test]
+    fn growth_needs_a_residual_above_64_epsilon_of_the_prior_variance() {
+        let eps = f32::EPSILON;
+        for k in [1.0f32, 1e4] {
+            assert_eq!(decide(63.0 * eps * k, k, 0.0, 1, 4), Decision::BelowFloor, "k = {k}");
+            assert_eq!(decide(64.0 * eps * k, k, 0.0, 1, 4), Decision::BelowFloor, "k = {k}");
+            assert_eq!(decide(65.0 * eps * k, k, 0.0, 1, 4), Decision::Grow, "k = {k}");
+            assert_eq!(decide(65.0 * eps * k, k, 0.0, 4, 4), Decision::Full, "k = {k}");
+        }
+        // A refusal that ν alone explains is no guard activation.
+        assert_eq!(decide(30.0 * eps, 1.0, 50.0 * eps, 1, 4), Decision::Project);
+        // The first point needs no more than a positive prior variance.
+        assert_eq!(decide(eps, 1.0, 0.0, 0, 4), Decision::Grow);
+        assert_eq!(decide(0.0f32, 0.0, 0.0, 0, 4), Decision::Project);
+    }
+
+    /// `prepare_update` for one MC-GPTD step on a one-point dictionary with S̃ = [1], μ̃ = 0,
+    /// ũ = 0 and a zero row, so that s = σ² + γ²σ² − γ²σ⁴·(1/s_prev) exactly (γ = σ² = 1).
+    fn monte_carlo_step(inv_innovation: f64) -> Result<Update<f64>, LearnError> {
+        let (mut dictionary, mut tags) = ([[0.0f64; 1]; 1], [0u16; 1]);
+        let (mut cholesky, mut covariance) = ([1.0f64], [1.0f64]);
+        let mut vectors = [[0.0f64; 1]; VECTOR_COUNT];
+        let [mean, gain, previous, weights, row, kvec, coeffs, product] = &mut vectors;
+        let vectors = [mean, gain, previous, weights, row, kvec, coeffs, product].map(|v| &mut v[..]);
+        let mut b = BuffersMut::new(1, &mut dictionary, &mut tags, &mut cholesky, &mut covariance, vectors).unwrap();
+        let config =
+            LearnerConfig { discount: 1.0, noise_variance: 1.0, ald_threshold: 0.0, noise: NoiseModel::MonteCarlo };
+        let step = Step { reward: 0.0, terminal: false, residual: 0.0, inv_innovation, covariance_bound: 1.0 };
+        prepare_update(&mut b, 1, &config, step)
+    }
+
+    #[test]
+    fn the_monte_carlo_innovation_variance_is_floored_and_counted() {
+        // s = 1 + 1 − 2 = 0: floored at 1e-6·σ², one guard.
+        let Ok(floored) = monte_carlo_step(2.0) else { panic!("a floored step is still an update") };
+        assert_eq!((floored.inv_s, floored.guards), (1.0 / 1e-6, 1));
+        // s = 1 + 1 − 1.5 = 0.5, well above the floor: no guard.
+        let Ok(healthy) = monte_carlo_step(1.5) else { panic!("a healthy step is an update") };
+        assert_eq!((healthy.inv_s, healthy.guards), (2.0, 0));
+    }
+}

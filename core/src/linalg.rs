@@ -316,4 +316,12 @@ mod tests {
         assert!(below_zero > 0);
         assert_eq!(clamped, below_zero);
     }
+
+    #[test]
+    fn a_diagonal_downdated_to_exactly_zero_is_not_counted_as_clamped() {
+        // 1 − 1·1·1 = 0 exactly: the exact result, not rounding below zero.
+        let mut s = [1.0f64];
+        assert_eq!(symmetric_rank1_downdate(&mut s, 1, &[1.0], 1.0), 0);
+        assert_eq!(s[0], 0.0);
+    }
 }

@@ -1,7 +1,7 @@
 //! Failure paths and embedded ergonomics: stale caches, reused (never-cleared) buffers,
 //! inconsistent storage, exact rollback of a failed step, non-finite inputs, the `f32`
-//! growth floor, a kernel that vanishes at the origin, index overflow, borrowed storage and
-//! in-place reset.
+//! growth floor, a kernel that vanishes at the origin, index overflow, borrowed storage,
+//! in-place reset, the ends of the configuration ranges and the scaling lock.
 
 mod common;
 
@@ -669,4 +669,68 @@ fn the_ald_threshold_is_the_same_at_starts_and_steps() {
         f.end_episode();
         assert_eq!(f.start_episode(&x), Ok(full), "full, start at δ = {target}");
     }
+}
+
+/// Each hyper-parameter's range is closed or open at the end the docs say, and a learner
+/// with a value outside reports that parameter's kind at the first episode, unchanged.
+#[test]
+fn each_configuration_range_is_checked_at_its_ends() {
+    let base =
+        LearnerConfig { discount: 1.0, noise_variance: 1.0, ald_threshold: 0.0, noise: NoiseModel::Deterministic };
+    let above_one = f64::from_bits(1.0f64.to_bits() + 1);
+    for (cfg, expected) in [
+        (LearnerConfig { discount: 0.0, ..base }, Ok(())),
+        (LearnerConfig { discount: 1.0, ..base }, Ok(())),
+        (LearnerConfig { discount: above_one, ..base }, Err(ConfigError::Discount)),
+        (LearnerConfig { discount: -f64::MIN_POSITIVE, ..base }, Err(ConfigError::Discount)),
+        (LearnerConfig { noise_variance: f64::MIN_POSITIVE, ..base }, Ok(())),
+        (LearnerConfig { noise_variance: f64::MAX, ..base }, Ok(())),
+        (LearnerConfig { noise_variance: 0.0, ..base }, Err(ConfigError::NoiseVariance)),
+        (LearnerConfig { noise_variance: f64::INFINITY, ..base }, Err(ConfigError::NoiseVariance)),
+        (LearnerConfig { noise_variance: f64::NAN, ..base }, Err(ConfigError::NoiseVariance)),
+        (LearnerConfig { ald_threshold: 0.0, ..base }, Ok(())),
+        (LearnerConfig { ald_threshold: f64::MAX, ..base }, Ok(())),
+        (LearnerConfig { ald_threshold: -f64::MIN_POSITIVE, ..base }, Err(ConfigError::AldThreshold)),
+        (LearnerConfig { ald_threshold: f64::INFINITY, ..base }, Err(ConfigError::AldThreshold)),
+    ] {
+        assert_eq!(cfg.validate(), expected, "{cfg:?}");
+        let mut l: L<VecStorage<f64, D>> = Learner::new(gaussian(), cfg, VecStorage::new(4));
+        let started = l.start_episode(&[0.0; D]);
+        match expected {
+            Ok(()) => assert_eq!(started, Ok(Admission::Added { index: 0 }), "{cfg:?}"),
+            Err(kind) => {
+                assert_eq!(started, Err(LearnError::Config(kind)), "{cfg:?}");
+                assert_eq!((l.len(), l.stats(), l.in_episode()), (0, LearnerStats::default(), false));
+            }
+        }
+    }
+}
+
+/// The dictionary holds scaled inputs, so the scaling may change only while it is empty.
+#[test]
+fn the_scaling_is_fixed_once_the_dictionary_has_a_point() {
+    let doubled = InputScaling::new([0.0; D], [2.0; D]).unwrap();
+    let mut l: L<VecStorage<f64, D>> = Learner::new(gaussian(), config(NoiseModel::Deterministic), VecStorage::new(4));
+    assert_eq!(l.set_scaling(doubled), Ok(()));
+    l.start_episode(&[0.5, 0.0]).unwrap();
+    assert_eq!(l.set_scaling(InputScaling::identity()), Err(ConfigError::Scaling));
+    assert_eq!(l.scaling(), &doubled);
+    assert_eq!(l.dictionary_point(0), Some(&[1.0, 0.0]));
+    l.reset();
+    assert_eq!(l.set_scaling(InputScaling::identity()), Ok(()));
+}
+
+/// Index `len` is one past the dictionary even where the storage has room for it.
+#[test]
+fn dictionary_accessors_refuse_the_index_one_past_the_end() {
+    let mut l: L<VecStorage<f64, D>> =
+        Learner::new(gaussian(), config(NoiseModel::Deterministic), VecStorage::filled(4, 7.0));
+    l.start_episode(&[0.1, 0.2]).unwrap();
+    assert_eq!(l.len(), 1);
+    assert_eq!(l.dictionary_point(0), Some(&[0.1, 0.2]));
+    assert_eq!(l.dictionary_point(1), None);
+    assert_eq!(l.dictionary_action(1), None);
+    assert_eq!(l.dictionary_mean(1), None);
+    assert_eq!(l.dictionary_covariance(1, 0), None);
+    assert_eq!(l.cholesky_entry(1, 0), None);
 }

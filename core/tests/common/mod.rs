@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod projected;
+pub mod tampered;
 
 use gptd_core::{Buffers, BuffersMut, NoiseModel, Real, Storage, packed_len, storage::VECTOR_COUNT};
 use nalgebra::{DMatrix, DVector};
