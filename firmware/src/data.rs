@@ -68,12 +68,16 @@ fn state_at(b: &[u8], o: usize, out: &mut [f32; D]) {
     }
 }
 
-/// Checks the exact length and the trailing CRC of a file whose body is `needed − 4` bytes.
+/// Bytes of the CRC-32 that ends every file.
+const CHECKSUM_LEN: usize = 4;
+
+/// Checks the exact length and the trailing CRC of a file of `needed` bytes, checksum
+/// included.
 fn check_tail(bytes: &[u8], needed: usize) -> Result<(), DataError> {
     if bytes.len() != needed {
         return Err(DataError::Truncated { needed, found: bytes.len() });
     }
-    let body = needed - 4;
+    let body = needed - CHECKSUM_LEN;
     let stored = u32_at(bytes, body);
     let computed = CRC.checksum(&bytes[..body]);
     if stored != computed {
@@ -117,6 +121,8 @@ impl<'a> Decisions<'a> {
     pub const HEADER_LEN: usize = 28;
     /// Where the header's discount γ (`f32`) is.
     pub const DISCOUNT_AT: usize = 24;
+    /// Bytes of the CRC-32 that ends the file.
+    pub const CHECKSUM_LEN: usize = CHECKSUM_LEN;
 
     /// Bytes of one test state's record with `actions` actions.
     pub const fn record_len(actions: usize) -> usize {
@@ -125,7 +131,7 @@ impl<'a> Decisions<'a> {
 
     /// Bytes of a whole file of `states` records with `actions` actions, checksum included.
     pub const fn file_len(states: usize, actions: usize) -> usize {
-        Self::HEADER_LEN + states * Self::record_len(actions) + 4
+        Self::HEADER_LEN + states * Self::record_len(actions) + Self::CHECKSUM_LEN
     }
 
     /// Where, within a record, `action`'s outcome (reward, terminal flag, successor) starts;
@@ -136,8 +142,8 @@ impl<'a> Decisions<'a> {
 
     /// Validates the whole file.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, DataError> {
-        if bytes.len() < Self::HEADER_LEN + 4 {
-            return Err(DataError::Truncated { needed: Self::HEADER_LEN + 4, found: bytes.len() });
+        if bytes.len() < Self::HEADER_LEN + Self::CHECKSUM_LEN {
+            return Err(DataError::Truncated { needed: Self::HEADER_LEN + Self::CHECKSUM_LEN, found: bytes.len() });
         }
         if &bytes[..8] != b"OCTODECI" || u16::from_le_bytes([bytes[8], bytes[9]]) != 1 || bytes[10..12] != [0, 0] {
             return Err(DataError::BadHeader);
@@ -153,8 +159,10 @@ impl<'a> Decisions<'a> {
             return Err(DataError::Shape);
         }
         let record = Self::record_len(actions);
-        let needed =
-            states.checked_mul(record).and_then(|n| n.checked_add(Self::HEADER_LEN + 4)).ok_or(DataError::Shape)?;
+        let needed = states
+            .checked_mul(record)
+            .and_then(|n| n.checked_add(Self::HEADER_LEN + Self::CHECKSUM_LEN))
+            .ok_or(DataError::Shape)?;
         check_tail(bytes, needed)?;
         let file = Decisions { bytes, states, actions, discount };
         for i in 0..states {

@@ -147,7 +147,7 @@ static SMALL: ConstStaticCell<[u8; SMALL_LEN]> = ConstStaticCell::new([0; SMALL_
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 fn reseal(bytes: &mut [u8]) {
-    let body = bytes.len() - 4;
+    let body = bytes.len() - Decisions::CHECKSUM_LEN;
     let crc = CRC.checksum(&bytes[..body]);
     bytes[body..].copy_from_slice(&crc.to_le_bytes());
 }
