@@ -317,12 +317,26 @@ mod tests {
         assert_eq!(exact.integrator, Integrator::AdaptiveEuler);
         let mut penalty = exact.clone().with_integrator(Integrator::Ros2);
         penalty.pressure = super::super::config::PressureLaw::LinearPenalty { bulk_modulus: 1e9 };
-        for cfg in [exact, penalty] {
-            check_config(cfg, base);
+        // The preset has no shear dashpots; their rotation terms need a config that has them.
+        let mut sheared = exact.clone();
+        sheared.muscles.shear_damping_ratio = 1.0;
+        for cfg in [exact, penalty, sheared] {
+            check_config(cfg, base, true);
         }
     }
 
-    fn check_config(cfg: ArmConfig, base: BaseMode) {
+    /// The Java arm's axial drag has a velocity Jacobian of its own; the linear penalty and
+    /// ROS2 make the RL arm one the Jacobian serves. Only C is compared: K leaves out the
+    /// drag's dependence on positions (see the module docs), which on the RL arm's scale is
+    /// 7·10⁻⁵ of K (measured), above the check's tolerance.
+    fn check_java_drag(base: BaseMode) {
+        let mut cfg = ArmConfig::preset(Preset::RlCompetition, base).with_integrator(Integrator::Ros2);
+        cfg.pressure = super::super::config::PressureLaw::LinearPenalty { bulk_modulus: 100.0 };
+        check_config(cfg, base, false);
+    }
+
+    /// `with_k`: also compare K (false where K leaves out terms on purpose).
+    fn check_config(cfg: ArmConfig, base: BaseMode, with_k: bool) {
         let _ = base;
         let m = ArmModel::new(cfg).unwrap();
         let (nd, off) = m.dofs();
@@ -364,8 +378,10 @@ mod tests {
             }
             (worst, norm)
         };
-        let (worst_k, norm_k) = mismatch(&kb, false, 1e-8);
-        assert!(worst_k < 1e-5 * norm_k, "K mismatch {worst_k} of {norm_k}");
+        if with_k {
+            let (worst_k, norm_k) = mismatch(&kb, false, 1e-8);
+            assert!(worst_k < 1e-5 * norm_k, "K mismatch {worst_k} of {norm_k}");
+        }
         let (worst_c, norm_c) = mismatch(&cb, true, 1e-7);
         // Measured: 3·10⁻¹⁰ (exact constraint) and 3·10⁻⁸ (penalty) of the largest entry.
         assert!(worst_c < 1e-6 * norm_c, "C mismatch {worst_c} of {norm_c}");
@@ -379,5 +395,11 @@ mod tests {
     #[test]
     fn stiffness_and_damping_match_finite_differences_rotating() {
         check(BaseMode::Rotating);
+    }
+
+    #[test]
+    fn java_axial_drag_damping_matches_finite_differences() {
+        check_java_drag(BaseMode::Fixed);
+        check_java_drag(BaseMode::Rotating);
     }
 }
