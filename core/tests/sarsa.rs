@@ -4,7 +4,7 @@ mod common;
 
 use common::projected::{self, Point, Run, Sarsa, Settings, product_kernel};
 use common::*;
-use gptd_core::{ActionKernel, Gaussian, GpSarsa, Kernel, LearnerConfig, NextPair, NoiseModel};
+use gptd_core::{ActionKernel, Gaussian, GpSarsa, Kernel, LearnError, LearnerConfig, NextPair, NoiseModel};
 use nalgebra::DVector;
 
 const D: usize = 3;
@@ -99,4 +99,27 @@ fn gpsarsa_equals_projected_batch_model_under_threshold_and_cap() {
             }
         }
     }
+}
+
+/// A time-out ends the episode: a reward after it belongs to no transition, is refused, and
+/// leaves the model as it was.
+#[test]
+fn gpsarsa_learns_nothing_after_its_episode_ends() {
+    let config =
+        LearnerConfig { discount: 1.0, noise_variance: 0.1, ald_threshold: 0.0, noise: NoiseModel::MonteCarlo };
+    let mut q: GpSarsa<f64, _, VecStorage<f64, D>, D> = GpSarsa::new(
+        Gaussian { length_scale: 0.9, amplitude: 1.5 },
+        ActionKernel { cross: 0.3 },
+        2,
+        config,
+        VecStorage::new(8),
+    );
+    q.start_episode(&[0.0; D], 0).unwrap();
+    q.observe(-1.0, NextPair::Pair(&[0.5; D], 1)).unwrap();
+    q.end_episode();
+    let before = q.posterior(&[0.5; D], 1).unwrap();
+    assert_eq!(q.observe(-1.0, NextPair::Pair(&[1.0; D], 0)), Err(LearnError::NoActiveEpisode));
+    assert_eq!(q.observe(10.0, NextPair::Terminal), Err(LearnError::NoActiveEpisode));
+    let after = q.posterior(&[0.5; D], 1).unwrap();
+    assert_eq!((q.learner().len(), after.mean, after.variance), (2, before.mean, before.variance));
 }

@@ -252,3 +252,114 @@ impl<'a> Controller<'a> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Outcome;
+    use crate::task::TaskSpec;
+    use crate::train::{StateLearner, kernel};
+    use gptd_core::{FreezeOptions, Learner, LearnerConfig, Next, NoiseModel};
+
+    /// A model scores a successor by r + γ·V̂(x′) with the γ it was trained with, read from
+    /// its header: a controller that assumed the training runs' γ = 1 would misjudge a model
+    /// discounted otherwise.
+    #[test]
+    fn the_controller_discounts_successors_by_the_models_own_discount() {
+        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        let discount = 0.5;
+        let config =
+            LearnerConfig { discount, noise_variance: 0.1, ald_threshold: 0.0, noise: NoiseModel::Deterministic };
+        let mut learner: StateLearner =
+            Learner::new(kernel(1.0, None), config, crate::learner_storage::HeapStorage::new(16));
+        learner.set_scaling(env.scaling()).unwrap();
+        let start = env.model().initial_state();
+        let mut ws = env.workspace();
+        let look = Lookahead::simulate(&env, &start, false, &mut ws).unwrap();
+        learner.start_episode(&env.features(&start)).unwrap();
+        learner.observe(-1.0, Next::State(&env.features(&look.transition(1).state))).unwrap();
+        learner.observe(10.0, Next::Terminal).unwrap();
+        let options = FreezeOptions { scalar: ScalarKind::F64, include_variance: false, task_fingerprint: None };
+        let mut bytes = vec![0u8; learner.frozen_len(options).unwrap()];
+        learner.freeze_into(options, &mut bytes, &mut vec![0.0; learner.len()]).unwrap();
+        let mut model = ModelRef::parse(&bytes).unwrap();
+        assert_eq!(model.header().discount, discount);
+        let mut scores: Vec<f64> = (0..look.action_count())
+            .map(|a| {
+                let t = look.transition(a);
+                assert!(!t.outcome.is_terminal());
+                t.reward + discount * model.value(&env.features(&t.state)).unwrap()
+            })
+            .collect();
+        let choice = Controller::new(model, &env).unwrap().choose_by_lookahead(&look).unwrap();
+        scores.sort_by(|a, b| b.total_cmp(a));
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * (1.0 + b.abs());
+        assert!(close(choice.best_score, scores[0]), "{} vs {}", choice.best_score, scores[0]);
+        assert!(close(choice.runner_up.unwrap(), scores[1]), "{:?} vs {}", choice.runner_up, scores[1]);
+    }
+
+    /// Before learning, a GPSARSA controller has Q̂ ≡ 0 and takes the first action without
+    /// looking ahead (the episode-0 point of its curve); a state-value one looks ahead on
+    /// the immediate rewards and takes a goal one step away.
+    #[test]
+    fn untrained_controllers_decide_by_their_own_kind_of_estimate() {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let plain = Environment::new(task.clone()).unwrap();
+        let start = plain.model().initial_state();
+        let mut ws = plain.workspace();
+        let step = plain.step(&start, 1, &mut ws).unwrap();
+        let mut moved: Vec<(f64, [f64; 4])> =
+            start.nodes().iter().zip(step.state.nodes()).map(|(b, a)| ((a[0] - b[0]).hypot(a[1] - b[1]), *a)).collect();
+        moved.sort_by(|a, b| b.0.total_cmp(&a.0));
+        // The goal moved onto the first step of action 1 (and off action 0's).
+        let env = moved
+            .into_iter()
+            .find_map(|(distance, node)| {
+                task.goal.circle = crate::task::CircleSpec { x: node[0], y: node[1], radius: 0.2 * distance };
+                let env = Environment::new(task.clone()).ok()?;
+                let reached =
+                    |a| matches!(env.step(&start, a, &mut env.workspace()).unwrap().outcome, Outcome::Goal { .. });
+                (reached(1) && !reached(0)).then_some(env)
+            })
+            .expect("no goal on the first step of action 1 alone");
+        let by_q = Controller::untrained(&env, true);
+        assert!(by_q.uses_q_values());
+        assert_eq!(by_q.decide(&env, &start, &mut ws).unwrap().choice.action, 0);
+        let by_lookahead = Controller::untrained(&env, false);
+        assert!(!by_lookahead.uses_q_values());
+        let decision = by_lookahead.decide(&env, &start, &mut ws).unwrap();
+        assert!(matches!(decision.transition.outcome, Outcome::Goal { .. }), "action {}", decision.choice.action);
+    }
+
+    /// A model without a task fingerprint is matched to a task by its input scaling, offset
+    /// and scale both, in either scalar type: one trained under other feature scales reads
+    /// every state wrongly.
+    #[test]
+    fn an_unmarked_model_under_other_feature_scales_is_refused() {
+        let task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let env = Environment::new(task.clone()).unwrap();
+        let config =
+            LearnerConfig { discount: 1.0, noise_variance: 0.1, ald_threshold: 0.0, noise: NoiseModel::Deterministic };
+        let mut learner: StateLearner =
+            Learner::new(kernel(1.0, None), config, crate::learner_storage::HeapStorage::new(4));
+        learner.set_scaling(env.scaling()).unwrap();
+        learner.start_episode(&env.features(&env.model().initial_state())).unwrap();
+        learner.observe(-1.0, Next::Terminal).unwrap();
+        for edit in
+            [|t: &mut TaskSpec| t.features.position_scale *= 2.0, |t: &mut TaskSpec| t.features.velocity_scale *= 2.0]
+        {
+            let mut other = task.clone();
+            edit(&mut other);
+            let other = Environment::new(other).unwrap();
+            for scalar in [ScalarKind::F64, ScalarKind::F32] {
+                let options = FreezeOptions { scalar, include_variance: false, task_fingerprint: None };
+                let mut bytes = vec![0u8; learner.frozen_len(options).unwrap()];
+                learner.freeze_into(options, &mut bytes, &mut vec![0.0; learner.len()]).unwrap();
+                let model = ModelRef::parse(&bytes).unwrap();
+                model.check_matches(&env, &kernel(1.0, None), 1.0).unwrap();
+                let err = model.check_matches(&other, &kernel(1.0, None), 1.0).unwrap_err().to_string();
+                assert!(err.contains("input scaling"), "{scalar:?}: {err}");
+            }
+        }
+    }
+}

@@ -183,4 +183,57 @@ mod tests {
         assert_eq!(c.action, 0);
         assert!(matches!(look.transition(c.action).outcome, Outcome::Failure(_)));
     }
+
+    /// Training simulates the successors on the rayon pool and evaluation one after the
+    /// other: both must give every action's successor, the one a single step gives.
+    #[test]
+    fn parallel_and_sequential_lookaheads_simulate_every_action_alike() {
+        let env = Environment::new(crate::task::TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        let mut ws = env.workspace();
+        let start = env.model().initial_state();
+        let sequential = Lookahead::simulate(&env, &start, false, &mut ws).unwrap();
+        let parallel = Lookahead::simulate(&env, &start, true, &mut ws).unwrap();
+        assert_eq!((sequential.action_count(), parallel.action_count()), (env.action_count(), env.action_count()));
+        for a in 0..env.action_count() {
+            let step = env.step(&start, a, &mut ws).unwrap();
+            for t in [sequential.transition(a), parallel.transition(a)] {
+                assert!(
+                    t.state == step.state
+                        && t.reward == step.reward
+                        && t.energy == step.energy
+                        && t.outcome == step.outcome,
+                    "action {a}"
+                );
+            }
+        }
+    }
+
+    /// Every terminal successor, the obstacle's as well as the goal's, scores its reward
+    /// alone: valuing the state beyond it by V̂ would make a touch of the obstacle look like
+    /// a step on.
+    #[test]
+    fn terminal_successors_score_their_reward_alone() {
+        struct Hundred;
+        impl ValueFunction<f64, STATE_DIM> for Hundred {
+            type Error = Infallible;
+            fn value(&mut self, _: &Features) -> Result<f64, Infallible> {
+                Ok(100.0)
+            }
+        }
+        let look = Lookahead::from_transitions(vec![
+            transition(-2.0, Outcome::Obstacle { time: 0.1 }),
+            transition(-1.0, Outcome::Running),
+            transition(10.0, Outcome::Goal { time: 0.2 }),
+        ]);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let greedy = look.choose(&mut Hundred, 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        assert_eq!((greedy.action, greedy.best_score, greedy.runner_up), (1, 99.0, Some(10.0)));
+        let explore = EpsilonGreedy::new(1.0).unwrap();
+        let scores: Vec<(usize, f64)> = (0..50)
+            .map(|_| look.choose(&mut Hundred, 1.0, explore, &mut rng).unwrap())
+            .map(|c| (c.action, c.score))
+            .collect();
+        assert!(scores.contains(&(0, -2.0)) && scores.contains(&(2, 10.0)), "{scores:?}");
+        assert!(scores.iter().all(|&(a, s)| s == [-2.0, 99.0, 10.0][a]), "{scores:?}");
+    }
 }

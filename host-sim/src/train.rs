@@ -1092,6 +1092,50 @@ mod tests {
         );
     }
 
+    /// The counted settings' limits admit their own value and refuse one beyond: up to
+    /// `MAX_START_CANDIDATES` draws, and a phase of at least one episode before a swap (a
+    /// critic of no episode would hand over an empty estimate).
+    #[test]
+    fn counted_settings_admit_their_limits_and_refuse_one_beyond() {
+        let task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let check = |method: Method, edit: &dyn Fn(&mut TrainSettings), ok: bool, needle: &str| {
+            let mut s = TrainSettings::from_task(&task, method, 1);
+            edit(&mut s);
+            match s.validate() {
+                Ok(()) => assert!(ok, "`{needle}` accepted"),
+                Err(e) => assert!(!ok && format!("{e:#}").contains(needle), "{e:#}"),
+            }
+        };
+        for (n, ok) in [(1, true), (MAX_START_CANDIDATES, true), (MAX_START_CANDIDATES + 1, false)] {
+            check(Method::Opi, &|s| s.start_candidates = n, ok, "`--start-candidates`");
+        }
+        for (n, ok) in [(0, false), (1, true), (25, true)] {
+            check(Method::ActorCritic, &|s| s.swap_min_episodes = n, ok, "`--swap-min-episodes`");
+        }
+    }
+
+    /// An OPI learner after one episode of fixed actions on `env`, with the simulator state
+    /// of each of its dictionary points.
+    fn learned_dictionary(env: &Environment) -> (Estimators, StartStates) {
+        let mut estimators = Estimators::new(&TrainSettings::from_task(env.task(), Method::Opi, 1), env).unwrap();
+        let initial = env.model().initial_state();
+        let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
+        let Estimators::Opi(learner) = &mut estimators else { unreachable!() };
+        let mut ws = env.workspace();
+        let mut state = initial;
+        let admission = learner.start_episode(&env.features(&state)).unwrap();
+        starts.record(admission, &state);
+        for action in [2, 5, 3, 1, 4, 2, 0, 5] {
+            let t = env.step(&state, action, &mut ws).unwrap();
+            assert!(matches!(t.outcome, Outcome::Running));
+            let admission = learner.observe(-1.0, Next::State(&env.features(&t.state))).unwrap();
+            starts.record(admission, &t.state);
+            state = t.state;
+        }
+        learner.observe(-1.0, Next::Terminal).unwrap();
+        (estimators, starts)
+    }
+
     /// The paper's active start states: of `candidates` states drawn (uniformly, with the
     /// run's generator) from the dictionary, the next episode starts from the one with the
     /// largest posterior variance; more candidates start, on average, where the learner is
@@ -1099,25 +1143,8 @@ mod tests {
     #[test]
     fn the_next_start_is_the_most_uncertain_of_the_drawn_dictionary_states() {
         let task = TaskSpec::builtin("fixed-zero-g").unwrap();
-        let env = Environment::new(task.clone()).unwrap();
-        let mut estimators = Estimators::new(&TrainSettings::from_task(&task, Method::Opi, 1), &env).unwrap();
-        let initial = env.model().initial_state();
-        let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
-        {
-            let Estimators::Opi(learner) = &mut estimators else { unreachable!() };
-            let mut ws = env.workspace();
-            let mut state = initial.clone();
-            let admission = learner.start_episode(&env.features(&state)).unwrap();
-            starts.record(admission, &state);
-            for action in [2, 5, 3, 1, 4, 2, 0, 5] {
-                let t = env.step(&state, action, &mut ws).unwrap();
-                assert!(matches!(t.outcome, Outcome::Running));
-                let admission = learner.observe(-1.0, Next::State(&env.features(&t.state))).unwrap();
-                starts.record(admission, &t.state);
-                state = t.state;
-            }
-            learner.observe(-1.0, Next::Terminal).unwrap();
-        }
+        let env = Environment::new(task).unwrap();
+        let (estimators, starts) = learned_dictionary(&env);
         let Estimators::Opi(learner) = &estimators else { unreachable!() };
         let m = learner.len();
         assert!(m >= 5 && starts.learning.len() == m, "{m} dictionary states");
@@ -1139,6 +1166,252 @@ mod tests {
             mean_variance.push(total / 200.0);
         }
         assert!(mean_variance[1] > mean_variance[0], "{mean_variance:?}");
+    }
+
+    /// Every method draws the paper's 10 dictionary states for the next start: fewer start
+    /// less often where the learner is uncertain (see the test above).
+    #[test]
+    fn every_method_draws_the_papers_ten_start_candidates() {
+        let task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        for method in [Method::Opi, Method::ActorCritic, Method::Sarsa] {
+            assert_eq!(TrainSettings::from_task(&task, method, 1).start_candidates, 10, "{method:?}");
+        }
+    }
+
+    /// The learner's own greedy decisions, which a frozen model must reproduce unless the
+    /// decision was a near tie, carry the margin of the best score over the runner-up: never
+    /// negative, or every decision would pass for a tie.
+    #[test]
+    fn the_learners_greedy_decisions_carry_their_margin_over_the_runner_up() {
+        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        let (mut estimators, starts) = learned_dictionary(&env);
+        let tests = TestSet { task: env.task().name.clone(), spec: env.task().test_states, states: starts.learning };
+        let decisions = greedy_decisions(&Evaluator::new(&env, &tests), &mut estimators).unwrap();
+        let Estimators::Opi(learner) = &mut estimators else { unreachable!() };
+        let mut ws = env.workspace();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+        assert_eq!(decisions.len(), tests.states.len());
+        for (state, &(action, margin)) in tests.states.iter().zip(&decisions) {
+            let look = Lookahead::simulate(&env, state, false, &mut ws).unwrap();
+            let c = look.choose(&mut **learner, DISCOUNT, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+            assert_eq!((action, margin), (c.action, c.best_score - c.runner_up.unwrap()));
+            assert!(margin > 0.0, "{margin}");
+        }
+    }
+
+    /// A drawn dictionary state that already touches the goal cannot start an episode: the
+    /// draw is passed over, and when no draw is left the episode starts from the initial
+    /// configuration.
+    #[test]
+    fn a_drawn_state_touching_the_goal_never_starts_an_episode() {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let (estimators, starts) = learned_dictionary(&Environment::new(task.clone()).unwrap());
+        let m = starts.learning.len();
+        // The goal moved onto the tip of a dictionary state that alone touches it.
+        let (touched, env) = (1..m)
+            .rev()
+            .find_map(|i| {
+                let tip = *starts.learning[i].nodes().last().unwrap();
+                task.goal.circle = crate::task::CircleSpec { x: tip[0], y: tip[1], radius: 1e-4 };
+                let env = Environment::new(task.clone()).ok()?;
+                let touching: Vec<usize> = (0..m).filter(|&j| env.in_contact(&starts.learning[j])).collect();
+                (touching == [i]).then_some((i, env))
+            })
+            .expect("no dictionary state's tip is clear of the others");
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+        let mut passed_over = 0;
+        for _ in 0..100 {
+            let drawn = (rng.clone().next_u64() % m as u64) as usize;
+            let (start, from_initial) = starts.next(&estimators, &env, 1, &mut rng);
+            if drawn == touched {
+                passed_over += 1;
+                assert!(from_initial && start == starts.initial, "the state on the goal was drawn and kept");
+            } else {
+                assert!(!from_initial && start == starts.learning[drawn]);
+            }
+        }
+        assert!(passed_over > 0, "the state on the goal was never drawn");
+    }
+
+    /// One training episode of OPI or GPSARSA from the initial configuration, without a
+    /// bonus, and the start-state bookkeeping it leaves.
+    fn one_episode(env: &Environment, method: Method, epsilon: f64) -> (EpisodeOutcome, Estimators, StartStates) {
+        let settings = TrainSettings::from_task(env.task(), method, 1);
+        let mut estimators = Estimators::new(&settings, env).unwrap();
+        let initial = env.model().initial_state();
+        let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+        let mut cx = EpisodeContext {
+            env,
+            rng: &mut rng,
+            starts: &mut starts,
+            parallel: false,
+            timeout: settings.timeout,
+            variance_bonus: 0.0,
+            cancel: None,
+        };
+        let outcome = match &mut estimators {
+            Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &initial, epsilon),
+            Estimators::Sarsa(q) => sarsa_episode(&mut cx, q, &initial, epsilon),
+            Estimators::ActorCritic { .. } => unreachable!(),
+        };
+        (outcome.unwrap(), estimators, starts)
+    }
+
+    /// The simulator state kept for a dictionary point is the one the point was learned
+    /// from, so that a start drawn there restarts the arm where the learner is uncertain;
+    /// GPSARSA draws its starts from its own dictionary as OPI does.
+    #[test]
+    fn each_kept_start_state_is_the_state_of_its_dictionary_point() {
+        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        for method in [Method::Opi, Method::Sarsa] {
+            let (_, estimators, starts) = one_episode(&env, method, 0.5);
+            let learner = match &estimators {
+                Estimators::Opi(l) => &**l,
+                Estimators::Sarsa(q) => q.learner(),
+                Estimators::ActorCritic { .. } => unreachable!(),
+            };
+            assert!(learner.len() >= 3 && starts.learning.len() == learner.len(), "{method:?}: {}", learner.len());
+            for (i, state) in starts.learning.iter().enumerate() {
+                let mut x = [0.0; STATE_DIM];
+                assert!(env.scaling().apply(&env.features(state), &mut x));
+                assert_eq!(learner.dictionary_point(i), Some(&x), "{method:?}: dictionary point {i}");
+            }
+            let (start, from_initial) = starts.next(&estimators, &env, 10, &mut Xoshiro256PlusPlus::seed_from_u64(2));
+            assert!(!from_initial && starts.learning.contains(&start), "{method:?} started from the initial state");
+        }
+    }
+
+    /// GPSARSA explores at every decision, not only at the first: with ε = 1 it never takes
+    /// the action its estimate, as it stood at that decision, ranks first.
+    #[test]
+    fn gpsarsa_explores_at_every_decision() {
+        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        let (outcome, _, _) = one_episode(&env, Method::Sarsa, 1.0);
+        assert!(outcome.actions.len() >= 3, "{:?}", outcome.actions);
+        // The same transitions replayed into a fresh learner give its estimate at each decision.
+        let Estimators::Sarsa(mut q) =
+            Estimators::new(&TrainSettings::from_task(env.task(), Method::Sarsa, 1), &env).unwrap()
+        else {
+            unreachable!()
+        };
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+        let mut ws = env.workspace();
+        let (mut state, mut reward) = (env.model().initial_state(), 0.0);
+        for (i, &action) in outcome.actions.iter().enumerate() {
+            let x = env.features(&state);
+            let greedy = choose_by_q(&mut QByWeights(&mut q), &x, EpsilonGreedy::GREEDY, &mut rng).unwrap().action;
+            assert_ne!(action, greedy, "decision {i} took the greedy action");
+            if i == 0 {
+                q.start_episode(&x, action).unwrap();
+            } else {
+                q.observe(reward, NextPair::Pair(&x, action)).unwrap();
+            }
+            let t = env.step(&state, action, &mut ws).unwrap();
+            (state, reward) = (t.state, t.reward);
+        }
+    }
+
+    /// Touching the obstacle ends an episode but is no success: only goals lower ε and count
+    /// as successes in the log.
+    #[test]
+    fn an_episode_ended_by_the_obstacle_is_no_success() {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        // Rewarded above a step, the obstacle is what the untrained lookahead heads for;
+        // GPSARSA's untrained Q̂ ≡ 0 takes action 0, whose first step is made to reach it.
+        task.rewards.obstacle = 5.0;
+        let env = obstacle_on_the_first_step_of_action_zero(task);
+        for method in [Method::Opi, Method::Sarsa] {
+            let (outcome, _, _) = one_episode(&env, method, 0.0);
+            assert_eq!(outcome.actions.len(), 1, "{method:?}: {:?}", outcome.actions);
+            let t = env.step(&env.model().initial_state(), outcome.actions[0], &mut env.workspace()).unwrap();
+            assert!(matches!(t.outcome, Outcome::Obstacle { .. }), "{method:?}: {:?}", t.outcome);
+            assert!(!outcome.success && !outcome.failure, "{method:?}: the obstacle counted as a success");
+        }
+    }
+
+    /// `task` with an obstacle that action 0's first step from the initial configuration
+    /// touches.
+    fn obstacle_on_the_first_step_of_action_zero(task: TaskSpec) -> Environment {
+        let plain = Environment::new(task.clone()).unwrap();
+        let start = plain.model().initial_state();
+        let step = plain.step(&start, 0, &mut plain.workspace()).unwrap();
+        let mut moved: Vec<(f64, [f64; 4])> =
+            start.nodes().iter().zip(step.state.nodes()).map(|(b, a)| ((a[0] - b[0]).hypot(a[1] - b[1]), *a)).collect();
+        moved.sort_by(|a, b| b.0.total_cmp(&a.0));
+        for (distance, node) in moved {
+            let mut with = task.clone();
+            with.obstacle = Some(crate::task::CircleSpec { x: node[0], y: node[1], radius: 0.2 * distance });
+            // Circles that touch the initial arm or the goal are not tasks.
+            let Ok(env) = Environment::new(with) else { continue };
+            if matches!(env.step(&start, 0, &mut env.workspace()).unwrap().outcome, Outcome::Obstacle { .. }) {
+                return env;
+            }
+        }
+        panic!("no obstacle on the first step of action 0");
+    }
+
+    /// Actor-critic with an actor evaluates and freezes the critic from its
+    /// `swap_min_episodes`-th episode in the phase on, and the actor before that.
+    #[test]
+    fn the_critic_stands_for_the_run_from_its_minimum_phase_on() {
+        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        let mut settings = TrainSettings::from_task(env.task(), Method::ActorCritic, 1);
+        settings.swap_min_episodes = 3;
+        let learned = || {
+            let mut l = new_state_learner(&settings, &env).unwrap();
+            l.start_episode(&env.features(&env.model().initial_state())).unwrap();
+            l.observe(-1.0, Next::Terminal).unwrap();
+            l
+        };
+        for (phase_episodes, actor_evaluated) in [(0, true), (2, true), (3, false), (4, false)] {
+            let estimators = Estimators::ActorCritic {
+                actor: Some(learned()),
+                critic: learned(),
+                phase_episodes,
+                min_phase: settings.swap_min_episodes,
+            };
+            let Estimators::ActorCritic { actor: Some(actor), critic, .. } = &estimators else { unreachable!() };
+            let Policy::State(evaluated) = estimators.policy() else { panic!("an untrained policy") };
+            let want: &StateLearner = if actor_evaluated { actor } else { critic };
+            assert!(std::ptr::eq(evaluated, want), "phase episode {phase_episodes}: the wrong estimator");
+        }
+    }
+
+    /// After a swap the actor's values choose the actions, not the critic's: acting on the
+    /// critic would make the paired method optimistic policy iteration again.
+    #[test]
+    fn the_actor_chooses_the_actions_the_critic_learns_from() {
+        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        let settings = TrainSettings::from_task(env.task(), Method::ActorCritic, 1);
+        let initial = env.model().initial_state();
+        let mut ws = env.workspace();
+        let look = Lookahead::simulate(&env, &initial, false, &mut ws).unwrap();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let on_rewards =
+            look.choose(&mut Zero { actions: env.action_count() }, DISCOUNT, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        // An actor that has seen another action's successor lead to the goal.
+        let favoured = (on_rewards.action + 1) % env.action_count();
+        let mut actor = new_state_learner(&settings, &env).unwrap();
+        actor.start_episode(&env.features(&initial)).unwrap();
+        actor.observe(-1.0, Next::State(&env.features(&look.transition(favoured).state))).unwrap();
+        actor.observe(10.0, Next::Terminal).unwrap();
+        let by_actor = choose_with(&look, &mut actor, 0.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        assert_ne!(by_actor.action, on_rewards.action, "the actor must decide otherwise than V̂ ≡ 0");
+        let mut critic = new_state_learner(&settings, &env).unwrap();
+        let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
+        let mut cx = EpisodeContext {
+            env: &env,
+            rng: &mut rng,
+            starts: &mut starts,
+            parallel: false,
+            timeout: settings.timeout,
+            variance_bonus: 0.0,
+            cancel: None,
+        };
+        let outcome = lookahead_episode(&mut cx, Acting::Actor(&mut actor), &mut critic, &initial, 0.0).unwrap();
+        assert_eq!(outcome.actions[0], by_actor.action);
+        assert!(!critic.is_empty(), "the critic learned from the actor's episode");
     }
 
     /// Training scores a running successor by r + V̂(x′) + β·σ(x′) and a terminal one (the
