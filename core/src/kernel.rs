@@ -380,6 +380,16 @@ mod tests {
         assert!(InputScaling::<f64, 2>::new([0.0; 2], [1.0, 0.0]).is_err());
     }
 
+    /// A NaN or infinite offset turns every scaled input into NaN: refused like a bad scale,
+    /// while any finite offset, however large, is a valid centre.
+    #[test]
+    fn scalings_with_non_finite_offsets_are_refused() {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(InputScaling::<f64, 2>::new([0.0, bad], [1.0, 1.0]), Err(ConfigError::Scaling), "{bad}");
+        }
+        assert!(InputScaling::<f64, 2>::new([-3.0, 1e300], [1.0, 1.0]).is_ok());
+    }
+
     #[test]
     fn scaling_centres_then_scales_and_reports_overflow() {
         let scaling = InputScaling::new([1.0f64, 2.0], [2.0, -0.5]).unwrap();

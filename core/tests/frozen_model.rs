@@ -649,3 +649,38 @@ fn parser_fuzz_never_panics() {
     assert!(accepted > 1000, "some mutations are harmless and must still parse ({accepted})");
     assert!(kinds.len() >= 14, "the fuzz run must reach most error kinds, reached {}", kinds.len());
 }
+
+/// ρ = 1 would make every action's value one GP: the header refuses it by itself, so a tool
+/// that reads headers only ([`ModelHeader::parse`]) never sees such a model as valid; just
+/// below 1 is a valid header.
+#[test]
+fn a_header_with_action_cross_correlation_one_is_refused() {
+    let sarsa = sarsa_model();
+    let with_cross = |cross: f64| {
+        let mut b = sarsa.clone();
+        b[48..56].copy_from_slice(&cross.to_le_bytes());
+        ModelHeader::parse(&b).map(|h| h.action_cross)
+    };
+    assert_eq!(with_cross(1.0), Err(ModelError::InvalidKernel));
+    assert_eq!(with_cross(0.999), Ok(0.999));
+    assert_eq!(with_cross(0.0), Ok(0.0));
+}
+
+/// A posterior covariance of zero (every dictionary value known exactly) is positive
+/// semi-definite, so the model is valid: the check refuses negative diagonals only. Its
+/// variances are the kernel residual alone, never above the original model's.
+#[test]
+fn a_zero_posterior_covariance_is_a_valid_model() {
+    let good = freeze(&trained(), ScalarKind::F64, true);
+    let layout = ModelHeader::parse(&good).unwrap().layout().unwrap();
+    let mut exact = good.clone();
+    exact[layout.covariance..layout.checksum].fill(0);
+    reseal(&mut exact);
+    let exact = FrozenModel::<f64, D>::parse(&exact).expect("a zero covariance is valid");
+    let original = FrozenModel::<f64, D>::parse(&good).unwrap();
+    let mut scratch = vec![0.0; original.len()];
+    for x in uniform_points::<D>(3, 20, 1.0) {
+        let v = exact.variance(&x, &mut scratch).unwrap();
+        assert!(v >= 0.0 && v <= original.variance(&x, &mut scratch).unwrap() + 1e-12, "{v}");
+    }
+}

@@ -781,4 +781,145 @@ mod tests {
         std::fs::write(&path, "not json").unwrap();
         assert!(TestSet::load(&path, &env).is_err());
     }
+
+    /// The test states are `count` of the states the run reaches more than
+    /// `warmup_decisions` decisions after its last (re)start and clear of the goal, drawn
+    /// by a seeded partial Fisher–Yates shuffle that continues the run's own generator: the
+    /// run and the draw replayed here give the same states in the same order.
+    #[test]
+    fn the_test_states_are_a_seeded_draw_of_the_states_after_each_warm_up() {
+        let env = env_with_obstacle();
+        let spec = env.task().test_states;
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(spec.seed);
+        let mut ws = env.workspace();
+        let initial = env.model().initial_state();
+        let (mut state, mut since_restart, mut restarts) = (initial.clone(), 0, 0);
+        let mut candidates = Vec::new();
+        for _ in 0..spec.run_decisions {
+            let a = (rng.next_u32() as usize) % env.action_count();
+            match env.explore_step(&state, a, &mut ws).unwrap() {
+                Explored::Moved(next) => {
+                    state = next;
+                    since_restart += 1;
+                }
+                Explored::HitObstacle => {
+                    state = initial.clone();
+                    since_restart = 0;
+                    restarts += 1;
+                }
+            }
+            if since_restart > spec.warmup_decisions && !env.in_contact(&state) {
+                candidates.push(state.clone());
+            }
+        }
+        assert!(restarts > 0, "the run should restart, so that warm-ups recur");
+        for i in 0..spec.count {
+            let j = i + (rng.next_u64() % (candidates.len() - i) as u64) as usize;
+            candidates.swap(i, j);
+        }
+        candidates.truncate(spec.count);
+        assert_eq!(TestSet::generate(&env, &spec).unwrap().states, candidates);
+    }
+
+    /// The states action 0 reaches from the initial state of `env`, one per decision.
+    fn action_zero_path(env: &Environment, decisions: usize) -> Vec<ArmState> {
+        let mut ws = env.workspace();
+        let mut state = env.model().initial_state();
+        (0..decisions)
+            .map(|_| {
+                state = env.step(&state, 0, &mut ws).unwrap().state;
+                state.clone()
+            })
+            .collect()
+    }
+
+    /// A test state already on the goal would count as an instant success.
+    #[test]
+    fn a_test_state_on_the_goal_is_refused() {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        task.test_states.count = 1;
+        let path = action_zero_path(&Environment::new(task.clone()).unwrap(), 3);
+        let tip = *path[2].nodes().last().unwrap();
+        task.goal.circle = crate::task::CircleSpec { x: tip[0], y: tip[1], radius: 0.2 };
+        let env = Environment::new(task).unwrap();
+        assert!(env.in_contact(&path[2]));
+        let tests =
+            TestSet { task: env.task().name.clone(), spec: env.task().test_states, states: vec![path[2].clone()] };
+        let err = format!("{:#}", tests.check(&env).unwrap_err());
+        assert!(err.contains("test state 0 already touches the goal or the obstacle"), "{err}");
+    }
+
+    /// An episode that ends on the obstacle lasts until the contact, inside its last
+    /// interval: the earlier intervals in full plus the part of the last one before contact.
+    #[test]
+    fn an_obstacle_episode_lasts_until_the_contact() {
+        let mut task = env_with_obstacle().task().clone();
+        task.obstacle = None;
+        let path = action_zero_path(&Environment::new(task.clone()).unwrap(), 4);
+        let tip = *path[3].nodes().last().unwrap();
+        task.obstacle = Some(crate::task::CircleSpec { x: tip[0], y: tip[1], radius: 0.3 });
+        let env = Environment::new(task).unwrap();
+        let start = env.model().initial_state();
+        // Q̂ ≡ 0 ties everywhere: the untrained state-action controller always takes action 0.
+        let e = run_episode(&env, &Controller::untrained(&env, true), &start).unwrap();
+        assert!(e.obstacle && !e.success, "{e:?}");
+        let episode = env.task().episode;
+        let interval = episode.decision_interval * episode.paper_seconds_per_unit();
+        let before = (e.actions.len() - 1) as f64 * interval;
+        assert!(e.time > before && e.time <= before + interval, "{} s after {} decisions", e.time, e.actions.len());
+    }
+
+    /// The random baseline counts an episode ending on the goal as a goal and one ending on
+    /// the obstacle as an obstacle hit: the same seeded draws replayed here end the same way.
+    #[test]
+    fn the_random_baseline_counts_goals_and_obstacle_hits_apart() {
+        let env = env_with_obstacle();
+        let tests = TestSet::generate(&env, &env.task().test_states).unwrap();
+        let seed = 11;
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+        let mut ws = env.workspace();
+        let mut expected = RandomPolicyOutcome { goals: 0, obstacles: 0 };
+        for start in &tests.states {
+            let mut state = start.clone();
+            for _ in 0..env.task().episode.max_decisions() {
+                let t = env.step(&state, rng.next_u32() as usize % env.action_count(), &mut ws).unwrap();
+                match t.outcome {
+                    Outcome::Running => state = t.state,
+                    Outcome::Goal { .. } => {
+                        expected.goals += 1;
+                        break;
+                    }
+                    Outcome::Obstacle { .. } => {
+                        expected.obstacles += 1;
+                        break;
+                    }
+                    Outcome::Failure(_) => break,
+                }
+            }
+        }
+        assert!(expected.obstacles > 0, "the baseline should meet the obstacle");
+        assert_eq!(random_policy(&env, &tests, seed).unwrap(), expected);
+    }
+
+    /// The successor cache is keyed by the actions taken: after one policy's evaluation,
+    /// another policy that takes other actions meets its own successors, so the cached
+    /// evaluation equals a fresh one.
+    #[test]
+    fn a_cached_evaluation_of_another_policy_equals_a_fresh_one() {
+        // With an energy penalty the untrained lookahead takes the cheapest action at every
+        // decision; the untrained state-action controller always takes action 0.
+        let mut task = env_with_obstacle().task().clone();
+        task.rewards.energy_penalty = 0.05;
+        let env = Environment::new(task).unwrap();
+        let tests = TestSet::generate(&env, &env.task().test_states).unwrap();
+        let (first, second) = (Controller::untrained(&env, false), Controller::untrained(&env, true));
+        let cached = Evaluator::new(&env, &tests);
+        let before = cached.evaluate(&first).unwrap();
+        assert!(
+            before.episodes.iter().any(|e| e.actions[..e.actions.len() - 1].iter().any(|&a| a != 0)),
+            "the first policy should leave action 0 before its last decision"
+        );
+        let after = cached.evaluate(&second).unwrap();
+        assert_eq!(after, evaluate(&env, &second, &tests).unwrap());
+    }
 }

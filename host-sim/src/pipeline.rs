@@ -464,4 +464,107 @@ mod tests {
         // 99 of 100 written and read back still reaches 99 %.
         assert_eq!(first_reaching(&[point(3, 99.0 / 100.0)], 0.99), Some(3));
     }
+
+    /// The training log's columns, one row per episode; `start` says where the episode
+    /// started (the initial configuration or a dictionary state).
+    #[test]
+    fn the_training_log_names_where_each_episode_started() {
+        let log = |episode, success, from_initial| EpisodeLog {
+            episode,
+            epsilon: 0.25,
+            success,
+            steps: 3,
+            total_reward: -1.5,
+            dictionary_size: 2,
+            failure: false,
+            from_initial,
+            actions: vec![0, 1, 2],
+        };
+        let csv = episodes_csv(&[log(1, false, true), log(2, true, false)]);
+        assert_eq!(
+            csv.lines().collect::<Vec<_>>(),
+            [
+                "episode,epsilon,success,steps,total_reward,dictionary_size,simulation_failure,start",
+                "1,0.25,false,3,-1.5,2,false,initial",
+                "2,0.25,true,3,-1.5,2,false,dictionary",
+            ]
+        );
+    }
+
+    /// A rerun is recognised by comparing summaries key by key: exactly the keys whose
+    /// values differ (or that only one side has) are named, and two equal non-objects
+    /// differ nowhere.
+    #[test]
+    fn differing_keys_name_exactly_the_keys_that_differ() {
+        use serde_json::json;
+        let (old, new) = (json!({"a": 1, "b": 2, "c": 3}), json!({"a": 1, "b": 5, "d": 4}));
+        assert_eq!(differing_keys("task", &old, &new), ["task.b", "task.c", "task.d"]);
+        assert!(differing_keys("task", &old, &old).is_empty());
+        assert_eq!(differing_keys("settings", &json!(1), &json!(2)), ["settings"]);
+        assert!(differing_keys("settings", &json!(1), &json!(1)).is_empty());
+    }
+
+    /// The summary's tallies are those of the files the run wrote: the best rate is the
+    /// curve's highest and the training successes are the log's, and the policy picture
+    /// replays the first test state the shipped model succeeds from.
+    #[test]
+    fn the_summary_tallies_the_curve_and_the_training_log() {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        task.test_states.count = 6;
+        let mut settings = TrainSettings::from_task(&task, crate::train::Method::Opi, 3);
+        settings.episodes = 6;
+        settings.eval_every = 2;
+        let root = tempfile::tempdir().unwrap();
+        let job = TrainJob {
+            task,
+            settings,
+            runs_root: root.path().to_path_buf(),
+            name: "tally".into(),
+            reproducible: true,
+            force: false,
+        };
+        let (dir, summary) = execute(&job, &mut (), &AtomicBool::new(false)).unwrap();
+        let rows = |file: &str| -> Vec<Vec<String>> {
+            let text = std::fs::read_to_string(dir.join(file)).unwrap();
+            text.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
+        };
+        let rates: Vec<f64> = rows("curve.csv").iter().map(|r| r[1].parse().unwrap()).collect();
+        let best = rates.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        assert!(best > 0.0 && rates.iter().any(|&r| r < best), "a curve that rises: {rates:?}");
+        assert_eq!(summary.best_success_rate, best);
+        let log = rows("episodes.csv");
+        let successes = log.iter().filter(|r| r[2] == "true").count();
+        assert!(successes != log.len() - successes, "successes and misses must differ in number here");
+        assert_eq!(summary.training_successes, successes);
+    }
+
+    /// The policy picture shows the first test state the policy succeeds from, with that
+    /// episode's actions replayed; with no success, the first test state's episode.
+    #[test]
+    fn the_policy_picture_replays_the_first_successful_episode() {
+        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        let mut ws = env.workspace();
+        let mut next = |s: &ArmState, a| env.step(s, a, &mut ws).unwrap().state;
+        let first = env.model().initial_state();
+        let second = next(&first, 1);
+        let tests = TestSet {
+            task: env.task().name.clone(),
+            spec: env.task().test_states,
+            states: vec![first.clone(), second.clone()],
+        };
+        let episode = |success, action| EpisodeResult {
+            success,
+            obstacle: false,
+            failure: false,
+            time: 0.4,
+            actions: vec![action],
+            total_reward: 0.0,
+        };
+        let opts = RenderOptions { title: Some("t".into()), ..RenderOptions::default() };
+        let picture = |states: &[ArmState]| trajectory_svg(env.model(), states, env.circles(), &opts);
+        let drawn = policy_picture(&env, &tests, &[episode(false, 2), episode(true, 0)], "t").unwrap();
+        assert_eq!(drawn, picture(&[second.clone(), next(&second, 0)]));
+        let drawn = policy_picture(&env, &tests, &[episode(false, 2), episode(false, 0)], "t").unwrap();
+        assert_eq!(drawn, picture(&[first.clone(), next(&first, 2)]));
+    }
 }
