@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail, ensure};
+use gptd_core::Choice;
 use serde::{Deserialize, Serialize};
 
 use crate::arm::ArmState;
@@ -272,15 +273,19 @@ fn first_decisions(evaluator: &Evaluator<'_>, a: &Controller<'_>, b: &Controller
         let (ca, cb) = (&choices[0], &choices[1]);
         if ca.action == cb.action {
             agree += 1;
-        } else {
-            let scale = cb.best_score.abs().max(1.0);
-            let margin = cb.best_score - cb.runner_up.unwrap_or(f64::NEG_INFINITY);
-            if margin <= 1e-6 * scale {
-                tied += 1;
-            }
+        } else if is_tie(cb) {
+            tied += 1;
         }
     }
     Ok((agree, tied))
+}
+
+/// True if the greedy action's margin over the runner-up is at most 1e-6 of the score scale
+/// (the best score's magnitude, at least 1): a decision that rounding in the frozen model's
+/// arithmetic may turn either way.
+fn is_tie(choice: &Choice<f64>) -> bool {
+    let scale = choice.best_score.abs().max(1.0);
+    choice.best_score - choice.runner_up.unwrap_or(f64::NEG_INFINITY) <= 1e-6 * scale
 }
 
 /// A picture of the greedy policy reaching for the goal from the first test state it
@@ -463,6 +468,25 @@ mod tests {
         assert_eq!(first_reaching(&curve[..2], 1.0), None);
         // 99 of 100 written and read back still reaches 99 %.
         assert_eq!(first_reaching(&[point(3, 99.0 / 100.0)], 0.99), Some(3));
+    }
+
+    /// The tie margin is relative to the scores' size, so large returns are compared as
+    /// closely as small ones, and a single action is never a tie.
+    #[test]
+    fn a_tie_is_a_margin_within_a_millionth_of_the_score_scale() {
+        let choice = |best: f64, runner_up: Option<f64>| Choice {
+            action: 0,
+            greedy: 0,
+            explored: false,
+            best_score: best,
+            runner_up,
+            score: best,
+        };
+        assert!(is_tie(&choice(-1000.0, Some(-1000.0005))));
+        assert!(!is_tie(&choice(-1000.0, Some(-1000.002))));
+        assert!(is_tie(&choice(0.5, Some(0.5 - 5e-7))));
+        assert!(!is_tie(&choice(0.5, Some(0.5 - 2e-6))));
+        assert!(!is_tie(&choice(10.0, None)));
     }
 
     /// The training log's columns, one row per episode; `start` says where the episode
