@@ -5,8 +5,8 @@
 
 mod common;
 
-use common::VecStorage;
 use common::tampered::{Edit, Tamper, TamperedStorage};
+use common::{VecStorage, uniform_points};
 use gptd_core::{Admission, Gaussian, LearnError, Learner, LearnerConfig, Next, NoiseModel, Real};
 
 const D: usize = 2;
@@ -107,15 +107,11 @@ fn a_running_bound_past_the_f32_range_is_recomputed_before_refusing() {
         config(1e37, 0.3e38, NoiseModel::Deterministic),
         VecStorage::<f32, D>::new(64),
     );
-    let mut state = 7u64;
-    let mut next = || {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (((state >> 11) as f64 / (1u64 << 53) as f64) * 8.0 - 4.0) as f32
-    };
+    let mut points = uniform_points::<D>(7, 300, 4.0).into_iter().map(|p| p.map(|v| v as f32));
     for _ in 0..50 {
-        l.start_episode(&[next(), next()]).unwrap();
+        l.start_episode(&points.next().unwrap()).unwrap();
         for _ in 0..5 {
-            l.observe(-1.0, Next::State(&[next(), next()])).unwrap();
+            l.observe(-1.0, Next::State(&points.next().unwrap())).unwrap();
         }
         l.end_episode();
     }

@@ -307,15 +307,11 @@ mod tests {
         let plain = Environment::new(task.clone()).unwrap();
         let start = plain.model().initial_state();
         let mut ws = plain.workspace();
-        let step = plain.step(&start, 1, &mut ws).unwrap();
-        let mut moved: Vec<(f64, [f64; 4])> =
-            start.nodes().iter().zip(step.state.nodes()).map(|(b, a)| ((a[0] - b[0]).hypot(a[1] - b[1]), *a)).collect();
-        moved.sort_by(|a, b| b.0.total_cmp(&a.0));
         // The goal moved onto the first step of action 1 (and off action 0's).
-        let env = moved
+        let env = crate::env::first_step_landings(&plain, 1)
             .into_iter()
-            .find_map(|(distance, node)| {
-                task.goal.circle = crate::task::CircleSpec { x: node[0], y: node[1], radius: 0.2 * distance };
+            .find_map(|l| {
+                task.goal.circle = crate::task::CircleSpec { x: l.at[0], y: l.at[1], radius: 0.2 * l.moved };
                 let env = Environment::new(task.clone()).ok()?;
                 let reached =
                     |a| matches!(env.step(&start, a, &mut env.workspace()).unwrap().outcome, Outcome::Goal { .. });

@@ -212,6 +212,32 @@ impl Environment {
     }
 }
 
+/// Where node `node` of the initial arm ends after one decision of some action, and how far
+/// it moved: tests place goals and obstacles there.
+#[cfg(test)]
+pub(crate) struct Landing {
+    pub node: usize,
+    pub moved: f64,
+    pub at: [f64; 4],
+}
+
+/// Each node's [`Landing`] after one decision of `action` from the initial state, the
+/// farthest-moving first.
+#[cfg(test)]
+pub(crate) fn first_step_landings(env: &Environment, action: usize) -> Vec<Landing> {
+    let start = env.model().initial_state();
+    let step = env.step(&start, action, &mut env.workspace()).unwrap();
+    let mut landings: Vec<Landing> = start
+        .nodes()
+        .iter()
+        .zip(step.state.nodes())
+        .enumerate()
+        .map(|(node, (b, a))| Landing { node, moved: (a[0] - b[0]).hypot(a[1] - b[1]), at: *a })
+        .collect();
+    landings.sort_by(|a, b| b.moved.total_cmp(&a.moved));
+    landings
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -222,17 +248,11 @@ mod tests {
     fn env_with_circle(as_obstacle: bool, energy_penalty: f64) -> Environment {
         let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
         let plain = Environment::new(task.clone()).unwrap();
-        let start = plain.model().initial_state();
-        let (mut farthest, mut at) = (0.0, [0.0; 2]);
-        for t in first_steps(&plain) {
-            for (before, after) in start.nodes().iter().zip(t.state.nodes()) {
-                let moved = (after[0] - before[0]).hypot(after[1] - before[1]);
-                if moved > farthest {
-                    (farthest, at) = (moved, [after[0], after[1]]);
-                }
-            }
-        }
-        let near = CircleSpec { x: at[0], y: at[1], radius: 0.1 * farthest };
+        let farthest = (0..plain.action_count())
+            .flat_map(|a| first_step_landings(&plain, a))
+            .min_by(|a, b| b.moved.total_cmp(&a.moved))
+            .unwrap();
+        let near = CircleSpec { x: farthest.at[0], y: farthest.at[1], radius: 0.1 * farthest.moved };
         if as_obstacle {
             task.obstacle = Some(near);
         } else {
@@ -324,18 +344,15 @@ mod tests {
         let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
         task.goal.contact = ContactPart::Tip;
         let plain = Environment::new(task.clone()).unwrap();
-        let start = plain.model().initial_state();
-        let before = start.nodes();
-        let mut candidates: Vec<(f64, CircleSpec)> = Vec::new();
-        for t in first_steps(&plain) {
-            // The last three pairs of nodes make up and neighbour the tip segment.
-            for (b, a) in before.iter().zip(t.state.nodes()).take(before.len() - 6) {
-                let moved = (a[0] - b[0]).hypot(a[1] - b[1]);
-                candidates.push((moved, CircleSpec { x: a[0], y: a[1], radius: 0.2 * moved }));
-            }
-        }
-        candidates.sort_by(|a, b| b.0.total_cmp(&a.0));
-        for (_, obstacle) in candidates {
+        let node_count = plain.model().node_count();
+        // The last three pairs of nodes make up and neighbour the tip segment.
+        let mut candidates: Vec<Landing> = (0..plain.action_count())
+            .flat_map(|a| first_step_landings(&plain, a))
+            .filter(|l| l.node < node_count - 6)
+            .collect();
+        candidates.sort_by(|a, b| b.moved.total_cmp(&a.moved));
+        for l in candidates {
+            let obstacle = CircleSpec { x: l.at[0], y: l.at[1], radius: 0.2 * l.moved };
             let mut with = task.clone();
             with.obstacle = Some(obstacle);
             // Circles that touch the initial arm or the goal are not tasks.

@@ -122,11 +122,12 @@ mod tests {
     use rand_core::SeedableRng;
     use rand_xoshiro::Xoshiro256PlusPlus;
 
-    struct Zero;
-    impl ValueFunction<f64, STATE_DIM> for Zero {
+    /// V̂ ≡ the given value everywhere.
+    struct Constant(f64);
+    impl ValueFunction<f64, STATE_DIM> for Constant {
         type Error = Infallible;
         fn value(&mut self, _: &Features) -> Result<f64, Infallible> {
-            Ok(0.0)
+            Ok(self.0)
         }
     }
 
@@ -142,25 +143,18 @@ mod tests {
     /// value is −3; it must not be chosen, greedily or by exploration.
     #[test]
     fn a_failing_action_is_never_chosen_while_another_simulates() {
-        struct MinusThree;
-        impl ValueFunction<f64, STATE_DIM> for MinusThree {
-            type Error = Infallible;
-            fn value(&mut self, _: &Features) -> Result<f64, Infallible> {
-                Ok(-3.0)
-            }
-        }
         let look = Lookahead::from_transitions(vec![
             transition(-1.0, Outcome::Running),
             transition(-2.0, failure()),
             transition(-1.0, Outcome::Running),
         ]);
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-        let greedy = look.choose(&mut MinusThree, 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        let greedy = look.choose(&mut Constant(-3.0), 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
         assert_eq!(greedy.action, 0);
         assert_eq!(greedy.runner_up, Some(-4.0), "the failed action must not be the runner-up either");
         let always_explore = EpsilonGreedy::new(1.0).unwrap();
         for _ in 0..50 {
-            let c = look.choose(&mut MinusThree, 1.0, always_explore, &mut rng).unwrap();
+            let c = look.choose(&mut Constant(-3.0), 1.0, always_explore, &mut rng).unwrap();
             assert_eq!(c.action, 2, "exploration may only pick the other viable action");
         }
         // Actions are reported by their own index, the greedy one too, past a failed action.
@@ -169,9 +163,9 @@ mod tests {
             transition(-1.0, Outcome::Running),
             transition(-2.0, Outcome::Running),
         ]);
-        let greedy = look.choose(&mut MinusThree, 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        let greedy = look.choose(&mut Constant(-3.0), 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
         assert_eq!((greedy.action, greedy.greedy), (1, 1));
-        let explored = look.choose(&mut MinusThree, 1.0, always_explore, &mut rng).unwrap();
+        let explored = look.choose(&mut Constant(-3.0), 1.0, always_explore, &mut rng).unwrap();
         assert_eq!((explored.action, explored.greedy, explored.explored), (2, 1, true));
     }
 
@@ -179,7 +173,7 @@ mod tests {
     fn when_every_action_fails_the_choice_is_among_all() {
         let look = Lookahead::from_transitions(vec![transition(-2.0, failure()), transition(-2.0, failure())]);
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-        let c = look.choose(&mut Zero, 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        let c = look.choose(&mut Constant(0.0), 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
         assert_eq!(c.action, 0);
         assert!(matches!(look.transition(c.action).outcome, Outcome::Failure(_)));
     }
@@ -213,24 +207,17 @@ mod tests {
     /// a step on.
     #[test]
     fn terminal_successors_score_their_reward_alone() {
-        struct Hundred;
-        impl ValueFunction<f64, STATE_DIM> for Hundred {
-            type Error = Infallible;
-            fn value(&mut self, _: &Features) -> Result<f64, Infallible> {
-                Ok(100.0)
-            }
-        }
         let look = Lookahead::from_transitions(vec![
             transition(-2.0, Outcome::Obstacle { time: 0.1 }),
             transition(-1.0, Outcome::Running),
             transition(10.0, Outcome::Goal { time: 0.2 }),
         ]);
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-        let greedy = look.choose(&mut Hundred, 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
+        let greedy = look.choose(&mut Constant(100.0), 1.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
         assert_eq!((greedy.action, greedy.best_score, greedy.runner_up), (1, 99.0, Some(10.0)));
         let explore = EpsilonGreedy::new(1.0).unwrap();
         let scores: Vec<(usize, f64)> = (0..50)
-            .map(|_| look.choose(&mut Hundred, 1.0, explore, &mut rng).unwrap())
+            .map(|_| look.choose(&mut Constant(100.0), 1.0, explore, &mut rng).unwrap())
             .map(|c| (c.action, c.score))
             .collect();
         assert!(scores.contains(&(0, -2.0)) && scores.contains(&(2, 10.0)), "{scores:?}");

@@ -640,6 +640,11 @@ struct StartStates {
 }
 
 impl StartStates {
+    /// No dictionary points yet: every start is `initial`.
+    fn new(initial: ArmState) -> Self {
+        StartStates { initial, learning: Vec::new(), actor: Vec::new() }
+    }
+
     fn record(&mut self, admission: Admission, state: &ArmState) {
         if let Admission::Added { index } = admission {
             debug_assert_eq!(index, self.learning.len());
@@ -893,7 +898,7 @@ pub fn train_with(
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(settings.seed);
     let mut estimators = Estimators::new(settings, env)?;
     let initial = env.model().initial_state();
-    let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
+    let mut starts = StartStates::new(initial.clone());
     let mut episodes = Vec::new();
     let (mut successes, mut failures, mut swaps) = (0u64, 0usize, 0usize);
 
@@ -1119,7 +1124,7 @@ mod tests {
     fn learned_dictionary(env: &Environment) -> (Estimators, StartStates) {
         let mut estimators = Estimators::new(&TrainSettings::from_task(env.task(), Method::Opi, 1), env).unwrap();
         let initial = env.model().initial_state();
-        let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
+        let mut starts = StartStates::new(initial.clone());
         let Estimators::Opi(learner) = &mut estimators else { unreachable!() };
         let mut ws = env.workspace();
         let mut state = initial;
@@ -1233,29 +1238,37 @@ mod tests {
         assert!(passed_over > 0, "the state on the goal was never drawn");
     }
 
+    /// The context of a test episode: sequential lookahead, no bonus.
+    fn test_context<'a>(
+        env: &'a Environment,
+        timeout: TimeOut,
+        rng: &'a mut Xoshiro256PlusPlus,
+        starts: &'a mut StartStates,
+        cancel: Option<&'a AtomicBool>,
+    ) -> EpisodeContext<'a> {
+        EpisodeContext { env, rng, starts, parallel: false, timeout, variance_bonus: 0.0, cancel }
+    }
+
     /// One training episode of OPI or GPSARSA from the initial configuration, without a
     /// bonus, and the start-state bookkeeping it leaves.
-    fn one_episode(env: &Environment, method: Method, epsilon: f64) -> (EpisodeOutcome, Estimators, StartStates) {
+    fn one_episode(
+        env: &Environment,
+        method: Method,
+        epsilon: f64,
+        cancel: Option<&AtomicBool>,
+    ) -> (Result<EpisodeOutcome>, Estimators, StartStates) {
         let settings = TrainSettings::from_task(env.task(), method, 1);
         let mut estimators = Estimators::new(&settings, env).unwrap();
         let initial = env.model().initial_state();
-        let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
+        let mut starts = StartStates::new(initial.clone());
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
-        let mut cx = EpisodeContext {
-            env,
-            rng: &mut rng,
-            starts: &mut starts,
-            parallel: false,
-            timeout: settings.timeout,
-            variance_bonus: 0.0,
-            cancel: None,
-        };
+        let mut cx = test_context(env, settings.timeout, &mut rng, &mut starts, cancel);
         let outcome = match &mut estimators {
             Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &initial, epsilon),
             Estimators::Sarsa(q) => sarsa_episode(&mut cx, q, &initial, epsilon),
             Estimators::ActorCritic { .. } => unreachable!(),
         };
-        (outcome.unwrap(), estimators, starts)
+        (outcome, estimators, starts)
     }
 
     /// The simulator state kept for a dictionary point is the one the point was learned
@@ -1265,7 +1278,8 @@ mod tests {
     fn each_kept_start_state_is_the_state_of_its_dictionary_point() {
         let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
         for method in [Method::Opi, Method::Sarsa] {
-            let (_, estimators, starts) = one_episode(&env, method, 0.5);
+            let (outcome, estimators, starts) = one_episode(&env, method, 0.5, None);
+            outcome.unwrap();
             let learner = match &estimators {
                 Estimators::Opi(l) => &**l,
                 Estimators::Sarsa(q) => q.learner(),
@@ -1287,7 +1301,7 @@ mod tests {
     #[test]
     fn gpsarsa_explores_at_every_decision() {
         let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
-        let (outcome, _, _) = one_episode(&env, Method::Sarsa, 1.0);
+        let outcome = one_episode(&env, Method::Sarsa, 1.0, None).0.unwrap();
         assert!(outcome.actions.len() >= 3, "{:?}", outcome.actions);
         // The same transitions replayed into a fresh learner give its estimate at each decision.
         let Estimators::Sarsa(mut q) =
@@ -1322,7 +1336,7 @@ mod tests {
         task.rewards.obstacle = 5.0;
         let env = obstacle_on_the_first_step_of_action_zero(task);
         for method in [Method::Opi, Method::Sarsa] {
-            let (outcome, _, _) = one_episode(&env, method, 0.0);
+            let outcome = one_episode(&env, method, 0.0, None).0.unwrap();
             assert_eq!(outcome.actions.len(), 1, "{method:?}: {:?}", outcome.actions);
             let t = env.step(&env.model().initial_state(), outcome.actions[0], &mut env.workspace()).unwrap();
             assert!(matches!(t.outcome, Outcome::Obstacle { .. }), "{method:?}: {:?}", t.outcome);
@@ -1335,13 +1349,9 @@ mod tests {
     fn obstacle_on_the_first_step_of_action_zero(task: TaskSpec) -> Environment {
         let plain = Environment::new(task.clone()).unwrap();
         let start = plain.model().initial_state();
-        let step = plain.step(&start, 0, &mut plain.workspace()).unwrap();
-        let mut moved: Vec<(f64, [f64; 4])> =
-            start.nodes().iter().zip(step.state.nodes()).map(|(b, a)| ((a[0] - b[0]).hypot(a[1] - b[1]), *a)).collect();
-        moved.sort_by(|a, b| b.0.total_cmp(&a.0));
-        for (distance, node) in moved {
+        for l in crate::env::first_step_landings(&plain, 0) {
             let mut with = task.clone();
-            with.obstacle = Some(crate::task::CircleSpec { x: node[0], y: node[1], radius: 0.2 * distance });
+            with.obstacle = Some(crate::task::CircleSpec { x: l.at[0], y: l.at[1], radius: 0.2 * l.moved });
             // Circles that touch the initial arm or the goal are not tasks.
             let Ok(env) = Environment::new(with) else { continue };
             if matches!(env.step(&start, 0, &mut env.workspace()).unwrap().outcome, Outcome::Obstacle { .. }) {
@@ -1399,16 +1409,8 @@ mod tests {
         let by_actor = choose_with(&look, &mut actor, 0.0, EpsilonGreedy::GREEDY, &mut rng).unwrap();
         assert_ne!(by_actor.action, on_rewards.action, "the actor must decide otherwise than V̂ ≡ 0");
         let mut critic = new_state_learner(&settings, &env).unwrap();
-        let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
-        let mut cx = EpisodeContext {
-            env: &env,
-            rng: &mut rng,
-            starts: &mut starts,
-            parallel: false,
-            timeout: settings.timeout,
-            variance_bonus: 0.0,
-            cancel: None,
-        };
+        let mut starts = StartStates::new(initial.clone());
+        let mut cx = test_context(&env, settings.timeout, &mut rng, &mut starts, None);
         let outcome = lookahead_episode(&mut cx, Acting::Actor(&mut actor), &mut critic, &initial, 0.0).unwrap();
         assert_eq!(outcome.actions[0], by_actor.action);
         assert!(!critic.is_empty(), "the critic learned from the actor's episode");
@@ -1517,25 +1519,7 @@ mod tests {
         let env = Environment::new(task.clone()).unwrap();
         for (method, raised) in [(Method::Opi, true), (Method::Sarsa, true), (Method::Opi, false)] {
             let cancel = AtomicBool::new(raised);
-            let settings = TrainSettings::from_task(&task, method, 1);
-            let mut estimators = Estimators::new(&settings, &env).unwrap();
-            let initial = env.model().initial_state();
-            let mut starts = StartStates { initial: initial.clone(), learning: Vec::new(), actor: Vec::new() };
-            let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-            let mut cx = EpisodeContext {
-                env: &env,
-                rng: &mut rng,
-                starts: &mut starts,
-                parallel: false,
-                timeout: settings.timeout,
-                variance_bonus: settings.variance_bonus,
-                cancel: Some(&cancel),
-            };
-            let outcome = match &mut estimators {
-                Estimators::Opi(l) => lookahead_episode(&mut cx, Acting::Own, l, &initial, 0.2),
-                Estimators::Sarsa(q) => sarsa_episode(&mut cx, q, &initial, 0.2),
-                Estimators::ActorCritic { .. } => unreachable!(),
-            };
+            let (outcome, _, _) = one_episode(&env, method, 0.2, Some(&cancel));
             match outcome {
                 Err(e) => assert!(raised && e.is::<Cancelled>(), "{method:?}: {e:#}"),
                 Ok(o) => assert!(!raised && !o.actions.is_empty(), "{method:?}: the episode ran although cancelled"),

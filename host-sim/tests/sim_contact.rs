@@ -4,11 +4,15 @@
 use host_sim::arm::contact::{arm_touches, tip_touches};
 use host_sim::arm::*;
 
+/// The rl-competition arm with a fixed base.
+fn rl_arm() -> ArmModel {
+    ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed)).unwrap()
+}
+
 /// The rl-competition arm at rest: pair i at x ≈ 0.9·i, dorsal y = +h_i, ventral y = −h_i
 /// with h tapering from 0.430 at the base to 0.368 at the tip.
 fn rest_nodes() -> Vec<[f64; 4]> {
-    let m = ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed)).unwrap();
-    m.initial_state().nodes().to_vec()
+    rl_arm().initial_state().nodes().to_vec()
 }
 
 #[test]
@@ -26,7 +30,7 @@ fn tip_goal_on_the_ventral_tip_node_is_touched() {
 
 #[test]
 fn tip_contact_on_the_ventral_tip_node_is_reported_by_the_step() {
-    let m = ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed)).unwrap();
+    let m = rl_arm();
     let s = m.initial_state();
     let l = s.ventral(10).unwrap();
     let r = m.step(&s, &Activations::zero(10), &[Circle::new(l[0], l[1], 0.05)]).unwrap();
@@ -55,7 +59,7 @@ fn disc_behind_the_base_touches_the_base_edge() {
 
 #[test]
 fn zero_radius_circle_is_valid_and_touched_at_its_node() {
-    let m = ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed)).unwrap();
+    let m = rl_arm();
     let s = m.initial_state();
     let t = s.tip();
     let r = m.step(&s, &Activations::zero(10), &[Circle::new(t[0], t[1], 0.0)]).unwrap();
@@ -64,7 +68,7 @@ fn zero_radius_circle_is_valid_and_touched_at_its_node() {
 
 #[test]
 fn stop_condition_one_past_the_last_circle_is_refused() {
-    let m = ArmModel::new(ArmConfig::preset(Preset::RlCompetition, BaseMode::Fixed)).unwrap();
+    let m = rl_arm();
     let mut ws = m.workspace();
     let circles = [Circle::new(20.0, 0.0, 0.1)];
     let r = m.step_with(
