@@ -645,17 +645,20 @@ mod tests {
         assert!(format!("{err:#}").contains("action"), "{err:#}");
     }
 
+    /// Asserts that the built-in task 1, edited by `edit`, is refused with a message
+    /// containing `needle`.
+    fn refused(edit: &dyn Fn(&mut TaskSpec), needle: &str) {
+        let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
+        edit(&mut t);
+        let err = format!("{:#}", t.validate().unwrap_err());
+        assert!(err.contains(needle), "expected `{needle}` in: {err}");
+    }
+
     /// Values that would hang a run, overflow the f32 model or make contact ambiguous are
     /// refused up front, each by name (the reasons were once lumped together or found only
     /// when freezing, after the whole training).
     #[test]
     fn out_of_range_task_values_are_rejected_by_name() {
-        let refused = |edit: &dyn Fn(&mut TaskSpec), needle: &str| {
-            let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
-            edit(&mut t);
-            let err = format!("{:#}", t.validate().unwrap_err());
-            assert!(err.contains(needle), "expected `{needle}` in: {err}");
-        };
         refused(&|t| t.episode.duration = 2.5e13, "at most 1000 decisions");
         refused(&|t| t.episode.decision_interval = f64::NAN, "decision interval must be finite");
         refused(&|t| t.arm.dt = Some(2.5e-5), "substeps; at most 100000");
@@ -768,12 +771,6 @@ mod tests {
         assert_eq!(t.arm_model().unwrap().substeps_per_decision(), MAX_SUBSTEPS_PER_DECISION);
         t.validate().unwrap();
 
-        let refused = |edit: &dyn Fn(&mut TaskSpec), needle: &str| {
-            let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
-            edit(&mut t);
-            let err = format!("{:#}", t.validate().unwrap_err());
-            assert!(err.contains(needle), "expected `{needle}` in: {err}");
-        };
         refused(
             &|t| t.episode.duration = (MAX_DECISIONS + 1) as f64 * t.episode.decision_interval,
             "at most 1000 decisions, this one has 1001",
@@ -797,10 +794,7 @@ mod tests {
         t.episode.duration = 3.0 * t.episode.decision_interval * (1.0 + 1e-12);
         t.validate().unwrap();
         for ratio in [10.01, 9.99, 1e-12] {
-            let mut t = TaskSpec::builtin("fixed-zero-g").unwrap();
-            t.episode.duration = ratio * t.episode.decision_interval;
-            let err = format!("{:#}", t.validate().unwrap_err());
-            assert!(err.contains("whole number of decisions"), "ratio {ratio}: {err}");
+            refused(&|t| t.episode.duration = ratio * t.episode.decision_interval, "whole number of decisions");
         }
     }
 
