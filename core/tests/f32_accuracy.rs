@@ -5,7 +5,9 @@
 mod common;
 
 use common::VecStorage;
-use gptd_core::{FreezeOptions, FrozenModel, Learner, LearnerConfig, Next, NoiseModel, Polynomial, Real, ScalarKind};
+use gptd_core::{
+    FreezeError, FreezeOptions, FrozenModel, Learner, LearnerConfig, Next, NoiseModel, Polynomial, Real, ScalarKind,
+};
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
@@ -154,4 +156,88 @@ fn f32_value_form_tracks_f64_deterministic() {
 fn f32_value_form_tracks_f64_monte_carlo() {
     compare(NoiseModel::MonteCarlo, 0.1, 1e-3);
     compare(NoiseModel::MonteCarlo, 1.0, 1e-2);
+}
+
+/// The workload with 20 near-duplicate states: each of the first 20 episodes' start states
+/// moved by `h` (a random direction, length about `h`) and learned as a one-step episode to
+/// it. With ν = 0 each joins the dictionary, and the smallest Cholesky pivot falls with `h`.
+fn with_near_duplicates(seed: u64, h: f64) -> (Workload, Vec<[f64; D]>) {
+    let mut w = workload(seed, 40);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed + 100);
+    let mut nudge = |x: &[f64; D], by: f64| x.map(|v| v + by * gaussian(&mut rng) / (D as f64).sqrt());
+    let bases: Vec<[f64; D]> = w.episodes.iter().map(|e| e.0[0]).take(20).collect();
+    for x in &bases {
+        let y = nudge(x, h);
+        w.episodes.push((vec![y, *x], vec![-1.0, 10.0], true));
+    }
+    // Probes: the workload's own, every state learned, and points around each pair.
+    let mut probes = w.probes.clone();
+    probes.extend(w.episodes.iter().flat_map(|e| e.0.iter().copied()));
+    for x in &bases {
+        for by in [0.3 * h, h, 3.0 * h] {
+            probes.push(nudge(x, by));
+        }
+    }
+    (w, probes)
+}
+
+fn freeze<T: Real>(
+    l: &Learner<T, Polynomial<T>, VecStorage<T, D>, D>,
+    scalar: ScalarKind,
+) -> Result<Vec<u8>, FreezeError> {
+    let options = FreezeOptions { scalar, include_variance: true, task_fingerprint: None };
+    let mut bytes = vec![0u8; l.frozen_len(options).unwrap()];
+    let mut scratch = vec![0.0f64; l.len()];
+    l.freeze_into(options, &mut bytes, &mut scratch)?;
+    Ok(bytes)
+}
+
+/// How accurate an f64 learner's model is when narrowed to f32, against the smallest
+/// relative Cholesky pivot r: the variance queries of the f32 model against those of the same
+/// model in f64, on dictionaries made ill-conditioned on purpose by near-duplicate states.
+/// Prints one row per model (`-- --nocapture`).
+#[test]
+fn f32_variance_accuracy_against_the_relative_pivot() {
+    eprintln!("seed noise          h        m   r_min    max|Δv|/k  max|Δv|/v  refused");
+    for seed in [7u64, 11] {
+        for h in [1e-2, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6] {
+            let (w, probes) = with_near_duplicates(seed, h);
+            for (noise, sigma2) in [(NoiseModel::MonteCarlo, 1.0), (NoiseModel::Deterministic, 0.1)] {
+                let l64 = train::<f64>(&w, noise, sigma2, 0.0);
+                let m = l64.len();
+                let pivots = (0..m).map(|i| l64.cholesky_entry(i, i).unwrap());
+                let (smallest, largest) = pivots.fold((f64::MAX, 0.0f64), |(a, b), p| (a.min(p), b.max(p)));
+                let ratio = smallest / largest;
+                let (b32, b64) = (freeze(&l64, ScalarKind::F32).unwrap(), freeze(&l64, ScalarKind::F64).unwrap());
+                let (m32, m64) =
+                    (FrozenModel::<f32, D>::parse(&b32).unwrap(), FrozenModel::<f64, D>::parse(&b64).unwrap());
+                let (mut s32, mut s64) = (vec![0.0f32; m], vec![0.0f64; m]);
+                let (mut worst_of_prior, mut worst_of_value, mut refused) = (0.0f64, 0.0f64, 0);
+                for x in &probes {
+                    let prior = (x.iter().map(|v| v * v).sum::<f64>() + 1.0).powi(3);
+                    let v64 = m64.variance(x, &mut s64).unwrap();
+                    match m32.variance(&x.map(|v| v as f32), &mut s32) {
+                        Ok(v32) => {
+                            let error = (f64::from(v32) - v64).abs();
+                            worst_of_prior = worst_of_prior.max(error / prior);
+                            worst_of_value = worst_of_value.max(error / v64.max(f64::MIN_POSITIVE));
+                        }
+                        Err(_) => refused += 1,
+                    }
+                }
+                eprintln!(
+                    "{seed:>4} {:<13} {h:<8.0e} {m:>3}  {ratio:.2e}  {worst_of_prior:.2e}   {worst_of_value:.2e}   {refused}/{}",
+                    format!("{noise:?}"),
+                    probes.len()
+                );
+                if ratio >= 1e-4 {
+                    assert_eq!(refused, 0, "seed {seed}, h {h}: f32 refused variance queries at r = {ratio:e}");
+                    assert!(
+                        worst_of_prior <= 1e-4,
+                        "seed {seed}, h {h}: f32 variance error {worst_of_prior:e} of k(x,x)"
+                    );
+                }
+            }
+        }
+    }
 }

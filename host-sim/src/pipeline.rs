@@ -268,16 +268,22 @@ fn episodes_csv(log: &[EpisodeLog]) -> String {
 /// disagreements that are ties of `b` (margin below 1e-6 of the score scale), from one
 /// shared lookahead per test state.
 fn first_decisions(evaluator: &Evaluator<'_>, a: &Controller<'_>, b: &Controller<'_>) -> Result<(usize, usize)> {
+    Ok(tally_agreement(&evaluator.first_choices(&[a, b])?))
+}
+
+/// The agreements, and the disagreements that are ties of the second choice, among pairs of
+/// choices (`a`'s first, `b`'s second, per test state).
+fn tally_agreement(choices: &[Vec<Choice<f64>>]) -> (usize, usize) {
     let (mut agree, mut tied) = (0, 0);
-    for choices in evaluator.first_choices(&[a, b])? {
-        let (ca, cb) = (&choices[0], &choices[1]);
+    for pair in choices {
+        let (ca, cb) = (&pair[0], &pair[1]);
         if ca.action == cb.action {
             agree += 1;
         } else if is_tie(cb) {
             tied += 1;
         }
     }
-    Ok((agree, tied))
+    (agree, tied)
 }
 
 /// True if the greedy action's margin over the runner-up is at most 1e-6 of the score scale
@@ -487,6 +493,31 @@ mod tests {
         assert!(is_tie(&choice(0.5, Some(0.5 - 5e-7))));
         assert!(!is_tie(&choice(0.5, Some(0.5 - 2e-6))));
         assert!(!is_tie(&choice(10.0, None)));
+    }
+
+    /// A disagreement counts as a tie only when the reference (the second controller, the
+    /// f64 learner's model) was near a tie: the shipped model's own margin does not excuse it.
+    #[test]
+    fn a_disagreement_is_excused_by_the_references_tie_alone() {
+        let choice = |action: usize, margin: f64| Choice {
+            action,
+            greedy: action,
+            explored: false,
+            best_score: 5.0,
+            runner_up: Some(5.0 - margin),
+            score: 5.0,
+        };
+        let (near, clear) = (1e-9, 0.5);
+        let choices = vec![
+            vec![choice(0, clear), choice(0, clear)],
+            vec![choice(0, near), choice(1, clear)],
+            vec![choice(0, clear), choice(1, near)],
+            vec![choice(2, near), choice(2, near)],
+            vec![choice(1, clear), choice(0, clear)],
+        ];
+        assert_eq!(tally_agreement(&choices), (2, 1));
+        assert_eq!(tally_agreement(&choices[1..2]), (0, 0));
+        assert_eq!(tally_agreement(&choices[2..3]), (0, 1));
     }
 
     /// The training log's columns, one row per episode; `start` says where the episode
