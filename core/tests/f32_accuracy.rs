@@ -5,6 +5,8 @@
 mod common;
 
 use common::VecStorage;
+use gptd_core::error::{ModelError, Section};
+use gptd_core::frozen::min_relative_pivot;
 use gptd_core::{
     FreezeError, FreezeOptions, FrozenModel, Learner, LearnerConfig, Next, NoiseModel, Polynomial, Real, ScalarKind,
 };
@@ -195,10 +197,13 @@ fn freeze<T: Real>(
 /// How accurate an f64 learner's model is when narrowed to f32, against the smallest
 /// relative Cholesky pivot r: the variance queries of the f32 model against those of the same
 /// model in f64, on dictionaries made ill-conditioned on purpose by near-duplicate states.
-/// Prints one row per model (`-- --nocapture`).
+/// Prints one row per model (`-- --nocapture`). Models with r below
+/// `min_relative_pivot(F32)` freeze in f64 only (the measurement behind that bound, made
+/// before it existed, is in its docs); those above it answer every query within 10⁻⁴ of k(x,x).
 #[test]
 fn f32_variance_accuracy_against_the_relative_pivot() {
     eprintln!("seed noise          h        m   r_min    max|Δv|/k  max|Δv|/v  refused");
+    let (mut above, mut below) = (0, 0);
     for seed in [7u64, 11] {
         for h in [1e-2, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6] {
             let (w, probes) = with_near_duplicates(seed, h);
@@ -208,7 +213,28 @@ fn f32_variance_accuracy_against_the_relative_pivot() {
                 let pivots = (0..m).map(|i| l64.cholesky_entry(i, i).unwrap());
                 let (smallest, largest) = pivots.fold((f64::MAX, 0.0f64), |(a, b), p| (a.min(p), b.max(p)));
                 let ratio = smallest / largest;
-                let (b32, b64) = (freeze(&l64, ScalarKind::F32).unwrap(), freeze(&l64, ScalarKind::F64).unwrap());
+                let b64 = freeze(&l64, ScalarKind::F64).unwrap();
+                let b32 = match freeze(&l64, ScalarKind::F32) {
+                    Ok(bytes) => bytes,
+                    Err(e) => {
+                        // Below the f32 bound the same learner freezes in f64 only.
+                        assert!(
+                            ratio < min_relative_pivot(ScalarKind::F32),
+                            "seed {seed}, h {h}: {e:?} at r = {ratio:e}"
+                        );
+                        assert_eq!(e, FreezeError::Invalid(ModelError::OutOfRange(Section::Cholesky)));
+                        eprintln!(
+                            "{seed:>4} {:<13} {h:<8.0e} {m:>3}  {ratio:.2e}  refused in f32",
+                            format!("{noise:?}")
+                        );
+                        below += 1;
+                        continue;
+                    }
+                };
+                assert!(
+                    ratio >= min_relative_pivot(ScalarKind::F32),
+                    "seed {seed}, h {h}: f32 freeze at r = {ratio:e}"
+                );
                 let (m32, m64) =
                     (FrozenModel::<f32, D>::parse(&b32).unwrap(), FrozenModel::<f64, D>::parse(&b64).unwrap());
                 let (mut s32, mut s64) = (vec![0.0f32; m], vec![0.0f64; m]);
@@ -230,14 +256,11 @@ fn f32_variance_accuracy_against_the_relative_pivot() {
                     format!("{noise:?}"),
                     probes.len()
                 );
-                if ratio >= 1e-4 {
-                    assert_eq!(refused, 0, "seed {seed}, h {h}: f32 refused variance queries at r = {ratio:e}");
-                    assert!(
-                        worst_of_prior <= 1e-4,
-                        "seed {seed}, h {h}: f32 variance error {worst_of_prior:e} of k(x,x)"
-                    );
-                }
+                assert_eq!(refused, 0, "seed {seed}, h {h}: f32 refused variance queries at r = {ratio:e}");
+                assert!(worst_of_prior <= 1e-4, "seed {seed}, h {h}: f32 variance error {worst_of_prior:e} of k(x,x)");
+                above += 1;
             }
         }
     }
+    assert!(above >= 8 && below >= 8, "the sweep spans the bound: {above} models above it, {below} below");
 }

@@ -5,6 +5,7 @@ mod common;
 
 use common::{VecStorage, random_episodes, uniform_points};
 use gptd_core::frozen::format::{HEADER_LEN, ModelHeader, TASK_FINGERPRINT_LEN};
+use gptd_core::frozen::{min_relative_pivot, validate};
 use gptd_core::{
     ActionKernel, FreezeError, FreezeOptions, FrozenModel, Gaussian, GpSarsa, Kernel, Learner, LearnerConfig,
     ModelError, Next, NextPair, NoiseModel, Polynomial, PredictError, ScalarKind, Section, ShapeField, Storage,
@@ -271,6 +272,40 @@ fn non_finite_predictions_are_typed_errors() {
     // solves amplify rounding by 10¹² or more).
     let tiny_pivot = edit(layout.cholesky + 2 * 4, &[1e-30]);
     assert_eq!(FrozenModel::<f32, D>::parse(&tiny_pivot).map(|_| ()), Err(ModelError::OutOfRange(Section::Cholesky)));
+}
+
+/// The smallest pivot a file may hold is set by its stored type: a pivot of row 1 just above
+/// `min_relative_pivot` times the largest of the others loads, one just below it is refused,
+/// in f32 (10⁻⁴) and in f64 (10⁻¹²).
+#[test]
+fn the_smallest_pivot_a_file_may_hold_depends_on_its_scalar_type() {
+    for (scalar, width) in [(ScalarKind::F32, 4), (ScalarKind::F64, 8)] {
+        let good = freeze(&trained(), scalar, true);
+        let header = ModelHeader::parse(&good).unwrap();
+        let layout = header.layout().unwrap();
+        let diagonal = |i: usize| layout.cholesky + width * (i * (i + 1) / 2 + i);
+        let read = |at: usize| match scalar {
+            ScalarKind::F32 => f64::from(f32::from_le_bytes(good[at..at + 4].try_into().unwrap())),
+            ScalarKind::F64 => f64::from_le_bytes(good[at..at + 8].try_into().unwrap()),
+        };
+        let m = header.dictionary_len as usize;
+        assert!(m >= 3, "a dictionary of {m}");
+        let largest = (0..m).filter(|&i| i != 1).map(|i| read(diagonal(i))).fold(0.0, f64::max);
+        let with_pivot = |ratio: f64| {
+            let mut b = good.clone();
+            let at = diagonal(1);
+            match scalar {
+                ScalarKind::F32 => b[at..at + 4].copy_from_slice(&((largest * ratio) as f32).to_le_bytes()),
+                ScalarKind::F64 => b[at..at + 8].copy_from_slice(&(largest * ratio).to_le_bytes()),
+            }
+            reseal(&mut b);
+            validate(&b).map(|_| ())
+        };
+        let bound = min_relative_pivot(scalar);
+        assert_eq!(with_pivot(bound * 1.01), Ok(()), "{scalar:?}");
+        assert_eq!(with_pivot(bound * 0.99), Err(ModelError::OutOfRange(Section::Cholesky)), "{scalar:?}");
+    }
+    assert!(min_relative_pivot(ScalarKind::F32) == 1e-4 && min_relative_pivot(ScalarKind::F64) == 1e-12);
 }
 
 /// Freezing checks its own output with the parser's rules, so a model that freezes loads.

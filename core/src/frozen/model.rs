@@ -4,7 +4,7 @@ use crate::error::{ModelError, PredictError, Section};
 use crate::frozen::format::{CHECKSUM_LEN, CRC, Layout, ModelHeader};
 use crate::kernel::{ActionKernel, AnyKernel, Gaussian, InputScaling, Kernel, Polynomial, pair_statistic_le};
 use crate::linalg::{LeRows, PackedRows, backward_solve_transposed, forward_solve, quadratic_form};
-use crate::scalar::Real;
+use crate::scalar::{Real, ScalarKind};
 
 /// A validated model borrowing its bytes: the dictionary, weights and factors are read in
 /// place on every query, never copied. Only the header and the 2·D scaling values are
@@ -48,12 +48,28 @@ fn narrow<T: Real>(kernel: AnyKernel<f64>) -> AnyKernel<T> {
     }
 }
 
-/// The smallest Cholesky pivot a model may have, relative to its largest.
-pub const MIN_RELATIVE_PIVOT: f64 = 1e-12;
+/// The smallest Cholesky pivot a model with variance factors may have, relative to its
+/// largest, for the scalar type its values are stored in.
+///
+/// A small pivot ratio r makes a variance query's triangular solves and quadratic form
+/// amplify rounding, steeply in 1/r. In `f32` the bound is measured (`cargo test --release -p
+/// gptd-core --test f32_accuracy -- --nocapture` at commit ce3ead2, before the bound
+/// existed: 88-D dictionaries of about 300 points made ill-conditioned by near-duplicate
+/// states, each model's f32 variances against its own f64 ones): within 8·10⁻⁶ of k(x,x) for
+/// r ≥ 1.0·10⁻⁴, up to 1.5·10⁻⁴ at r ≈ 4·10⁻⁵, and up to 1.5·10⁻² at r ≈ 10⁻⁵, where some
+/// variances came back as 0 inside the [`crate::learner::VARIANCE_SLACK`] screen; 10⁻⁴ is
+/// that knee. In `f64` the bound, 10⁻¹², is not measured: it refuses only factors whose
+/// solves would amplify a rounding error of 2·10⁻¹⁶ by 10¹² or more.
+pub const fn min_relative_pivot(scalar: ScalarKind) -> f64 {
+    match scalar {
+        ScalarKind::F32 => 1e-4,
+        ScalarKind::F64 => 1e-12,
+    }
+}
 
 /// Validates a model file completely without committing to a scalar type or dimension:
 /// header, exact length, CRC-32, and every stored value (finite; scales non-zero; action tags
-/// below the action count; Cholesky pivots positive and at least [`MIN_RELATIVE_PIVOT`] times
+/// below the action count; Cholesky pivots positive and at least [`min_relative_pivot`] times
 /// the largest; covariance diagonal non-negative).
 /// [`FrozenModel::parse`] runs the same checks; this is for tools that only inspect files.
 pub fn validate(bytes: &[u8]) -> Result<(ModelHeader, Layout), ModelError> {
@@ -72,8 +88,8 @@ pub fn validate(bytes: &[u8]) -> Result<(ModelHeader, Layout), ModelError> {
         return Err(ModelError::BadChecksum { stored, computed });
     }
     match header.scalar {
-        crate::scalar::ScalarKind::F32 => check_values::<f32>(bytes, &header, &layout)?,
-        crate::scalar::ScalarKind::F64 => check_values::<f64>(bytes, &header, &layout)?,
+        ScalarKind::F32 => check_values::<f32>(bytes, &header, &layout)?,
+        ScalarKind::F64 => check_values::<f64>(bytes, &header, &layout)?,
     }
     Ok((header, layout))
 }
@@ -107,17 +123,16 @@ fn check_values<T: Real>(bytes: &[u8], header: &ModelHeader, layout: &Layout) ->
         all_finite::<T>(covariance, Section::Covariance)?;
         let m = header.dictionary_len as usize;
         let (l, s) = (LeRows::new(cholesky), LeRows::new(covariance));
-        // Pivots must be positive, and not negligible next to the largest: a pivot below
-        // 10⁻¹² of it makes the triangular solves amplify rounding by more than 10¹², so
-        // variances would be noise (or overflow). A learner's own pivots stay far above
-        // this (growth needs δ above a rounding floor, see `learner::GROWTH_FLOOR`).
+        // Pivots must be positive, and not negligible next to the largest, or the variances
+        // would be noise (or overflow). The bound depends on the stored type: a model an
+        // f64 learner grew to pivots of 10⁻⁷ is sound in f64 and noise in f32.
         let (mut smallest, mut largest) = (T::MAX, T::ZERO);
         for i in 0..m {
             let p = PackedRows::<T>::diagonal(&l, i);
             smallest = if p < smallest { p } else { smallest };
             largest = largest.max_of(p);
         }
-        if !(smallest > T::ZERO && smallest >= T::from_f64(MIN_RELATIVE_PIVOT) * largest) {
+        if !(smallest > T::ZERO && smallest >= T::from_f64(min_relative_pivot(T::KIND)) * largest) {
             return Err(ModelError::OutOfRange(Section::Cholesky));
         }
         if (0..m).any(|i| PackedRows::<T>::diagonal(&s, i) < T::ZERO) {
@@ -134,7 +149,7 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
     /// task fingerprint's 8 bytes if flag bit 3 announces them), that the
     /// scalar type is `T` and the dimension is `D`, the exact length, the CRC-32, then every
     /// stored value: all finite, scales non-zero, action tags below the action count, Cholesky
-    /// pivots positive and at least [`MIN_RELATIVE_PIVOT`] times the largest, covariance
+    /// pivots positive and at least [`min_relative_pivot`] times the largest, covariance
     /// diagonal non-negative. Any failure is a [`ModelError`].
     ///
     /// `bytes` must be exactly the model (see the [format docs](crate::frozen::format) for
