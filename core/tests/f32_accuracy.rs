@@ -133,10 +133,7 @@ fn compare(noise: NoiseModel, sigma2: f64, nu_rel: f64) {
     }
 
     // A model frozen from the f32 learner (weights solved in f64) evaluated in f32.
-    let options = FreezeOptions { scalar: ScalarKind::F32, include_variance: true, task_fingerprint: None };
-    let mut bytes = vec![0u8; l32.frozen_len(options).unwrap()];
-    let mut scratch = vec![0.0f64; l32.len()];
-    l32.freeze_into(options, &mut bytes, &mut scratch).unwrap();
+    let bytes = freeze(&l32, ScalarKind::F32).unwrap();
     let model = FrozenModel::<f32, D>::parse(&bytes).unwrap();
     let mut work = vec![0.0f32; model.len()];
     let mut frozen_err = 0.0f64;
@@ -183,6 +180,7 @@ fn with_near_duplicates(seed: u64, h: f64) -> (Workload, Vec<[f64; D]>) {
     (w, probes)
 }
 
+/// The learner's model with variance factors, stored as `scalar`.
 fn freeze<T: Real>(
     l: &Learner<T, Polynomial<T>, VecStorage<T, D>, D>,
     scalar: ScalarKind,
