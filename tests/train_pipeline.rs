@@ -368,8 +368,8 @@ fn actor_critic_runs_end_to_end_with_swaps() {
     assert_eq!(from_initial, vec![1]);
 
     // A critic may not become the actor before `swap_min_episodes` episodes, even when its
-    // variance criterion holds at once.
-    s.swap_variance_ratio = 1e9;
+    // variance criterion holds at once (a posterior variance below its prior, as any learned one is).
+    s.swap_variance_ratio = 1.0;
     s.swap_min_episodes = 3;
     s.swap_max_episodes = 25;
     s.episodes = 7;
@@ -721,7 +721,7 @@ fn the_command_line_reports_errors_plainly() {
     );
     assert_fails(
         &train(&["--method", "actor-critic", "--swap-variance-ratio", "nan"]),
-        "must be finite and ≥ 0, not NaN",
+        "is a fraction of the prior variance, in [0, 1], not NaN",
     );
     let sarsa = train(&["--method", "sarsa", "--action-cross", "0.25", "--episodes", "1", "--test-states", "2"]);
     assert!(sarsa.status.success(), "{}", String::from_utf8_lossy(&sarsa.stderr));
@@ -1262,6 +1262,14 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
     assert_eq!(zero.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&zero.stderr).contains("0 is not in 1..=100"));
     assert!(!Path::new(&out).exists(), "nothing written");
+    // An --out that is a file is named as such before anything is read.
+    std::fs::write(&out, b"a file").unwrap();
+    assert_fails(
+        &octo(&["firmware-data", "--opi-run", &p_run, "--sarsa-run", &s, "--out", &out]),
+        "is not a directory",
+    );
+    assert_eq!(std::fs::read(&out).unwrap(), b"a file");
+    std::fs::remove_file(&out).unwrap();
     let refused = |needle: &str| refused_with(&p_run, &[], needle);
     // The shipped f32 models are copied as they are, so each is validated whole first: a
     // truncated or corrupted one is refused before anything is written.

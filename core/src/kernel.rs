@@ -127,6 +127,25 @@ pub enum AnyKernel<T> {
     Gaussian(Gaussian<T>),
 }
 
+impl AnyKernel<f64> {
+    /// The same kernel with its parameters rounded to `T`, as a model file stored in `T`
+    /// evaluates it. Validate the result: a parameter valid in f64 can be out of range in f32
+    /// (an amplitude of 1e-50 rounds to 0, a length scale of 1e-30 squares to 0).
+    pub fn narrowed<T: Real>(&self) -> AnyKernel<T> {
+        match *self {
+            AnyKernel::Polynomial(k) => AnyKernel::Polynomial(Polynomial {
+                offset: T::from_f64(k.offset),
+                degree: k.degree,
+                amplitude: T::from_f64(k.amplitude),
+            }),
+            AnyKernel::Gaussian(k) => AnyKernel::Gaussian(Gaussian {
+                length_scale: T::from_f64(k.length_scale),
+                amplitude: T::from_f64(k.amplitude),
+            }),
+        }
+    }
+}
+
 impl<T: Real> Kernel<T> for AnyKernel<T> {
     #[inline]
     fn statistic(&self) -> PairStatistic {

@@ -125,8 +125,9 @@ impl Environment {
         if let Some(recorded) = recorded {
             ensure!(
                 recorded == self.fingerprint,
-                "it records task fingerprint {recorded:016x}, the given task's is {:016x}: it was trained on another \
-                 problem (arm, goal, obstacle, rewards, timing, actions or input scaling, as written, differ)",
+                "it records task fingerprint {recorded:016x}, but task `{}` as loaded here has {:016x}: it was trained \
+                 on another problem (arm, goal, obstacle, rewards, timing, actions or input scaling, as written, differ)",
+                self.task.name,
                 self.fingerprint
             );
         }
@@ -267,6 +268,19 @@ mod tests {
         let mut ws = env.workspace();
         let start = env.model().initial_state();
         (0..env.action_count()).map(|a| env.step(&start, a, &mut ws).unwrap()).collect()
+    }
+
+    /// A model's recorded fingerprint must be this task's; the refusal names both and the task.
+    #[test]
+    fn a_model_of_another_task_is_refused_by_its_fingerprint() {
+        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
+        let own = env.task_fingerprint();
+        env.check_task_fingerprint(Some(own)).unwrap();
+        env.check_task_fingerprint(None).unwrap();
+        let err = env.check_task_fingerprint(Some(own ^ 1)).unwrap_err().to_string();
+        let expected =
+            format!("records task fingerprint {:016x}, but task `fixed-zero-g` as loaded here has {own:016x}", own ^ 1);
+        assert!(err.contains(&expected), "{err}");
     }
 
     /// The paper's rewards: +10 on the goal and −2 on the obstacle (both ending the episode),

@@ -146,7 +146,7 @@ impl TestSet {
         ensure!(self.task == task.name, "the test states belong to task `{}`, not `{}`", self.task, task.name);
         ensure!(
             self.spec == task.test_states,
-            "the test states were made with protocol {:?}, task `{}` specifies {:?}",
+            "the test states were made with protocol ({}), task `{}` specifies ({})",
             self.spec,
             task.name,
             task.test_states
@@ -759,7 +759,14 @@ mod tests {
         let mut wrong = tests.clone();
         wrong.spec.seed += 1;
         write(&wrong);
-        assert!(format!("{:#}", TestSet::load(&path, &env).unwrap_err()).contains("protocol"));
+        let err = format!("{:#}", TestSet::load(&path, &env).unwrap_err());
+        let (made, specified) = (wrong.spec, env.task().test_states);
+        assert!(
+            err.contains(&format!("made with protocol ({made}), task"))
+                && err.contains(&format!("specifies ({specified})")),
+            "{err}"
+        );
+        assert!(err.contains(&format!("seed = {}", specified.seed + 1)), "{err}");
         let refusal = |t: &TestSet| format!("{:#}", t.check(&env).unwrap_err());
         let mut wrong = tests.clone();
         wrong.states.clear();

@@ -5,6 +5,7 @@
 //! binary; `--task-file` loads an edited copy. Unknown keys are errors, so a typo cannot
 //! silently fall back to a default.
 
+use std::fmt;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
@@ -302,6 +303,17 @@ pub struct TestStateSpec {
     pub seed: u64,
 }
 
+impl fmt::Display for TestStateSpec {
+    /// The task file's keys and values, as a user would compare them.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let TestStateSpec { count, run_decisions, warmup_decisions, seed } = self;
+        write!(
+            f,
+            "count = {count}, run_decisions = {run_decisions}, warmup_decisions = {warmup_decisions}, seed = {seed}"
+        )
+    }
+}
+
 /// Training defaults (every one can be overridden on the command line).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -457,6 +469,8 @@ impl TaskSpec {
 
     /// Checks ranges and consistency (the arm is built to check the action table).
     pub fn validate(&self) -> Result<()> {
+        // The name starts every run directory's name, so it must be a plain one.
+        crate::run::check_name(&self.name).context("the task's `name`")?;
         ensure!(!self.actions.is_empty(), "the action set is empty");
         ensure!(self.actions.len() <= u16::MAX as usize, "too many actions");
         let e = &self.episode;
@@ -478,7 +492,7 @@ impl TaskSpec {
         ensure!(
             ratio.round() <= MAX_DECISIONS as f64,
             "an episode may have at most {MAX_DECISIONS} decisions, this one has {}",
-            ratio.round()
+            if ratio < 1e9 { format!("{ratio:.0}") } else { format!("{ratio:.3e}") }
         );
         let g = &self.goal.circle;
         ensure!(
@@ -535,6 +549,11 @@ impl TaskSpec {
             model.dt(),
             model.substeps_per_decision()
         );
+        // For the same reason a fixed base takes no base torque or damping settings.
+        ensure!(
+            self.arm.base == BaseMode::Rotating || (self.arm.base_torque.is_none() && self.arm.base_damping.is_none()),
+            "`base_torque` and `base_damping` set the rotating base's drive, but the base is fixed"
+        );
         let mut expanded: Vec<(&str, Activations)> = Vec::with_capacity(self.actions.len());
         for a in &self.actions {
             // Logs, pictures and errors name actions; an empty name would name nothing.
@@ -565,6 +584,7 @@ impl TaskSpec {
         ensure!(!goal_touched, "the initial arm already touches the goal ({} contact)", self.goal.contact);
         let (base, rest) = (model.base_center(), model.rest_length());
         let gap = crate::arm::dist([goal.x, goal.y], base) - goal.r;
+        ensure!(gap.is_finite(), "the goal's centre ({:e}, {:e}) is too far from the base to measure", goal.x, goal.y);
         ensure!(
             gap <= MAX_GOAL_REST_LENGTHS * rest,
             "the goal's nearest point lies {gap:.3} from the base, {:.1} times the arm's rest length {rest:.3}: \
@@ -659,7 +679,13 @@ mod tests {
     /// when freezing, after the whole training).
     #[test]
     fn out_of_range_task_values_are_rejected_by_name() {
-        refused(&|t| t.episode.duration = 2.5e13, "at most 1000 decisions");
+        refused(&|t| t.episode.duration = 2.5e13, "at most 1000 decisions, this one has 1.000e12");
+        refused(&|t| t.episode.duration = 1e300, "this one has 4.000e298");
+        refused(&|t| t.goal.circle.x = 1e300, "the goal's centre (1e300, -2.2e0) is too far from the base to measure");
+        refused(&|t| t.name = String::new(), "the task's `name`: invalid run name \"\"");
+        refused(&|t| t.name = "a/b".into(), "the task's `name`");
+        refused(&|t| t.arm.base_torque = Some(5.0), "but the base is fixed");
+        refused(&|t| t.arm.base_damping = Some(0.1), "but the base is fixed");
         refused(&|t| t.episode.decision_interval = f64::NAN, "decision interval must be finite");
         refused(&|t| t.arm.dt = Some(2.5e-5), "substeps; at most 100000");
         refused(&|t| t.test_states.count = 0, "at least one state (`count`)");

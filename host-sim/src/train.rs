@@ -268,6 +268,15 @@ impl TrainSettings {
         );
         self.config().validate().map_err(|e| anyhow!("learner settings: {e}"))?;
         gptd_core::Kernel::validate(&self.kernel()).map_err(|e| anyhow!("kernel settings: {e}"))?;
+        // The shipped model evaluates the kernel in f32, where the Gaussian's divisor 2ℓ² must
+        // fit too: checked now, not when the trained model is frozen.
+        if gptd_core::Kernel::validate(&self.kernel().narrowed::<f32>()).is_err() {
+            bail!(
+                "the kernel length scale ℓ (`kernel_length_scale`, `--kernel-length-scale`) must keep 2ℓ² within \
+                 f32's range, about 4e-23 to 1.3e19 (the frozen model stores it as f32), not {:?}",
+                self.kernel_length_scale.unwrap_or(f64::NAN)
+            );
+        }
         ensure!(
             ActionKernel { cross: self.action_cross }.validate().is_ok(),
             "the action-kernel cross-correlation ρ (`action_cross`, `--action-cross`) must be in [0, 1), not {:?}",
@@ -288,9 +297,10 @@ impl TrainSettings {
         let learners = if self.method == Method::ActorCritic { 2 } else { 1 };
         check_learner_memory(self.capacity, learners, crate::learner_storage::memory_and_swap_bytes())?;
         if self.method == Method::ActorCritic {
-            if !(self.swap_variance_ratio >= 0.0 && self.swap_variance_ratio.is_finite()) {
+            // A posterior variance never exceeds its prior, so a ratio above 1 means nothing more.
+            if !(0.0..=1.0).contains(&self.swap_variance_ratio) {
                 bail!(
-                    "the swap variance ratio (`--swap-variance-ratio`) must be finite and ≥ 0, not {:?}",
+                    "the swap variance ratio (`--swap-variance-ratio`) is a fraction of the prior variance, in [0, 1], not {:?}",
                     self.swap_variance_ratio
                 );
             }
@@ -1068,6 +1078,14 @@ mod tests {
         }
         refused(&|s| s.kernel_amplitude = 0.0, "`--kernel-amplitude`");
         refused(&|s| s.kernel_length_scale = Some(-1.0), "`--kernel-length-scale`");
+        for bad in [1e-30, 1e30] {
+            refused(&|s| s.kernel_length_scale = Some(bad), "must keep 2ℓ² within f32's range");
+        }
+        for good in [1e-15, 1e15] {
+            let mut s = TrainSettings::from_task(&task, Method::Opi, 1);
+            s.kernel_length_scale = Some(good);
+            s.validate().unwrap();
+        }
         refused(&|s| s.noise_variance = f64::NAN, "`--noise-variance`");
         refused(&|s| s.ald_threshold = -1e-3, "`--ald-threshold`");
         refused(&|s| s.action_cross = 1.0, "`--action-cross`");
@@ -1081,13 +1099,20 @@ mod tests {
             },
             "not to sarsa",
         );
-        refused(
-            &|s| {
-                s.method = Method::ActorCritic;
-                s.swap_variance_ratio = -1.0;
-            },
-            "`--swap-variance-ratio`",
-        );
+        for bad in [-1.0, 1.0 + 1e-9, 1e300, f64::NAN] {
+            refused(
+                &|s| {
+                    s.method = Method::ActorCritic;
+                    s.swap_variance_ratio = bad;
+                },
+                "`--swap-variance-ratio`",
+            );
+        }
+        for good in [0.0, 1.0] {
+            let mut s = TrainSettings::from_task(&task, Method::ActorCritic, 1);
+            s.swap_variance_ratio = good;
+            s.validate().unwrap();
+        }
         refused(
             &|s| {
                 s.method = Method::ActorCritic;

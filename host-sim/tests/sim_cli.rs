@@ -48,6 +48,18 @@ fn flags_are_validated() {
     assert!(run(&a).unwrap_err().to_string().contains("lies beyond 1000000 rest lengths"));
     let a = parse(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--gravity", "1e16"]).unwrap();
     assert!(format!("{:#}", run(&a).unwrap_err()).contains("gravity.g` = 1e16"));
+    // An output in a directory that does not exist is refused, and the directory not made.
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("no-such-dir");
+    for flag in ["--record", "--svg"] {
+        let file = missing.join("a.csv");
+        let a =
+            parse(&["--preset", "rl-competition", "--steps", "1", "--action", "zero", flag, file.to_str().unwrap()])
+                .unwrap();
+        let err = run(&a).unwrap_err().to_string();
+        assert!(err.contains(flag) && err.contains("does not exist"), "{err}");
+        assert!(!missing.exists());
+    }
 }
 
 #[test]

@@ -2,7 +2,7 @@
 
 use crate::error::{ModelError, PredictError, Section};
 use crate::frozen::format::{CHECKSUM_LEN, CRC, Layout, ModelHeader};
-use crate::kernel::{ActionKernel, AnyKernel, Gaussian, InputScaling, Kernel, Polynomial, pair_statistic_le};
+use crate::kernel::{ActionKernel, AnyKernel, InputScaling, Kernel, pair_statistic_le};
 use crate::linalg::{LeRows, PackedRows, backward_solve_transposed, forward_solve, quadratic_form};
 use crate::scalar::{Real, ScalarKind};
 
@@ -32,20 +32,6 @@ fn all_finite<T: Real>(bytes: &[u8], section: Section) -> Result<(), ModelError>
 
 fn finite<T: Real>(v: T) -> Result<T, PredictError> {
     if v.is_finite() { Ok(v) } else { Err(PredictError::NonFiniteResult) }
-}
-
-fn narrow<T: Real>(kernel: AnyKernel<f64>) -> AnyKernel<T> {
-    match kernel {
-        AnyKernel::Polynomial(k) => AnyKernel::Polynomial(Polynomial {
-            offset: T::from_f64(k.offset),
-            degree: k.degree,
-            amplitude: T::from_f64(k.amplitude),
-        }),
-        AnyKernel::Gaussian(k) => AnyKernel::Gaussian(Gaussian {
-            length_scale: T::from_f64(k.length_scale),
-            amplitude: T::from_f64(k.amplitude),
-        }),
-    }
 }
 
 /// The smallest Cholesky pivot a model with variance factors may have, relative to its
@@ -97,7 +83,7 @@ pub fn validate(bytes: &[u8]) -> Result<(ModelHeader, Layout), ModelError> {
 fn check_values<T: Real>(bytes: &[u8], header: &ModelHeader, layout: &Layout) -> Result<(), ModelError> {
     // The header's f64 kernel parameters must stay valid in the file's scalar type (an
     // amplitude of 1e-50 is 0 in f32).
-    narrow::<T>(header.kernel).validate().map_err(|_| ModelError::InvalidKernel)?;
+    header.kernel.narrowed::<T>().validate().map_err(|_| ModelError::InvalidKernel)?;
     if header.state_action {
         let cross = ActionKernel { cross: T::from_f64(header.action_cross) };
         cross.validate().map_err(|_| ModelError::InvalidKernel)?;
@@ -180,7 +166,7 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
         let weights = &bytes[layout.weights..layout.cholesky];
         let cholesky = &bytes[layout.cholesky..layout.covariance];
         let covariance = &bytes[layout.covariance..layout.checksum];
-        let kernel = narrow::<T>(header.kernel);
+        let kernel = header.kernel.narrowed::<T>();
         let action_kernel = ActionKernel { cross: T::from_f64(header.action_cross) };
         Ok(FrozenModel { header, kernel, action_kernel, scaling, dictionary, actions, weights, cholesky, covariance })
     }

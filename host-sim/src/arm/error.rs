@@ -152,7 +152,7 @@ pub enum StateError {
     },
     /// A base node is not where the base angle puts it on the model's base circle (or, with a
     /// rotating base, does not move as the angular velocity says).
-    #[error("base node {node} is off the model's base at the state's base angle/angular velocity by {mismatch:e}")]
+    #[error("base node {node} is off the model's base at the state's base angle/angular velocity by {mismatch:.3e}")]
     InconsistentBase {
         /// 0 (dorsal) or 1 (ventral).
         node: usize,
@@ -233,8 +233,8 @@ pub enum SimError {
     WrongWorkspace,
     /// |A/A0 − 1| exceeded the configured tolerance.
     #[error(
-        "area error {error:e} of compartment {compartment} after substep {substep} (t = {time}) \
-         exceeds the tolerance {tolerance:e}"
+        "area error {error:.3e} of compartment {compartment} after substep {substep} (t = {time}) \
+         exceeds the tolerance {tolerance:.3e}"
     )]
     AreaTolerance {
         /// Compartment index, 1..=N.
@@ -251,7 +251,7 @@ pub enum SimError {
     /// The exact area constraint could not be satisfied: its Lagrange system was singular, or
     /// the position projection did not converge (a step too long for the motion).
     #[error(
-        "area constraint failed in substep {substep} (t = {time}): {reason}; largest relative area residual {residual:e}"
+        "area constraint failed in substep {substep} (t = {time}): {reason}; largest relative area residual {residual:.3e}"
     )]
     Constraint {
         /// 1-based substep index.

@@ -48,7 +48,7 @@ pub struct FirmwareDataArgs {
     #[arg(long, default_value_t = 40, value_parser = clap::value_parser!(u64).range(1..=MAX_STREAM_EPISODES))]
     pub stream_episodes: u64,
     /// Dictionary capacity of the on-chip learner (32 to 64).
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u32).range(32..=64))]
     pub stream_capacity: u32,
     /// Seed of the recorded stream's exploration.
     #[arg(long, default_value_t = 5)]
@@ -163,6 +163,11 @@ fn record_stream(
 /// Runs `octo firmware-data`.
 pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     ensure!((32..=64).contains(&args.stream_capacity), "--stream-capacity must be 32 to 64");
+    ensure!(
+        !args.out.exists() || args.out.is_dir(),
+        "--out {}: exists and is not a directory (it names the directory the four data files go to)",
+        args.out.display()
+    );
     for (dir, flag, method) in [(&args.opi_run, "--opi-run", ""), (&args.sarsa_run, "--sarsa-run", " --method sarsa")] {
         if let Err(e) = require_complete(dir) {
             // The command that writes exactly this directory, for one that is not there.

@@ -140,6 +140,13 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     if let Some(g) = args.gravity {
         config = config.with_gravity(g);
     }
+    for (flag, path) in [("--record", &args.record), ("--svg", &args.svg)] {
+        if let Some(path) = path {
+            // A mistyped directory is an error, not a new directory.
+            let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+            ensure!(dir.is_dir(), "{flag} {}: the directory {} does not exist", path.display(), dir.display());
+        }
+    }
     if let (Some(record), Some(svg)) = (&args.record, &args.svg) {
         // Both are written whole to a temporary name and renamed: the second would replace the first.
         ensure!(!crate::run::same_file(record, svg), "--record and --svg name the same file {}", record.display());

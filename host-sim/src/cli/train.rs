@@ -85,7 +85,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub action_cross: Option<f64>,
     /// Actor-critic: swap roles once the critic's mean posterior variance over the states it
-    /// met falls below this fraction of their prior variance (default 0.05).
+    /// met falls below this fraction (0 to 1) of their prior variance (default 0.05).
     #[arg(long)]
     pub swap_variance_ratio: Option<f64>,
     /// Actor-critic: episodes a critic learns from before it may swap (default 5).
@@ -259,7 +259,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     } else {
         format!("in {:.1} s", s.wall_s)
     };
-    println!("task {} · method {} · seed {} · {} episodes {wall}", s.task, s.method, s.seed, s.episodes);
+    let plural = if s.episodes == 1 { "" } else { "s" };
+    println!("task {} · method {} · seed {} · {} episode{plural} {wall}", s.task, s.method, s.seed, s.episodes);
     println!(
         "success: final {} · best {} · episodes to 90/99/100%: {} / {} / {}",
         pct(s.final_success_rate),
