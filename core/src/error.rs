@@ -214,7 +214,8 @@ pub enum ModelError {
     /// A NaN or infinite value.
     NonFinite(Section),
     /// A value outside its valid range (zero scale, action tag ≥ action count, Cholesky
-    /// pivot not positive or below 10⁻¹² of the largest pivot, negative variance).
+    /// pivot not positive or below [`crate::frozen::min_relative_pivot`] of the largest,
+    /// negative variance).
     OutOfRange(Section),
     /// The request does not fit the model kind (for example a Q-value from a state-value model).
     WrongKind,
@@ -260,6 +261,10 @@ impl fmt::Display for ModelError {
                 write!(f, "checksum mismatch: stored {stored:#010x}, computed {computed:#010x}")
             }
             ModelError::NonFinite(s) => write!(f, "NaN or infinite value in the {s}"),
+            ModelError::OutOfRange(Section::Cholesky) => f.write_str(
+                "value out of range in the Cholesky factor (a pivot that is not positive, or too small beside the \
+                 largest for the stored type: 1e-4 of it in f32, 1e-12 in f64)",
+            ),
             ModelError::OutOfRange(s) => write!(f, "value out of range in the {s}"),
             ModelError::WrongKind => f.write_str("operation does not fit this kind of model"),
         }

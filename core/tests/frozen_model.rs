@@ -305,7 +305,11 @@ fn the_smallest_pivot_a_file_may_hold_depends_on_its_scalar_type() {
         assert_eq!(with_pivot(bound * 1.01), Ok(()), "{scalar:?}");
         assert_eq!(with_pivot(bound * 0.99), Err(ModelError::OutOfRange(Section::Cholesky)), "{scalar:?}");
     }
-    assert!(min_relative_pivot(ScalarKind::F32) == 1e-4 && min_relative_pivot(ScalarKind::F64) == 1e-12);
+    // The refusal's message spells both bounds out (the firmware formats no floats).
+    let message = ModelError::OutOfRange(Section::Cholesky).to_string();
+    let f32_bound = format!("{:e} of it in f32", min_relative_pivot(ScalarKind::F32));
+    let f64_bound = format!("{:e} in f64", min_relative_pivot(ScalarKind::F64));
+    assert!(message.contains(&f32_bound) && message.contains(&f64_bound), "{f32_bound}, {f64_bound}: {message}");
 }
 
 /// Freezing checks its own output with the parser's rules, so a model that freezes loads.
