@@ -549,7 +549,7 @@ impl TaskSpec {
             model.dt(),
             model.substeps_per_decision()
         );
-        // For the same reason a fixed base takes no base torque or damping settings.
+        // A fixed base ignores its drive's settings: set, they would silently do nothing.
         ensure!(
             self.arm.base == BaseMode::Rotating || (self.arm.base_torque.is_none() && self.arm.base_damping.is_none()),
             "`base_torque` and `base_damping` set the rotating base's drive, but the base is fixed"

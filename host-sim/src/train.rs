@@ -270,13 +270,14 @@ impl TrainSettings {
         gptd_core::Kernel::validate(&self.kernel()).map_err(|e| anyhow!("kernel settings: {e}"))?;
         // The shipped model evaluates the kernel in f32, where the Gaussian's divisor 2ℓ² must
         // fit too: checked now, not when the trained model is frozen.
-        if gptd_core::Kernel::validate(&self.kernel().narrowed::<f32>()).is_err() {
+        let f32_kernel = gptd_core::Kernel::validate(&self.kernel().narrowed::<f32>());
+        if let (Some(l), Err(_)) = (self.kernel_length_scale, f32_kernel) {
             bail!(
                 "the kernel length scale ℓ (`kernel_length_scale`, `--kernel-length-scale`) must keep 2ℓ² within \
-                 f32's range, about 4e-23 to 1.3e19 (the frozen model stores it as f32), not {:?}",
-                self.kernel_length_scale.unwrap_or(f64::NAN)
+                 f32's range, about 4e-23 to 1.3e19 (the frozen model stores it as f32), not {l:?}"
             );
         }
+        f32_kernel.map_err(|e| anyhow!("kernel settings in f32: {e}"))?;
         ensure!(
             ActionKernel { cross: self.action_cross }.validate().is_ok(),
             "the action-kernel cross-correlation ρ (`action_cross`, `--action-cross`) must be in [0, 1), not {:?}",
