@@ -12,9 +12,9 @@ use super::train::{Bar, cancel_flag};
 use crate::arm::{BaseMode, ContactPart, Preset};
 use crate::env::Environment;
 use crate::eval::TestSet;
-use crate::pipeline::{Summary, TrainJob, execute_on, make_test_states, reaches};
+use crate::pipeline::{Summary, TrainJob, curve_csv, execute_on, make_test_states, reaches};
 use crate::plot::{Series, curve_svg};
-use crate::run::write_file;
+use crate::run::{interrupted_runs, write_file};
 use crate::task::{BUILTIN_TASKS, TaskSpec, TimeOut};
 use crate::train::{Method, Noise, TrainSettings};
 
@@ -84,8 +84,8 @@ pub struct ReproduceArgs {
     /// definition and settings, instead of training it again: to finish an interrupted
     /// reproduce, or to gather seeds trained side by side with `octo train --runs-dir
     /// <OUT>/runs --name <task>-<method>-seed<S>`. (The task and settings are compared, not
-    /// the program that made the run.)
-    #[arg(long)]
+    /// the program that made the run.) Not with `--force`, which replaces runs, not takes them.
+    #[arg(long, conflicts_with = "force")]
     pub reuse: bool,
 }
 
@@ -201,6 +201,20 @@ fn check_experiment(name: &str, task: &TaskSpec) -> Result<()> {
 /// Runs `octo reproduce`.
 pub fn run(args: &ReproduceArgs) -> Result<()> {
     ensure!((1..=MAX_SEEDS).contains(&args.seeds), "--seeds must be 1 to {MAX_SEEDS}, not {}", args.seeds);
+    ensure!(
+        !(args.force && args.reuse),
+        "--force and --reuse contradict each other (--force replaces the runs under the output directory, \
+         --reuse takes them as they are): pass one of them"
+    );
+    // try_exists, not exists: an --out that cannot be looked at is not taken for a new directory.
+    let out_exists =
+        args.out.try_exists().with_context(|| format!("looking for the output directory {}", args.out.display()))?;
+    ensure!(
+        !out_exists || args.out.is_dir(),
+        "--out {} is a file, not a directory: the report, its curves and its runs go in a directory; \
+         pass another --out",
+        args.out.display()
+    );
     if let Some(dir) = &args.task_dir {
         ensure!(dir.is_dir(), "--task-dir {}: no such directory", dir.display());
     }
@@ -242,24 +256,6 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     );
     let runs_root = args.out.join("runs");
     let started = std::time::Instant::now();
-    let mut report = String::new();
-    let _ = writeln!(report, "# Reproducing Engel, Szabo & Volkinshtein (NIPS 2005)\n");
-    let _ = writeln!(
-        report,
-        "Command: `{command}`; {} seed(s) per task, \
-         medians with ranges over seeds. Success rates are greedy-policy rates on each task's 100 fixed \
-         test start states; \"episodes to target\" is the first evaluated training episode at which the \
-         paper's target rate was reached (episode 0: the untrained policy), a seed that never reached it \
-         counting as more than its episode budget (`>N`), so that a median over seeds is never taken over \
-         the successful seeds only.\n",
-        args.seeds
-    );
-    let _ = writeln!(
-        report,
-        "| task | paper | target | episodes to target | final success | best success | final dictionary (paper) | time to goal (s) | wall time (s) |"
-    );
-    let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|");
-    let mut sections = String::new();
     // Every job is built and validated before the first one runs, so that a refused run
     // (a bad task, a run it may not replace) does not surface after hours of work.
     let mut plan = Vec::new();
@@ -289,7 +285,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                 if args.reuse { job.finished_run().with_context(|| format!("run {}", job.name))? } else { None };
             let finished = match finished {
                 Some((dir, summary)) => {
-                    let curve = read_curve(&dir.join("curve.csv")).with_context(|| format!("run {}", job.name))?;
+                    let curve = run_curve(&dir, &task, &summary).with_context(|| format!("run {}", job.name))?;
                     Some((summary, curve))
                 }
                 None => None,
@@ -317,6 +313,27 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         }
         plan.push((name, task, &PAPER[index], work));
     }
+    let mut report = String::new();
+    let _ = writeln!(report, "# Reproducing Engel, Szabo & Volkinshtein (NIPS 2005)\n");
+    let counts: Vec<(&str, usize)> =
+        plan.iter().map(|(name, task, _, _)| (name.as_str(), task.test_states.count)).collect();
+    let _ = writeln!(
+        report,
+        "Command: `{command}`; {} seed(s) per task, \
+         medians with ranges over seeds. Success rates are greedy-policy rates on {}; \"episodes to target\" \
+         is the first evaluated training episode at which the \
+         paper's target rate was reached (episode 0: the untrained policy), a seed that never reached it \
+         counting as more than its episode budget (`>N`), so that a median over seeds is never taken over \
+         the successful seeds only.\n",
+        args.seeds,
+        test_states_phrase(&counts)
+    );
+    let _ = writeln!(
+        report,
+        "| task | paper | target | episodes to target | final success | best success | final dictionary (paper) | time to goal (s) | wall time (s) |"
+    );
+    let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|");
+    let mut sections = String::new();
     let runs_in_plan: usize = plan.iter().map(|(_, _, _, jobs)| jobs.len()).sum();
     let finished_runs = || {
         plan.iter().flat_map(|(_, _, _, jobs)| jobs).filter_map(|(job, work)| match work {
@@ -326,6 +343,15 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     };
     let reused: Vec<String> = finished_runs().map(|(job, _)| job.name.clone()).collect();
     let reused_wall_s: f64 = finished_runs().map(|(_, (summary, _))| summary.wall_s).sum();
+    // As `octo train` does: partial directories of interrupted runs are not this command's to
+    // delete, but they take space and are easily taken for runs.
+    for stale in interrupted_runs(&runs_root) {
+        eprintln!(
+            "note: {} looks like the leftover of an interrupted run (incomplete, and no process is writing it); \
+             delete it if you do not need it",
+            stale.display()
+        );
+    }
     // The report is written last. An older one left beside the curves and runs this command
     // replaces would pass for their report if the command stopped half-way, so it goes first.
     let report_path = args.out.join("report.md");
@@ -347,7 +373,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
                     let result = execute_on(&job, &tests, &mut bar, cancel_flag());
                     bar.finish();
                     let (dir, summary) = result.with_context(|| format!("run {}", job.name))?;
-                    (summary, read_curve(&dir.join("curve.csv"))?)
+                    let curve = run_curve(&dir, &task, &summary).with_context(|| format!("run {}", job.name))?;
+                    (summary, curve)
                 }
             };
             curves.push((format!("seed {seed}"), points));
@@ -461,46 +488,243 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     Ok(())
 }
 
-/// The (episode, success rate, mean time to goal) points of a run's `curve.csv`: every line
-/// after the header must hold three finite numbers first (a reused run's curve is read back,
-/// and a line that does not parse would otherwise drop out of the episodes to target).
-fn read_curve(path: &Path) -> Result<Curve> {
+/// "each task's N fixed test start states", or each task's number where they differ.
+fn test_states_phrase(counts: &[(&str, usize)]) -> String {
+    let states =
+        |n: usize| if n == 1 { "1 fixed test start state".to_string() } else { format!("{n} fixed test start states") };
+    match counts.first() {
+        Some(&(_, n)) if counts.iter().all(|&(_, m)| m == n) => format!("each task's {}", states(n)),
+        _ => {
+            let each: Vec<String> = counts.iter().map(|(name, n)| format!("{name}: {n}")).collect();
+            format!(
+                "each task's fixed test start states, which differ in number between the tasks ({})",
+                each.join(", ")
+            )
+        }
+    }
+}
+
+/// The hint of a reused run's curve that cannot be taken.
+const RETRAIN: &str = "the run cannot be reused as it is; retrain it (reproduce without --reuse, or `octo train --force` \
+                       for this seed)";
+
+/// The points of the finished run `dir`'s `curve.csv` ([`read_curve`]), which must also agree
+/// with the run's own `summary`: its last row is the summary's final evaluation after the
+/// summary's episodes, and its best rate the summary's best. Both files are written from the
+/// same numbers, with shortest round-trip decimals (`curve.csv` by `{}`, `summary.json` by
+/// serde_json with `float_roundtrip`), so they are compared exactly.
+fn run_curve(dir: &Path, task: &TaskSpec, summary: &Summary) -> Result<Curve> {
+    let path = dir.join("curve.csv");
+    let curve = read_curve(&path, task)?;
+    let &(episode, rate, time) = curve.last().context("empty curve")?;
+    let best = curve.iter().map(|&(_, r, _)| r).fold(0.0, f64::max);
+    let summary_file = dir.join(crate::run::SUMMARY_FILE);
+    ensure!(
+        episode == summary.episodes as f64
+            && rate == summary.final_success_rate
+            && time == summary.final_mean_time_to_goal_s,
+        "{} disagrees with {}: its last evaluation is episode {episode}, success rate {rate}, time to goal {time}, \
+         the summary's final one episode {}, success rate {}, time to goal {}; {RETRAIN}",
+        path.display(),
+        summary_file.display(),
+        summary.episodes,
+        summary.final_success_rate,
+        summary.final_mean_time_to_goal_s,
+    );
+    ensure!(
+        best == summary.best_success_rate,
+        "{} disagrees with {}: its best success rate is {best}, the summary's {}; {RETRAIN}",
+        path.display(),
+        summary_file.display(),
+        summary.best_success_rate,
+    );
+    Ok(curve)
+}
+
+/// The (episode, success rate, mean time to goal) points of a run's `curve.csv` of `task`,
+/// refused unless it is a curve the pipeline could have written (a reused run's curve is read
+/// back, and the report's episodes to target follow it): the header [`curve_csv`] writes,
+/// then rows of as many fields, all finite numbers, episodes whole and strictly increasing
+/// from 0, success rates whole numbers of the task's test states in [0, 1], and mean times to
+/// goal in [0, the episode's duration] (a failed test episode counts as the whole episode).
+fn read_curve(path: &Path, task: &TaskSpec) -> Result<Curve> {
     let csv = crate::input::read_text(path)?;
-    let mut points = Vec::new();
-    for (index, line) in csv.lines().enumerate().skip(1) {
-        let mut fields = line.split(',').map(|f| f.trim().parse::<f64>().ok().filter(|v| v.is_finite()));
-        let (Some(Some(episode)), Some(Some(rate)), Some(Some(time))) = (fields.next(), fields.next(), fields.next())
-        else {
-            bail!(
-                "{} line {}: expected episode, success rate and time to goal as finite numbers, found {line:?}",
-                path.display(),
-                index + 1
-            );
+    let expected = curve_csv(&[]);
+    let expected = expected.trim_end();
+    let mut lines = csv.lines();
+    let header = lines.next().unwrap_or("");
+    ensure!(
+        header == expected,
+        "{} line 1: expected the header {expected:?}, found {header:?}; {RETRAIN}",
+        path.display()
+    );
+    let columns = expected.split(',').count();
+    let n = task.test_states.count;
+    let full = task.episode.duration * task.episode.paper_seconds_per_unit();
+    let mut points: Curve = Vec::new();
+    for (index, line) in lines.enumerate() {
+        let at = || format!("{} line {}", path.display(), index + 2);
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        ensure!(
+            fields.len() == columns,
+            "{}: expected {columns} fields like the header ({expected}), found {} in {line:?}; {RETRAIN}",
+            at(),
+            fields.len()
+        );
+        let mut numbers = Vec::with_capacity(columns);
+        for (name, field) in expected.split(',').zip(&fields) {
+            let value = field.parse::<f64>().ok().filter(|v| v.is_finite());
+            let Some(value) = value else {
+                bail!("{}: {name} {field:?} is not a finite number, in {line:?}; {RETRAIN}", at());
+            };
+            numbers.push(value);
+        }
+        let (rate, time) = (numbers[1], numbers[2]);
+        let Ok(episode) = fields[0].parse::<usize>() else {
+            bail!("{}: episode {:?} is not a whole number of episodes (0, 1, 2, …); {RETRAIN}", at(), fields[0]);
         };
+        let episode = episode as f64;
+        match points.last() {
+            None => ensure!(
+                episode == 0.0,
+                "{}: the first evaluation is of episode {episode}, not 0 (the untrained policy); {RETRAIN}",
+                at()
+            ),
+            Some(&(previous, _, _)) => ensure!(
+                episode > previous,
+                "{}: episode {episode} follows episode {previous}: the episodes must increase; {RETRAIN}",
+                at()
+            ),
+        }
+        ensure!((0.0..=1.0).contains(&rate), "{}: success rate {rate} is outside [0, 1]; {RETRAIN}", at());
+        // A rate is k of the task's n test states; the margin is far below one state's share.
+        let k = rate * n as f64;
+        ensure!(
+            (k - k.round()).abs() <= 1e-9,
+            "{}: success rate {rate} is no whole number of the task's {n} test states; {RETRAIN}",
+            at()
+        );
+        // The mean of times each at most the duration; the margin allows for the sum's rounding.
+        ensure!(
+            (0.0..=full * (1.0 + 1e-9)).contains(&time),
+            "{}: mean time to goal {time} s is outside [0, {full}] (0 to the episode's duration, which a \
+             failed test episode counts); {RETRAIN}",
+            at()
+        );
         points.push((episode, rate, time));
     }
-    ensure!(!points.is_empty(), "{}: curve.csv holds no evaluation", path.display());
+    ensure!(!points.is_empty(), "{}: curve.csv holds no evaluation; {RETRAIN}", path.display());
     Ok(points)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::{PaperResult, SeedResult, censored_stat, first_at_or_above, read_curve, stat, table_row};
+    use super::run;
+    use super::{
+        Curve, PaperResult, ReproduceArgs, SeedResult, censored_stat, first_at_or_above, read_curve, stat, table_row,
+        test_states_phrase,
+    };
+    use crate::task::TaskSpec;
+
+    /// The built-in task 1 with 5 test states (its episode lasts 4 s on the paper's clock).
+    fn five_state_task() -> TaskSpec {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        task.test_states.count = 5;
+        assert_eq!(task.episode.duration * task.episode.paper_seconds_per_unit(), 4.0);
+        task
+    }
+
+    const HEADER: &str = "episode,success_rate,mean_time_to_goal_s,dictionary_size,epsilon,wall_s\n";
+
+    /// `curve.csv` holding `rows` under the header, read back for the 5-state task.
+    fn read_rows(rows: &str) -> anyhow::Result<Curve> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("curve.csv");
+        std::fs::write(&path, format!("{HEADER}{rows}")).unwrap();
+        read_curve(&path, &five_state_task())
+    }
 
     #[test]
     fn a_curve_line_that_does_not_parse_is_an_error_not_a_missing_point() {
+        let good = "0,0,4,0,0.2,1.0\n5,0.4,3.28,9,0.1,2.0\n";
+        assert_eq!(read_rows(good).unwrap(), vec![(0.0, 0.0, 4.0), (5.0, 0.4, 3.28)]);
+        // The last line may lack its newline.
+        assert_eq!(read_rows(good.trim_end()).unwrap().len(), 2);
+        for bad in ["garbage", "2,nan,inf,3,0,0", "3,0.5", ""] {
+            let err = read_rows(&format!("0,0,4,0,0.2,1.0\n{bad}\n")).unwrap_err().to_string();
+            assert!(err.contains("curve.csv line 3: "), "{bad:?}: {err}");
+            assert!(err.contains("retrain it"), "{bad:?}: {err}");
+        }
+        assert!(read_rows("").unwrap_err().to_string().contains("holds no evaluation"));
+    }
+
+    /// Each refusal of a curve the pipeline could not have written, by the line and what is
+    /// wrong with it; each bad row follows a good first row, so the error is on line 3.
+    #[test]
+    fn a_curve_the_pipeline_could_not_have_written_is_refused_by_line() {
+        let first = "0,0,4,0,0.2,1.0\n";
+        let cases = [
+            // The reviewer's truncated last line: 3 of 6 columns, no newline.
+            ("30,0.4,3.28", "expected 6 fields like the header"),
+            ("30,0.4,3.28,9,0.1,2.0,7", "found 7"),
+            ("30,0.4,3.28,9,inf,2.0", "epsilon \"inf\" is not a finite number"),
+            ("30,0.4,3.28,9,0.1,NaN", "wall_s \"NaN\" is not a finite number"),
+            ("30.5,0.4,3.28,9,0.1,2.0", "episode \"30.5\" is not a whole number"),
+            ("-5,0.4,3.28,9,0.1,2.0", "episode \"-5\" is not a whole number"),
+            ("0,0.4,3.28,9,0.1,2.0", "episode 0 follows episode 0: the episodes must increase"),
+            ("30,7.0,-5,9,0.1,2.0", "success rate 7 is outside [0, 1]"),
+            ("30,-0.2,3,9,0.1,2.0", "success rate -0.2 is outside [0, 1]"),
+            ("30,0.5,3,9,0.1,2.0", "success rate 0.5 is no whole number of the task's 5 test states"),
+            ("30,0.4,-5,9,0.1,2.0", "mean time to goal -5 s is outside [0, 4]"),
+            ("30,0.4,4.5,9,0.1,2.0", "mean time to goal 4.5 s is outside [0, 4]"),
+        ];
+        for (bad, needle) in cases {
+            let err = read_rows(&format!("{first}{bad}")).unwrap_err().to_string();
+            assert!(err.contains("curve.csv line 3: ") && err.contains(needle), "{bad:?}: {err}");
+        }
+        // An out-of-order row in the middle of the curve.
+        let err = read_rows(&format!("{first}999,0.4,1,9,0.1,2.0\n30,0.4,3.28,9,0.1,2.0\n")).unwrap_err().to_string();
+        assert!(err.contains("line 4: episode 30 follows episode 999"), "{err}");
+        let err = read_rows("5,0.4,3.28,9,0.1,2.0\n").unwrap_err().to_string();
+        assert!(err.contains("line 2: the first evaluation is of episode 5, not 0"), "{err}");
+        // The bounds themselves are rates and times the pipeline writes.
+        assert_eq!(read_rows(&format!("{first}30,1,0,9,0.1,2.0\n")).unwrap()[1], (30.0, 1.0, 0.0));
+        // Another header is another file.
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("curve.csv");
-        let header = "episode,success_rate,mean_time_to_goal_s,dictionary_size,epsilon,wall_s\n";
-        std::fs::write(&path, format!("{header}0,0.07,3.76,0,0.2,1.0\n5,0.5,2.0,9,0.1,2.0\n")).unwrap();
-        assert_eq!(read_curve(&path).unwrap(), vec![(0.0, 0.07, 3.76), (5.0, 0.5, 2.0)]);
-        for bad in ["garbage", "2,nan,inf,3,0,0", "3,0.5", ""] {
-            std::fs::write(&path, format!("{header}0,0.07,3.76,0,0.2,1.0\n{bad}\n")).unwrap();
-            let err = read_curve(&path).unwrap_err().to_string();
-            assert!(err.contains("line 3"), "{bad:?}: {err}");
-        }
-        std::fs::write(&path, header).unwrap();
-        assert!(read_curve(&path).unwrap_err().to_string().contains("holds no evaluation"));
+        std::fs::write(&path, "episode,time,rate\n0,4,0\n").unwrap();
+        let err = read_curve(&path, &five_state_task()).unwrap_err().to_string();
+        assert!(err.contains("curve.csv line 1: expected the header"), "{err}");
+    }
+
+    /// Past clap too (the arguments built in code), `--force` with `--reuse` is refused
+    /// first, before the task directory is looked at.
+    #[test]
+    fn force_and_reuse_together_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let args = ReproduceArgs {
+            seeds: 1,
+            out: dir.path().join("report"),
+            tasks: vec![],
+            task_dir: Some(dir.path().join("nowhere")),
+            method: crate::train::Method::Opi,
+            quiet: true,
+            force: true,
+            reuse: true,
+        };
+        let err = run(&args).unwrap_err().to_string();
+        assert!(err.contains("--force and --reuse contradict each other"), "{err}");
+        assert!(!dir.path().join("report").exists());
+    }
+
+    #[test]
+    fn the_report_says_how_many_test_states_each_task_has() {
+        assert_eq!(test_states_phrase(&[("a", 100), ("b", 100)]), "each task's 100 fixed test start states");
+        assert_eq!(test_states_phrase(&[("a", 1)]), "each task's 1 fixed test start state");
+        assert_eq!(
+            test_states_phrase(&[("a", 5), ("b", 20)]),
+            "each task's fixed test start states, which differ in number between the tasks (a: 5, b: 20)"
+        );
     }
 
     #[test]

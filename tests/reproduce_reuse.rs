@@ -1,0 +1,252 @@
+//! `octo reproduce --reuse` on a finished run of a tiny task: a reused `curve.csv` that the
+//! pipeline could not have written, or that disagrees with the run's `summary.json`, is
+//! refused by file and line before any work; the report names the tasks' real number of test
+//! states; `--force` with `--reuse` and an `--out` that is a file are refused; leftovers of
+//! interrupted runs are noted.
+//!
+//! The task is a copy of `train_pipeline.rs`'s test task (the `rl-competition` arm, where an
+//! episode costs a few milliseconds), with 5 test states and 2 training episodes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The test task of `train_pipeline.rs`.
+const TASK: &str = r#"
+name = "test-reach"
+description = "Test task: fixed base, rl-competition arm, a goal below the arm"
+
+[arm]
+preset = "rl-competition"
+base = "fixed"
+gravity = 0.01
+
+[goal]
+x = 6.0
+y = -3.0
+radius = 0.8
+contact = "any"
+
+[rewards]
+step = -1.0
+goal = 10.0
+obstacle = -2.0
+failure = -2.0
+energy_penalty = 0.0
+
+[episode]
+duration = 250.0
+decision_interval = 25.0
+
+[[actions]]
+name = "dorsal-all"
+dorsal = 1.0
+
+[[actions]]
+name = "dorsal-proximal"
+dorsal = [1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+transverse = [0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.5, 0.5]
+
+[[actions]]
+name = "transverse-all"
+transverse = 1.0
+
+[[actions]]
+name = "ventral-all"
+ventral = 1.0
+
+[[actions]]
+name = "ventral-proximal"
+ventral = [1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+transverse = [0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.5, 0.5]
+
+[[actions]]
+name = "longitudinal-all"
+dorsal = 0.5
+ventral = 0.5
+
+[features]
+position_scale = 0.05
+velocity_scale = 2.8
+
+[test_states]
+count = 20
+run_decisions = 300
+warmup_decisions = 10
+seed = 2005
+
+[training]
+episodes = 12
+eval_every = 4
+epsilon0 = 0.3
+n_half = 10.0
+kernel_amplitude = 1.0
+noise_variance = 0.1
+ald_threshold = 0.01
+capacity = 500
+"#;
+
+fn octo(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_octo")).args(args).env("RUST_BACKTRACE", "1").output().unwrap()
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn assert_fails(out: &Output, needle: &str) {
+    let stderr = stderr(out);
+    assert_eq!(out.status.code(), Some(1), "stderr: {stderr}");
+    assert!(stderr.starts_with("error: "), "{stderr}");
+    assert!(stderr.contains(needle), "expected `{needle}` in: {stderr}");
+    assert!(!stderr.to_lowercase().contains("backtrace"), "no backtrace, even with RUST_BACKTRACE: {stderr}");
+}
+
+/// A temporary directory with `tasks/fixed-zero-g.toml` (the test task, `count` test states,
+/// 2 episodes evaluated after each) and the output directory `report/`.
+struct Scratch {
+    dir: tempfile::TempDir,
+    tasks: PathBuf,
+    out: PathBuf,
+}
+
+impl Scratch {
+    fn new(count: usize) -> Scratch {
+        let dir = tempfile::tempdir().unwrap();
+        let tasks = dir.path().join("tasks");
+        std::fs::create_dir_all(&tasks).unwrap();
+        let tiny = TASK
+            .replace("count = 20", &format!("count = {count}"))
+            .replace("episodes = 12", "episodes = 2")
+            .replace("eval_every = 4", "eval_every = 1");
+        assert_ne!(tiny, TASK);
+        std::fs::write(tasks.join("fixed-zero-g.toml"), tiny).unwrap();
+        let out = dir.path().join("report");
+        Scratch { dir, tasks, out }
+    }
+
+    fn reproduce(&self, extra: &[&str]) -> Output {
+        let (tasks, out) = (self.tasks.to_str().unwrap(), self.out.to_str().unwrap());
+        let mut args = vec!["reproduce", "--seeds", "1", "--task-dir", tasks, "--out", out, "--quiet"];
+        args.extend_from_slice(extra);
+        octo(&args)
+    }
+
+    fn run_dir(&self) -> PathBuf {
+        self.out.join("runs/fixed-zero-g-opi-seed1")
+    }
+}
+
+fn succeeds(out: &Output) {
+    assert!(out.status.success(), "{}", stderr(out));
+}
+
+fn write(path: &Path, text: &str) {
+    std::fs::write(path, text).unwrap();
+}
+
+/// A reused run's curve is checked line by line and against the run's summary; the old
+/// report of the runs left as they were stays when it is refused.
+#[test]
+fn a_reused_curve_must_be_one_the_run_wrote() {
+    let s = Scratch::new(5);
+    succeeds(&s.reproduce(&[]));
+    let curve_path = s.run_dir().join("curve.csv");
+    let curve = std::fs::read_to_string(&curve_path).unwrap();
+    let rows: Vec<&str> = curve.lines().collect();
+    assert_eq!(rows.len(), 4, "header and episodes 0, 1, 2: {curve}");
+    assert!(rows[3].starts_with("2,"), "{curve}");
+    succeeds(&s.reproduce(&["--reuse"]));
+    let report = std::fs::read_to_string(s.out.join("report.md")).unwrap();
+    assert!(report.contains("greedy-policy rates on each task's 5 fixed test start states;"), "{report}");
+    assert!(!report.contains("100 fixed"), "{report}");
+
+    let head = rows[0..3].join("\n");
+    let with_last = |last: &str| format!("{head}\n{last}\n");
+    let cases: Vec<(String, &str)> = vec![
+        (with_last("2,7.0,-5,0,0.2,0.0"), "curve.csv line 4: success rate 7 is outside [0, 1]"),
+        (with_last("2,0.4,-5,0,0.2,0.0"), "curve.csv line 4: mean time to goal -5 s is outside [0, 4]"),
+        (format!("{head}\n2,0.4,3.28"), "curve.csv line 4: expected 6 fields like the header"),
+        (format!("{head}\n999,0.4,1,0,0.2,0.0\n{}\n", rows[3]), "curve.csv line 5: episode 2 follows episode 999"),
+        // A well-formed curve whose last evaluation is missing is not the summary's.
+        (format!("{head}\n"), "curve.csv disagrees with"),
+    ];
+    for (text, needle) in &cases {
+        write(&curve_path, text);
+        refused(&s, needle);
+    }
+    write(&curve_path, &curve);
+
+    // The summary's final evaluation and best rate are the curve's.
+    let summary_path = s.run_dir().join("summary.json");
+    let summary = std::fs::read_to_string(&summary_path).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    let edits: [(&str, f64, &str); 4] = [
+        ("episodes", 3.0, "its last evaluation is episode 2"),
+        ("final_success_rate", 7.0, "the summary's final one episode 2, success rate 7,"),
+        ("final_mean_time_to_goal_s", 0.125, "time to goal 0.125;"),
+        ("best_success_rate", 7.0, "its best success rate is"),
+    ];
+    for (key, value, needle) in edits {
+        let mut edited = json.clone();
+        edited[key] = if key == "episodes" { serde_json::json!(value as u64) } else { serde_json::json!(value) };
+        write(&summary_path, &serde_json::to_string_pretty(&edited).unwrap());
+        refused(&s, "summary.json: ");
+        refused(&s, needle);
+    }
+    write(&summary_path, &summary);
+    succeeds(&s.reproduce(&["--reuse"]));
+}
+
+/// `reproduce --reuse` in `s` fails on seed 1's run with `needle`, before any work.
+fn refused(s: &Scratch, needle: &str) {
+    let out = s.reproduce(&["--reuse"]);
+    assert_fails(&out, needle);
+    assert_fails(&out, "run fixed-zero-g-opi-seed1: ");
+    assert_fails(&out, "retrain it");
+    assert!(s.out.join("report.md").exists(), "refused before any work: the old report stays");
+}
+
+/// The report names each task's number of test states where the tasks differ.
+#[test]
+fn the_report_names_each_tasks_test_states() {
+    let s = Scratch::new(3);
+    let other = std::fs::read_to_string(s.tasks.join("fixed-zero-g.toml")).unwrap().replace("count = 3", "count = 4");
+    write(&s.tasks.join("fixed-gravity.toml"), &other);
+    succeeds(&s.reproduce(&["--tasks", "fixed-zero-g,fixed-gravity"]));
+    let report = std::fs::read_to_string(s.out.join("report.md")).unwrap();
+    assert!(
+        report.contains(
+            "greedy-policy rates on each task's fixed test start states, which differ in number between the \
+             tasks (fixed-zero-g: 3, fixed-gravity: 4);"
+        ),
+        "{report}"
+    );
+}
+
+/// `--force --reuse` and an `--out` that is a file are refused before any work; a leftover
+/// of an interrupted run is noted, as `octo train` notes it.
+#[test]
+fn contradicting_flags_and_a_file_for_out_are_refused() {
+    let s = Scratch::new(3);
+    let out = s.reproduce(&["--force", "--reuse"]);
+    assert_eq!(out.status.code(), Some(2), "a usage error: {}", stderr(&out));
+    assert!(stderr(&out).contains("cannot be used with"), "{}", stderr(&out));
+    assert!(!s.out.exists(), "nothing was done");
+
+    let file = s.dir.path().join("afile");
+    write(&file, "not a directory");
+    let out = octo(&["reproduce", "--task-dir", s.tasks.to_str().unwrap(), "--out", file.to_str().unwrap()]);
+    assert_fails(&out, &format!("--out {} is a file, not a directory", file.display()));
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "not a directory");
+
+    let partial = s.out.join("runs/.fixed-zero-g-opi-seed7.partial-4194305");
+    std::fs::create_dir_all(&partial).unwrap();
+    write(&partial.join("INCOMPLETE"), "interrupted");
+    let out = s.reproduce(&[]);
+    succeeds(&out);
+    assert!(
+        stderr(&out).contains(&format!("note: {} looks like the leftover of an interrupted run", partial.display())),
+        "{}",
+        stderr(&out)
+    );
+}
