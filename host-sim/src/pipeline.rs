@@ -47,7 +47,9 @@ impl TrainJob {
     pub fn validate(&self) -> Result<()> {
         let env = Environment::new(self.task.clone()).with_context(|| format!("task `{}`", self.task.name))?;
         self.settings.validate().context("training settings")?;
-        self.settings.check_scale(&env).context("input scaling and kernel settings")?;
+        self.settings
+            .check_scale(&env)
+            .with_context(|| format!("task `{}`: input scaling and kernel settings", self.task.name))?;
         check_name(&self.name)?;
         ensure!(
             !self.runs_root.exists() || self.runs_root.is_dir(),
