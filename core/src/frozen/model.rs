@@ -110,8 +110,8 @@ fn check_values<T: Real>(bytes: &[u8], header: &ModelHeader, layout: &Layout) ->
         let m = header.dictionary_len as usize;
         let (l, s) = (LeRows::new(cholesky), LeRows::new(covariance));
         // Pivots must be positive, and not negligible next to the largest, or the variances
-        // would be noise (or overflow). The bound depends on the stored type: a model an
-        // f64 learner grew to pivots of 10⁻⁷ is sound in f64 and noise in f32.
+        // would be noise (or overflow). The bound depends on the stored type, as rounding
+        // does (see `min_relative_pivot`).
         let (mut smallest, mut largest) = (T::MAX, T::ZERO);
         for i in 0..m {
             let p = PackedRows::<T>::diagonal(&l, i);
