@@ -11,7 +11,8 @@
 //!   root: the linker runs there and would find that file first, silently ignoring the
 //!   selection.
 //! * `FIRMWARE_DATA_DIR`: a directory searched before `data/` for each data file, so the
-//!   memory-budget sweep can swap in models of other sizes without touching `data/`.
+//!   memory-budget sweep can swap in models of other sizes without touching `data/`. It must
+//!   exist, and hold the four files `octo firmware-data` writes together, or none of them.
 //! * `FIRMWARE_LEARN_M`: overrides the on-chip learner's capacity (default: the capacity
 //!   recorded in `transitions.bin`). Only `budget_learn` is meant to be built with it: the
 //!   replaying binaries and tests then refuse the file's capacity, as they must.
@@ -31,14 +32,21 @@ const FILES: [&str; 6] = [
     "bench-opi-var.gptd", // the same with variance factors (mean-plus-variance budget)
 ];
 
+/// The files `octo firmware-data` writes together: the decisions and the stream were made
+/// with those two models, so they are taken from one directory or not at all.
+const WRITTEN_TOGETHER: [&str; 4] = ["model-opi.gptd", "model-sarsa.gptd", "decisions.bin", "transitions.bin"];
+
 const D: usize = 88;
 
+/// Stops the build with `msg` (cargo prints the script's stderr; a panic would add a
+/// backtrace hint that says nothing about the data).
 fn fail(msg: &str) -> ! {
-    panic!(
-        "{msg}\n(the data files come from `octo firmware-data` after training, or from \
+    eprintln!(
+        "error: {msg}\n(the data files come from `octo firmware-data` after training, or from \
          `cargo run --release -p host-sim --example synthetic_firmware_data` until then; \
          see firmware/data/FORMAT.md)"
-    )
+    );
+    std::process::exit(1)
 }
 
 fn u16_at(b: &[u8], o: usize) -> u16 {
@@ -105,6 +113,27 @@ fn main() {
         let d = PathBuf::from(d);
         if d.is_absolute() { d } else { manifest.join(d) }
     });
+    if let Some(dir) = &override_dir {
+        if !dir.is_dir() {
+            fail(&format!("FIRMWARE_DATA_DIR={}: no such directory", dir.display()));
+        }
+        let present: Vec<&str> = WRITTEN_TOGETHER.into_iter().filter(|n| dir.join(n).is_file()).collect();
+        match present.len() {
+            // Only benchmark models (the memory-budget sweep): the rest comes from data/.
+            0 => println!(
+                "cargo::warning=FIRMWARE_DATA_DIR={} holds none of {WRITTEN_TOGETHER:?}: the controllers, decisions \
+                 and stream come from firmware/data",
+                dir.display()
+            ),
+            n if n == WRITTEN_TOGETHER.len() => {}
+            _ => fail(&format!(
+                "FIRMWARE_DATA_DIR={} holds {present:?} but not all of {WRITTEN_TOGETHER:?}, which `octo \
+                 firmware-data` writes together: mixed with firmware/data's, the decisions would be another \
+                 model's",
+                dir.display()
+            )),
+        }
+    }
     let mut sources = String::new();
     let mut bytes = std::collections::HashMap::new();
     for name in FILES {

@@ -743,6 +743,12 @@ fn the_command_line_reports_errors_plainly() {
     let a_task = TaskSpec::load(Path::new(&p("a.toml"))).unwrap();
     let recorded = format!("task fingerprint  {:016x}", a_task.fingerprint().unwrap());
     assert!(shown.contains(&recorded), "inspect prints the task's fingerprint ({recorded}): {shown}");
+    assert!(shown.contains("variance factors  no (mean only); a mean query needs no scratch"), "{shown}");
+    // What a firmware needs beside the model: the scratch of a variance query, m values.
+    let with_variance = concat!(env!("CARGO_MANIFEST_DIR"), "/firmware/data/bench-opi-var.gptd");
+    let shown = String::from_utf8_lossy(&octo(&["inspect", with_variance]).stdout).to_string();
+    assert!(shown.contains("dictionary size   200"), "{shown}");
+    assert!(shown.contains("a variance query needs a scratch of 200 values (800 bytes)"), "{shown}");
     // Another name, description, test-state protocol or training default is the same problem.
     let renamed = TASK
         .replace("name = \"test-reach\"", "name = \"renamed\"")
@@ -1164,6 +1170,9 @@ fn a_gaussian_kernel_run_freezes_and_evaluates_with_its_kernel() {
         assert!(!Path::new(&out).exists(), "nothing written");
     };
     refused_with(&g, &[], "on-chip learning stream");
+    // The GPSARSA run given as the OPI run: named by its flag.
+    refused_with(&s, &[], "--opi-run: ");
+    refused_with(&s, &[], "is a state-action model; expected a state-value model");
     // A run that is not there is named as missing, with the flag and how to make it.
     refused_with(&p("no-such-run"), &[], "--opi-run: there is no run directory");
     let missing_sarsa = ["firmware-data", "--opi-run", &p_run, "--sarsa-run", &p("no-such-run"), "--out", &out];

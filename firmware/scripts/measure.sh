@@ -37,6 +37,18 @@ for a in "$@"; do
   esac
 done
 
+# With FIRMWARE_DATA_DIR set (a directory `octo firmware-data` wrote), the figures are of its
+# controllers; memory-budget.md's tables are of the shipped ones, so --update refuses it.
+data_dir="${FIRMWARE_DATA_DIR:-$here/data}"
+which="shipped"
+if [ -n "${FIRMWARE_DATA_DIR:-}" ]; then
+  which="given (FIRMWARE_DATA_DIR=$FIRMWARE_DATA_DIR)"
+  if [ "$update" = 1 ]; then
+    echo "error: --update writes memory-budget.md's figures of the shipped data; unset FIRMWARE_DATA_DIR" >&2
+    exit 2
+  fi
+fi
+
 for tool in qemu-system-arm arm-none-eabi-size arm-none-eabi-nm flip-link; do
   command -v "$tool" >/dev/null || {
     echo "error: $tool not found (apt-get install qemu-system-arm binutils-arm-none-eabi; cargo install flip-link)" >&2
@@ -64,7 +76,7 @@ run_bin() { # run_bin BIN (env already set): prints the firmware's measure lines
   cargo run -q --release --bin "$1" 2>&1 | grep -E '^(measure|error)' || true
 }
 
-echo "# shipped data: sizes of every binary (opt-level from Cargo.toml)"
+echo "# $which data: sizes of every binary (opt-level from Cargo.toml)"
 cargo build -q --release --bins
 echo "| binary | text | data | bss | flash (text+data) | static RAM (data+bss) |" > "$out/sizes.md"
 echo "|---|---:|---:|---:|---:|---:|" >> "$out/sizes.md"
@@ -76,22 +88,22 @@ for b in decide learn measure budget_frozen budget_variance budget_learn; do
 done
 echo "heap none (no allocator symbol in any binary)"
 
-echo "# shipped data: measure run"
+echo "# $which data: measure run"
 run_bin measure | tee "$out/measure.txt"
 if grep -q '^error' "$out/measure.txt"; then exit 1; fi
 { echo '```text'; cat "$out/measure.txt"; echo '```'; } > "$out/measure.md"
 
-# The shipped state-value controller on its own (no test inputs in flash): budget_frozen
-# built with the shipped model in place of the benchmark model.
+# The state-value controller on its own (no test inputs in flash): budget_frozen built with
+# the controller's model in place of the benchmark model.
 ship="$here/target/measure/shipped-data"
 mkdir -p "$ship"
-cp "$here/data/model-opi.gptd" "$ship/bench-opi.gptd"
+cp "$data_dir/model-opi.gptd" "$ship/bench-opi.gptd"
 FIRMWARE_DATA_DIR="$ship" cargo build -q --release --bin budget_frozen
 read -r t d s < <(sizes "$(elf budget_frozen)")
 line="$(export FIRMWARE_DATA_DIR="$ship"; run_bin budget_frozen)"
 echo "$line"
 echo "size binary=shipped_controller text=$t data=$d bss=$s flash=$((t + d)) ram=$((d + s))"
-echo "| shipped state-value controller alone (\`budget_frozen\` + model-opi.gptd, m = $(field "$line" m)) | $t | $d | $s | $((t + d)) | $((d + s)) |" >> "$out/sizes.md"
+echo "| $which state-value controller alone (\`budget_frozen\` + model-opi.gptd, m = $(field "$line" m)) | $t | $d | $s | $((t + d)) | $((d + s)) |" >> "$out/sizes.md"
 cargo build -q --release --bins # back to the shipped build
 cat "$out/sizes.md"
 

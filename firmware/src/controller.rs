@@ -27,7 +27,7 @@ use crate::data::{Case, HostDecision};
 /// tolerance, so the exception cannot silently hide a broken model.
 pub const TIE_RELATIVE: f64 = 1e-3;
 
-/// Required fraction of agreeing states among those that are not ties (issue 5: 99 %).
+/// Required fraction of agreeing states among those that are not ties (99 %).
 pub const REQUIRED_AGREEMENT: f64 = 0.99;
 
 /// The successor table of one test state: reward and successor (or terminal) per action,

@@ -28,7 +28,12 @@ fn budget_for(m: usize) -> u64 {
 fn decisions_file_is_valid(_: &mut Context) -> Outcome {
     let file = Decisions::parse(DECISIONS)?;
     ensure!(file.states == DECISION_STATES && file.actions == DECISION_ACTIONS, "shape differs from build.rs");
-    ensure!(file.states >= 100, "issue 5 asks for 100 test states, file has {}", file.states);
+    ensure!(
+        file.states >= 100,
+        "the agreement test needs at least 100 test states (the evaluation protocol's count), decisions.bin has {}: \
+         train the runs given to `octo firmware-data` with the task's own test states",
+        file.states
+    );
     Ok(())
 }
 

@@ -19,7 +19,11 @@ const INSTRUCTIONS_PER_STEP: u64 = 1_000_000;
 
 fn stream_matches_the_firmware_learner(_: &mut Context) -> Outcome {
     let file = Transitions::parse(TRANSITIONS)?;
-    ensure!((32..=64).contains(&LEARN_M), "issue 5 asks for 32 ≤ M ≤ 64, learner has M = {}", LEARN_M);
+    ensure!(
+        (32..=64).contains(&LEARN_M),
+        "the on-chip learner is specified for 32 ≤ M ≤ 64, this one has M = {}",
+        LEARN_M
+    );
     ensure!(file.capacity == LEARN_M, "file capacity {} vs learner {}", file.capacity, LEARN_M);
     ensure!(file.dictionary_len <= LEARN_M, "host dictionary {} exceeds M", file.dictionary_len);
     Ok(())

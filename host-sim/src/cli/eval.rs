@@ -193,7 +193,7 @@ pub fn run_inspect(args: &InspectArgs) -> Result<()> {
         if header.state_action {
             format!("state-action (GPSARSA), {} actions", header.action_count)
         } else {
-            "state-value".into()
+            "state-value (decides by one-step lookahead over the task's actions)".into()
         }
     );
     println!("  input dimension   {}", header.dimension);
@@ -211,7 +211,20 @@ pub fn run_inspect(args: &InspectArgs) -> Result<()> {
     };
     println!("  noise model       {noise}");
     println!("  discount          {}", header.discount);
-    println!("  variance factors  {}", if header.has_variance { "yes" } else { "no (mean only)" });
+    println!("  input scaling     stored: an offset and a scale for each of the {} inputs", header.dimension);
+    let value_bytes = match header.scalar {
+        gptd_core::ScalarKind::F32 => 4,
+        gptd_core::ScalarKind::F64 => 8,
+    };
+    if header.has_variance {
+        println!(
+            "  variance factors  yes: a variance query needs a scratch of {} values ({} bytes)",
+            header.dictionary_len,
+            header.dictionary_len as usize * value_bytes
+        );
+    } else {
+        println!("  variance factors  no (mean only); a mean query needs no scratch");
+    }
     match header.task_fingerprint {
         Some(f) => println!("  task fingerprint  {f:016x}"),
         None => println!("  task fingerprint  none recorded"),

@@ -191,10 +191,11 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     let env = Environment::new(task.clone())?;
     let tests = TestSet::load(&args.opi_run.join("test-states.json"), &env)?;
 
-    let opi_f32 = read_model(&args.opi_run, "model.gptd", ScalarKind::F32, false, &env)?;
-    let opi_f64 = read_model(&args.opi_run, "model-f64.gptd", ScalarKind::F64, false, &env)?;
-    let sarsa_f32 = read_model(&args.sarsa_run, "model.gptd", ScalarKind::F32, true, &env)?;
-    let sarsa_f64 = read_model(&args.sarsa_run, "model-f64.gptd", ScalarKind::F64, true, &env)?;
+    let opi_f32 = read_model(&args.opi_run, "model.gptd", ScalarKind::F32, false, &env).context("--opi-run")?;
+    let opi_f64 = read_model(&args.opi_run, "model-f64.gptd", ScalarKind::F64, false, &env).context("--opi-run")?;
+    let sarsa_f32 = read_model(&args.sarsa_run, "model.gptd", ScalarKind::F32, true, &env).context("--sarsa-run")?;
+    let sarsa_f64 =
+        read_model(&args.sarsa_run, "model-f64.gptd", ScalarKind::F64, true, &env).context("--sarsa-run")?;
     let mut opi = FrozenModel::<f64, STATE_DIM>::parse(&opi_f64).context("OPI f64 model")?;
     let mut sarsa = FrozenModel::<f64, STATE_DIM>::parse(&sarsa_f64).context("GPSARSA f64 model")?;
     // The on-chip learning stream below is built from the task's training settings with the
@@ -252,5 +253,7 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
         reference.dictionary_len,
         args.stream_capacity
     );
+    let out = std::fs::canonicalize(&args.out).unwrap_or_else(|_| args.out.clone());
+    println!("next: cd firmware && FIRMWARE_DATA_DIR={} cargo test --release", out.display());
     Ok(())
 }
