@@ -38,7 +38,13 @@ fn benchmark_model_has_the_stated_size(_: &mut Context) -> Outcome {
     let file = Decisions::parse(DECISIONS)?;
     let model = FrozenModel::<f32, D>::parse(BENCH_OPI)?;
     ensure!(BENCH_M == TARGET_M && model.len() == TARGET_M, "benchmark model has m = {}", model.len());
-    ensure!(file.actions == TARGET_ACTIONS, "decisions.bin has {} actions", file.actions);
+    ensure!(
+        file.actions == TARGET_ACTIONS,
+        "the cost target is for {} actions (task 1's) and the benchmark decides on decisions.bin's successors, \
+         which has {} actions",
+        TARGET_ACTIONS,
+        file.actions
+    );
     ensure!(!model.header().has_variance, "the mean-only benchmark carries variance factors");
     Ok(())
 }

@@ -253,6 +253,15 @@ pub fn run(args: &FirmwareDataArgs) -> Result<()> {
         reference.dictionary_len,
         args.stream_capacity
     );
+    // The firmware's tests are written for task 1's shape; say so now, not when they fail.
+    if cases.len() < 100 || env.action_count() != 6 {
+        eprintln!(
+            "note: the firmware's tests expect at least 100 test states and 6 actions (task 1's shape); these runs \
+             have {} and {}, so tests/decisions.rs or tests/budget.rs will refuse this data",
+            cases.len(),
+            env.action_count()
+        );
+    }
     let out = std::fs::canonicalize(&args.out).unwrap_or_else(|_| args.out.clone());
     println!("next: cd firmware && FIRMWARE_DATA_DIR={} cargo test --release", out.display());
     Ok(())
