@@ -12,7 +12,8 @@
 //!   selection.
 //! * `FIRMWARE_DATA_DIR`: a directory searched before `data/` for each data file, so the
 //!   memory-budget sweep can swap in models of other sizes without touching `data/`. It must
-//!   exist, and hold the four files `octo firmware-data` writes together, or none of them.
+//!   exist, and hold the four files `octo firmware-data` writes together, or none of them and
+//!   a benchmark model.
 //! * `FIRMWARE_LEARN_M`: overrides the on-chip learner's capacity (default: the capacity
 //!   recorded in `transitions.bin`). Only `budget_learn` is meant to be built with it: the
 //!   replaying binaries and tests then refuse the file's capacity, as they must.
@@ -118,13 +119,20 @@ fn main() {
             fail(&format!("FIRMWARE_DATA_DIR={}: no such directory", dir.display()));
         }
         let present: Vec<&str> = WRITTEN_TOGETHER.into_iter().filter(|n| dir.join(n).is_file()).collect();
+        let benchmarks = FILES.iter().filter(|n| !WRITTEN_TOGETHER.contains(n)).any(|n| dir.join(n).is_file());
         match present.len() {
             // Only benchmark models (the memory-budget sweep): the rest comes from data/.
-            0 => println!(
-                "cargo::warning=FIRMWARE_DATA_DIR={} holds none of {WRITTEN_TOGETHER:?}: the controllers, decisions \
-                 and stream come from firmware/data",
+            0 if benchmarks => println!(
+                "cargo::warning=FIRMWARE_DATA_DIR={} holds benchmark models only: the controllers, decisions and \
+                 stream come from firmware/data",
                 dir.display()
             ),
+            // A mistyped directory would otherwise test the committed controllers instead.
+            0 => fail(&format!(
+                "FIRMWARE_DATA_DIR={} holds none of the data files {FILES:?}: is it the directory `octo \
+                 firmware-data --out` wrote?",
+                dir.display()
+            )),
             n if n == WRITTEN_TOGETHER.len() => {}
             _ => fail(&format!(
                 "FIRMWARE_DATA_DIR={} holds {present:?} but not all of {WRITTEN_TOGETHER:?}, which `octo \

@@ -106,7 +106,7 @@ impl<T: Real> Kernel<T> for Gaussian<T> {
     fn validate(&self) -> Result<(), ConfigError> {
         let l = self.length_scale;
         // 2ℓ² is the divisor: it must neither underflow to zero nor overflow (in f32, ℓ below
-        // about 4e-23 or above 1.3e19), or every k(x, x) would be NaN or a constant.
+        // about 3e-23 or above 1.3e19), or every k(x, x) would be NaN or a constant.
         let two_l2 = l * l + l * l;
         let ok = l.is_finite()
             && l > T::ZERO

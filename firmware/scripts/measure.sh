@@ -43,6 +43,10 @@ data_dir="${FIRMWARE_DATA_DIR:-$here/data}"
 which="shipped"
 if [ -n "${FIRMWARE_DATA_DIR:-}" ]; then
   which="given (FIRMWARE_DATA_DIR=$FIRMWARE_DATA_DIR)"
+  if [ ! -f "$data_dir/model-opi.gptd" ]; then
+    echo "error: FIRMWARE_DATA_DIR=$FIRMWARE_DATA_DIR has no model-opi.gptd: give the directory \`octo firmware-data --out\` wrote" >&2
+    exit 2
+  fi
   if [ "$update" = 1 ]; then
     echo "error: --update writes memory-budget.md's figures of the shipped data; unset FIRMWARE_DATA_DIR" >&2
     exit 2

@@ -39,21 +39,27 @@ const OLD_SUFFIX: &str = ".old";
 /// Checks that `name` can name a run directory (not empty, not hidden, no path separators,
 /// no control characters such as a newline, which would make listings and reports lie).
 pub fn check_name(name: &str) -> Result<()> {
+    check_plain_name("run name", name)
+}
+
+/// [`check_name`]'s rules for any name that becomes part of a run directory's name (a task's
+/// name starts the default run names), refused as an invalid `what`.
+pub fn check_plain_name(what: &str, name: &str) -> Result<()> {
     ensure!(
         !name.is_empty()
             && !name.starts_with('.')
             && name.trim() == name
             && !name.contains(['/', '\\'])
             && !name.chars().any(char::is_control),
-        "invalid run name {name:?}: a run name is a plain file name (not empty, not starting with `.`, without \
+        "invalid {what} {name:?}: a {what} is a plain file name (not empty, not starting with `.`, without \
          `/`, `\\`, control characters, or spaces at either end)"
     );
     // The partial directory's name adds up to 24 bytes (`.`, the tag, a PID, `.old`), and
     // file systems stop at 255.
-    ensure!(name.len() <= MAX_NAME_BYTES, "invalid run name: {} bytes long, at most {MAX_NAME_BYTES}", name.len());
+    ensure!(name.len() <= MAX_NAME_BYTES, "invalid {what}: {} bytes long, at most {MAX_NAME_BYTES}", name.len());
     ensure!(
         !name.contains(PARTIAL_TAG),
-        "invalid run name {name:?}: `{PARTIAL_TAG}` marks the directories of unfinished runs"
+        "invalid {what} {name:?}: `{PARTIAL_TAG}` marks the directories of unfinished runs"
     );
     Ok(())
 }

@@ -470,7 +470,7 @@ impl TaskSpec {
     /// Checks ranges and consistency (the arm is built to check the action table).
     pub fn validate(&self) -> Result<()> {
         // The name starts every run directory's name, so it must be a plain one.
-        crate::run::check_name(&self.name).context("the task's `name`")?;
+        crate::run::check_plain_name("task name", &self.name)?;
         ensure!(!self.actions.is_empty(), "the action set is empty");
         ensure!(self.actions.len() <= u16::MAX as usize, "too many actions");
         let e = &self.episode;
@@ -682,8 +682,8 @@ mod tests {
         refused(&|t| t.episode.duration = 2.5e13, "at most 1000 decisions, this one has 1.000e12");
         refused(&|t| t.episode.duration = 1e300, "this one has 4.000e298");
         refused(&|t| t.goal.circle.x = 1e300, "the goal's centre (1e300, -2.2e0) is too far from the base to measure");
-        refused(&|t| t.name = String::new(), "the task's `name`: invalid run name \"\"");
-        refused(&|t| t.name = "a/b".into(), "the task's `name`");
+        refused(&|t| t.name = String::new(), "invalid task name \"\": a task name is a plain file name");
+        refused(&|t| t.name = "a/b".into(), "invalid task name \"a/b\"");
         refused(&|t| t.arm.base_torque = Some(5.0), "but the base is fixed");
         refused(&|t| t.arm.base_damping = Some(0.1), "but the base is fixed");
         refused(&|t| t.episode.decision_interval = f64::NAN, "decision interval must be finite");

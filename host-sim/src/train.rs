@@ -273,8 +273,8 @@ impl TrainSettings {
         let f32_kernel = gptd_core::Kernel::validate(&self.kernel().narrowed::<f32>());
         if let (Some(l), Err(_)) = (self.kernel_length_scale, f32_kernel) {
             bail!(
-                "the kernel length scale ℓ (`kernel_length_scale`, `--kernel-length-scale`) must keep 2ℓ² within \
-                 f32's range, about 4e-23 to 1.3e19 (the frozen model stores it as f32), not {l:?}"
+                "the kernel length scale ℓ (`kernel_length_scale`, `--kernel-length-scale`) must be about 3e-23 to \
+                 1.3e19, so that 2ℓ² fits f32's range (the frozen model stores it as f32), not {l:?}"
             );
         }
         f32_kernel.map_err(|e| anyhow!("kernel settings in f32: {e}"))?;
@@ -1080,7 +1080,7 @@ mod tests {
         refused(&|s| s.kernel_amplitude = 0.0, "`--kernel-amplitude`");
         refused(&|s| s.kernel_length_scale = Some(-1.0), "`--kernel-length-scale`");
         for bad in [1e-30, 1e30] {
-            refused(&|s| s.kernel_length_scale = Some(bad), "must keep 2ℓ² within f32's range");
+            refused(&|s| s.kernel_length_scale = Some(bad), "so that 2ℓ² fits f32's range");
         }
         for good in [1e-15, 1e15] {
             let mut s = TrainSettings::from_task(&task, Method::Opi, 1);

@@ -41,11 +41,13 @@ fn finite<T: Real>(v: T) -> Result<T, PredictError> {
 /// amplify rounding, steeply in 1/r. In `f32` the bound is measured (`cargo test --release -p
 /// gptd-core --test f32_accuracy -- --nocapture` at commit ce3ead2, before the bound
 /// existed: 88-D dictionaries of about 300 points made ill-conditioned by near-duplicate
-/// states, each model's f32 variances against its own f64 ones): within 8·10⁻⁶ of k(x,x) for
+/// states, each model's f32 variances against its own f64 ones): within 8.1·10⁻⁶ of k(x,x) for
 /// r ≥ 1.0·10⁻⁴, up to 1.5·10⁻⁴ at r ≈ 4·10⁻⁵, and up to 1.5·10⁻² at r ≈ 10⁻⁵, where some
 /// variances came back as 0 inside the [`crate::learner::VARIANCE_SLACK`] screen; 10⁻⁴ is
-/// that knee. In `f64` the bound, 10⁻¹², is not measured: it refuses only factors whose
-/// solves would amplify a rounding error of 2·10⁻¹⁶ by 10¹² or more.
+/// that knee. In `f64` the bound is the format's earlier one, 10⁻¹², not measured; the f32
+/// error grew much faster than 1/r, so an f64 file far below r ≈ 10⁻⁷ may load with
+/// inaccurate variances. (Until this bound, f32 files down to 10⁻¹² loaded; they are refused
+/// now, under the same format version.)
 pub const fn min_relative_pivot(scalar: ScalarKind) -> f64 {
     match scalar {
         ScalarKind::F32 => 1e-4,

@@ -1,5 +1,6 @@
 //! The `octo` command line.
 
+use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 
 pub mod eval;
@@ -58,7 +59,13 @@ pub fn requested_threads(value: Option<&str>) -> anyhow::Result<Option<usize>> {
 /// not depend on the count; only the speed does.
 fn configure_threads() -> anyhow::Result<()> {
     let value = std::env::var_os("RAYON_NUM_THREADS");
-    let text = value.as_ref().map(|v| v.to_str().unwrap_or("(not UTF-8)"));
+    let text =
+        match &value {
+            Some(v) => Some(v.to_str().with_context(|| {
+                format!("RAYON_NUM_THREADS is not valid UTF-8 (unset it, or give 1 to {MAX_THREADS})")
+            })?),
+            None => None,
+        };
     let Some(count) = requested_threads(text)? else {
         return Ok(());
     };
@@ -101,7 +108,7 @@ mod tests {
         let refusal = |v: &str| format!("{:#}", requested_threads(Some(v)).unwrap_err());
         assert!(refusal(&(MAX_THREADS + 1).to_string()).contains("more than 1024 threads"));
         assert!(refusal("100000").contains("RAYON_NUM_THREADS=100000"));
-        for bad in ["abc", "-3", "2.5", "(not UTF-8)"] {
+        for bad in ["abc", "-3", "2.5"] {
             assert!(refusal(bad).contains("is not a thread count"), "{bad}");
         }
     }
