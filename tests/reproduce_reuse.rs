@@ -119,7 +119,7 @@ fn refused(s: &Scratch, needle: &str) {
     let out = s.reproduce(&["--reuse"]);
     assert_fails(&out, needle);
     assert_fails(&out, "run fixed-zero-g-opi-seed1: ");
-    assert_fails(&out, "retrain it");
+    assert_fails(&out, "retrain this seed alone");
     assert!(s.out.join("report.md").exists(), "refused before any work: the old report stays");
 }
 

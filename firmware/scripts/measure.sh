@@ -38,7 +38,7 @@ for a in "$@"; do
 done
 
 # With FIRMWARE_DATA_DIR set (a directory `octo firmware-data` wrote), the figures are of its
-# controllers; memory-budget.md's tables are of the shipped ones, so --update refuses it.
+# controllers; --budget (and so --update, which needs it) refuses it.
 data_dir="${FIRMWARE_DATA_DIR:-$here/data}"
 which="shipped"
 if [ -n "${FIRMWARE_DATA_DIR:-}" ]; then
@@ -47,8 +47,10 @@ if [ -n "${FIRMWARE_DATA_DIR:-}" ]; then
     echo "error: FIRMWARE_DATA_DIR=$FIRMWARE_DATA_DIR has no model-opi.gptd: give the directory \`octo firmware-data --out\` wrote" >&2
     exit 2
   fi
-  if [ "$update" = 1 ]; then
-    echo "error: --update writes memory-budget.md's figures of the shipped data; unset FIRMWARE_DATA_DIR" >&2
+  if [ "$budget" = 1 ]; then
+    # The sweep makes its own models (and its learner replays the given stream): not a
+    # measurement of the given controllers.
+    echo "error: --budget measures synthetic models of every size, not FIRMWARE_DATA_DIR's; unset it" >&2
     exit 2
   fi
 fi

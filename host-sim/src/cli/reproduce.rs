@@ -505,8 +505,8 @@ fn test_states_phrase(counts: &[(&str, usize)]) -> String {
 }
 
 /// The hint of a reused run's curve that cannot be taken.
-const RETRAIN: &str = "the run cannot be reused as it is; retrain it (reproduce without --reuse, or `octo train --force` \
-                       for this seed)";
+const RETRAIN: &str = "the run cannot be reused as it is; retrain this seed alone (`octo train --force` with the run's \
+                       --runs-dir and --name), or every seed (reproduce without --reuse)";
 
 /// The points of the finished run `dir`'s `curve.csv` ([`read_curve`]), which must also agree
 /// with the run's own `summary`: its last row is the summary's final evaluation after the
@@ -653,7 +653,7 @@ mod tests {
         for bad in ["garbage", "2,nan,inf,3,0,0", "3,0.5", ""] {
             let err = read_rows(&format!("0,0,4,0,0.2,1.0\n{bad}\n")).unwrap_err().to_string();
             assert!(err.contains("curve.csv line 3: "), "{bad:?}: {err}");
-            assert!(err.contains("retrain it"), "{bad:?}: {err}");
+            assert!(err.contains("retrain this seed alone"), "{bad:?}: {err}");
         }
         assert!(read_rows("").unwrap_err().to_string().contains("holds no evaluation"));
     }
