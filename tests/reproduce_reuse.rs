@@ -153,7 +153,7 @@ fn contradicting_flags_and_a_file_for_out_are_refused() {
     let file = s.dir.path().join("afile");
     write(&file, "not a directory");
     let out = octo(&["reproduce", "--task-dir", s.tasks.to_str().unwrap(), "--out", file.to_str().unwrap()]);
-    assert_fails(&out, &format!("--out {} is a file, not a directory", file.display()));
+    assert_fails(&out, &format!("--out {} exists and is not a directory", file.display()));
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "not a directory");
 
     let partial = s.out.join("runs/.fixed-zero-g-opi-seed7.partial-4194305");

@@ -74,6 +74,11 @@ fn workload(seed: u64, episodes: usize) -> Workload {
     Workload { episodes: out, probes }
 }
 
+/// k(x, x) under the paper's kernel, which every learner here uses.
+fn prior_variance(x: &[f64; D]) -> f64 {
+    gptd_core::Kernel::eval(&Polynomial::<f64>::paper(), x, x)
+}
+
 fn train<T: Real>(
     w: &Workload,
     noise: NoiseModel,
@@ -102,8 +107,7 @@ fn compare(noise: NoiseModel, sigma2: f64, nu_rel: f64) {
     let w = workload(7, 60);
     let transitions: usize = w.episodes.iter().map(|e| e.1.len()).sum();
     assert!(transitions >= 200, "a few hundred transitions, got {transitions}");
-    let k_mean = w.probes.iter().map(|x| (x.iter().map(|v| v * v).sum::<f64>() + 1.0).powi(3)).sum::<f64>()
-        / w.probes.len() as f64;
+    let k_mean = w.probes.iter().map(prior_variance).sum::<f64>() / w.probes.len() as f64;
     assert!((5.0..40.0).contains(&k_mean), "scaled inputs give k(x,x) in the paper's well-posed range, got {k_mean}");
     let nu = nu_rel * k_mean;
     let mut l64 = train::<f64>(&w, noise, sigma2, nu);
@@ -238,7 +242,7 @@ fn f32_variance_accuracy_against_the_relative_pivot() {
                 let (mut s32, mut s64) = (vec![0.0f32; m], vec![0.0f64; m]);
                 let (mut worst_of_prior, mut worst_of_value, mut refused) = (0.0f64, 0.0f64, 0);
                 for x in &probes {
-                    let prior = (x.iter().map(|v| v * v).sum::<f64>() + 1.0).powi(3);
+                    let prior = prior_variance(x);
                     let v64 = m64.variance(x, &mut s64).unwrap();
                     match m32.variance(&x.map(|v| v as f32), &mut s32) {
                         Ok(v32) => {

@@ -51,11 +51,7 @@ impl TrainJob {
             .check_scale(&env)
             .with_context(|| format!("task `{}`: input scaling and kernel settings", self.task.name))?;
         check_name(&self.name)?;
-        ensure!(
-            !self.runs_root.exists() || self.runs_root.is_dir(),
-            "the runs directory {} exists and is not a directory",
-            self.runs_root.display()
-        );
+        crate::run::check_output_dir("the runs directory", &self.runs_root)?;
         self.check_replace()
     }
 

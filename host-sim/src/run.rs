@@ -64,6 +64,15 @@ pub fn check_plain_name(what: &str, name: &str) -> Result<()> {
     Ok(())
 }
 
+/// Refuses an output directory `dir` (named `what` in the message, e.g. `--out`) where
+/// something other than a directory stands; an absent one is fine (it is made later). An
+/// entry that cannot be looked at is an error, not taken for an absent one.
+pub fn check_output_dir(what: &str, dir: &Path) -> Result<()> {
+    let exists = dir.try_exists().with_context(|| format!("looking for {what} {}", dir.display()))?;
+    ensure!(!exists || dir.is_dir(), "{what} {} exists and is not a directory", dir.display());
+    Ok(())
+}
+
 /// The process id in a partial directory's name (`.<name>.partial-<pid>[.old]`).
 fn owner_pid(dir_name: &str) -> Option<u32> {
     let rest = &dir_name[dir_name.rfind(PARTIAL_TAG)? + PARTIAL_TAG.len()..];
@@ -265,7 +274,8 @@ fn through_links(path: &Path) -> Result<PathBuf> {
 }
 
 /// The directory `path` is in (`.` for a bare file name).
-fn parent_of(path: &Path) -> &Path {
+/// The directory `path` is in (`.` for a bare file name).
+pub(crate) fn parent_of(path: &Path) -> &Path {
     path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
 }
 

@@ -212,15 +212,11 @@ pub fn run_inspect(args: &InspectArgs) -> Result<()> {
     println!("  noise model       {noise}");
     println!("  discount          {}", header.discount);
     println!("  input scaling     stored: an offset and a scale for each of the {} inputs", header.dimension);
-    let value_bytes = match header.scalar {
-        gptd_core::ScalarKind::F32 => 4,
-        gptd_core::ScalarKind::F64 => 8,
-    };
     if header.has_variance {
         println!(
             "  variance factors  yes: a variance query needs a scratch of {} values ({} bytes)",
             header.dictionary_len,
-            header.dictionary_len as usize * value_bytes
+            header.dictionary_len as usize * header.scalar.size()
         );
     } else {
         println!("  variance factors  no (mean only); a mean query needs no scratch");

@@ -163,11 +163,7 @@ fn record_stream(
 /// Runs `octo firmware-data`.
 pub fn run(args: &FirmwareDataArgs) -> Result<()> {
     ensure!((32..=64).contains(&args.stream_capacity), "--stream-capacity must be 32 to 64");
-    ensure!(
-        !args.out.exists() || args.out.is_dir(),
-        "--out {}: exists and is not a directory (it names the directory the four data files go to)",
-        args.out.display()
-    );
+    crate::run::check_output_dir("--out", &args.out).context("--out names the directory the four data files go to")?;
     for (dir, flag, method) in [(&args.opi_run, "--opi-run", ""), (&args.sarsa_run, "--sarsa-run", " --method sarsa")] {
         if let Err(e) = require_complete(dir) {
             // The command that writes exactly this directory, for one that is not there.

@@ -206,15 +206,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         "--force and --reuse contradict each other (--force replaces the runs under the output directory, \
          --reuse takes them as they are): pass one of them"
     );
-    // try_exists, not exists: an --out that cannot be looked at is not taken for a new directory.
-    let out_exists =
-        args.out.try_exists().with_context(|| format!("looking for the output directory {}", args.out.display()))?;
-    ensure!(
-        !out_exists || args.out.is_dir(),
-        "--out {} is a file, not a directory: the report, its curves and its runs go in a directory; \
-         pass another --out",
-        args.out.display()
-    );
+    crate::run::check_output_dir("--out", &args.out)
+        .context("the report, its curves and its runs go in a directory: pass another --out")?;
     if let Some(dir) = &args.task_dir {
         ensure!(dir.is_dir(), "--task-dir {}: no such directory", dir.display());
     }

@@ -143,7 +143,7 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     for (flag, path) in [("--record", &args.record), ("--svg", &args.svg)] {
         if let Some(path) = path {
             // A mistyped directory is an error, not a new directory.
-            let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+            let dir = crate::run::parent_of(path);
             ensure!(dir.is_dir(), "{flag} {}: the directory {} does not exist", path.display(), dir.display());
         }
     }
