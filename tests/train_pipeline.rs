@@ -172,6 +172,68 @@ fn the_frozen_model_decides_like_the_learner() {
     }
 }
 
+/// `--freeze-variance` ships both models with their variance factors, measures the f32
+/// variances against the f64 ones on the test states, and changes nothing else: the models'
+/// means, the curve and the episodes are those of the same run without it, and a run
+/// without it writes neither the setting nor the check (so older summaries still compare).
+#[test]
+fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
+    let root = tempfile::tempdir().unwrap();
+    for method in [Method::Opi, Method::Sarsa] {
+        let name = method.name();
+        let plain = job(root.path(), &format!("{name}-mean"), 4, method);
+        let mut with_variance = job(root.path(), &format!("{name}-var"), 4, method);
+        with_variance.settings.freeze_variance = true;
+        let (a, sa) = execute(&plain, &mut (), &never()).unwrap();
+        let (b, sb) = execute(&with_variance, &mut (), &never()).unwrap();
+        for file in ["curve.csv", "episodes.csv", "test-states.json", "policy.svg"] {
+            assert!(std::fs::read(a.join(file)).unwrap() == std::fs::read(b.join(file)).unwrap(), "{name}: {file}");
+        }
+        let summary = read_summary(&a);
+        assert!(summary["settings"].get("freeze_variance").is_none(), "{summary}");
+        assert!(summary["shipped_model"].get("variance").is_none(), "{summary}");
+        assert_eq!(read_summary(&b)["settings"]["freeze_variance"], true);
+        assert_eq!(sa.shipped_model.variance, None);
+        let check = sb.shipped_model.variance.expect("the variance check");
+        let per_state = if method == Method::Sarsa { plain.task.actions.len() } else { 1 };
+        assert_eq!(check.queries, 12 * per_state, "{name}");
+        assert_eq!((check.f32_refusals, check.f64_refusals), (0, 0), "{name}");
+        assert!(check.max_error_of_prior > 0.0 && check.max_error_of_prior < 1e-4, "{name}: {check:?}");
+        assert!(check.relative_pivot >= gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32));
+        let (env, tests) = setup(12);
+        for file in ["model.gptd", "model-f64.gptd"] {
+            let (mean_only, full) = (std::fs::read(a.join(file)).unwrap(), std::fs::read(b.join(file)).unwrap());
+            assert!(!ModelHeader::parse(&mean_only).unwrap().has_variance, "{name}: {file}");
+            assert!(ModelHeader::parse(&full).unwrap().has_variance, "{name}: {file}");
+            let (mut m, mut f) = (ModelRef::parse(&mean_only).unwrap(), ModelRef::parse(&full).unwrap());
+            for state in &tests.states {
+                let x = env.features(state);
+                let action = (method == Method::Sarsa).then_some(1);
+                if let Some(a) = action {
+                    assert_eq!(m.q_value(&x, a).unwrap(), f.q_value(&x, a).unwrap(), "{name}: {file}");
+                } else {
+                    assert_eq!(m.value(&x).unwrap(), f.value(&x).unwrap(), "{name}: {file}");
+                }
+                let v = f.variance(&x, action).unwrap();
+                assert!(v.is_finite() && v >= 0.0, "{name}: {file}: {v}");
+                assert!(m.variance(&x, action).is_err(), "a mean-only model answers no variance");
+            }
+        }
+        assert_eq!(sb.shipped_model.bytes, std::fs::read(b.join("model.gptd")).unwrap().len());
+        assert!(sb.shipped_model.bytes > sa.shipped_model.bytes);
+        let shown = octo(&["inspect", &b.join("model.gptd").display().to_string()]);
+        let shown = String::from_utf8_lossy(&shown.stdout);
+        assert!(shown.contains(&format!("relative pivot    {:.2e}", check.relative_pivot)), "{shown}");
+    }
+    // The flag reaches the settings, and the closing lines report the check.
+    let scratch = CliScratch::new();
+    let out = scratch.train_briefly(&["--name", "v", "--freeze-variance"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let printed = String::from_utf8_lossy(&out.stdout);
+    assert!(printed.contains("variance factors: relative pivot"), "{printed}");
+    assert_eq!(read_summary(format!("{}/v", scratch.runs))["settings"]["freeze_variance"], true);
+}
+
 fn random_policy_success(env: &Environment, tests: &TestSet, seed: u64) -> f64 {
     random_policy(env, tests, seed).unwrap().goals as f64 / tests.states.len() as f64
 }

@@ -5,7 +5,7 @@ mod common;
 
 use common::{VecStorage, random_episodes, uniform_points};
 use gptd_core::frozen::format::{HEADER_LEN, ModelHeader, TASK_FINGERPRINT_LEN};
-use gptd_core::frozen::{min_relative_pivot, validate};
+use gptd_core::frozen::{min_relative_pivot, relative_pivot, validate};
 use gptd_core::{
     ActionKernel, FreezeError, FreezeOptions, FrozenModel, Gaussian, GpSarsa, Kernel, Learner, LearnerConfig,
     ModelError, Next, NextPair, NoiseModel, Polynomial, PredictError, ScalarKind, Section, ShapeField, Storage,
@@ -299,11 +299,18 @@ fn the_smallest_pivot_a_file_may_hold_depends_on_its_scalar_type() {
                 ScalarKind::F64 => b[at..at + 8].copy_from_slice(&(largest * ratio).to_le_bytes()),
             }
             reseal(&mut b);
-            validate(&b).map(|_| ())
+            validate(&b).map(|_| b)
         };
         let bound = min_relative_pivot(scalar);
-        assert_eq!(with_pivot(bound * 1.01), Ok(()), "{scalar:?}");
-        assert_eq!(with_pivot(bound * 0.99), Err(ModelError::OutOfRange(Section::Cholesky)), "{scalar:?}");
+        assert_eq!(with_pivot(bound * 1.01).map(|_| ()), Ok(()), "{scalar:?}");
+        assert_eq!(with_pivot(bound * 0.99).map(|_| ()), Err(ModelError::OutOfRange(Section::Cholesky)), "{scalar:?}");
+        // relative_pivot reports the ratio the bound is checked against.
+        let r = relative_pivot(&with_pivot(bound * 1.01).unwrap()).unwrap().unwrap();
+        assert!((r / (bound * 1.01) - 1.0).abs() < 1e-6, "{scalar:?}: r = {r:e}");
+        let unedited = relative_pivot(&good).unwrap().unwrap();
+        let smallest = (0..m).map(|i| read(diagonal(i))).fold(f64::INFINITY, f64::min);
+        assert_eq!(unedited, smallest / largest.max(read(diagonal(1))), "{scalar:?}");
+        assert_eq!(relative_pivot(&freeze(&trained(), scalar, false)), Ok(None), "{scalar:?}");
     }
     // The refusal's message spells both bounds out (the firmware formats no floats).
     let message = ModelError::OutOfRange(Section::Cholesky).to_string();

@@ -97,6 +97,20 @@ impl<'a> ModelRef<'a> {
     }
 }
 
+impl ModelRef<'_> {
+    /// The posterior variance at `x` (of Q(x, a) for a state-action model, which needs the
+    /// action), in f64 whatever the stored type; the model must carry variance factors.
+    pub fn variance(&self, x: &Features, action: Option<usize>) -> Result<f64, PredictError> {
+        let m = self.header().dictionary_len as usize;
+        match (self, action) {
+            (ModelRef::F64(model), None) => model.variance(x, &mut vec![0.0; m]),
+            (ModelRef::F64(model), Some(a)) => model.q_variance(x, a, &mut vec![0.0; m]),
+            (ModelRef::F32(model), None) => model.variance(&to_f32(x), &mut vec![0.0; m]).map(f64::from),
+            (ModelRef::F32(model), Some(a)) => model.q_variance(&to_f32(x), a, &mut vec![0.0; m]).map(f64::from),
+        }
+    }
+}
+
 fn to_f32(x: &Features) -> [f32; STATE_DIM] {
     x.map(|v| v as f32)
 }

@@ -152,6 +152,62 @@ pub struct ShippedModelCheck {
     pub test_states: usize,
     /// Size of `model.gptd` in bytes.
     pub bytes: usize,
+    /// With `--freeze-variance`: the shipped model's posterior variances against the f64
+    /// model's (absent for mean-only models, and so in runs from before the option).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub variance: Option<VarianceCheck>,
+}
+
+/// The f32 model's posterior variances against the f64 model's at the test states (for a
+/// state-action model, at every action there): how much of the prior variance rounding
+/// moves them, measured on the run itself rather than taken from `gptd-core`'s sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VarianceCheck {
+    /// Queries compared.
+    pub queries: usize,
+    /// The largest |v_f32 − v_f64| / k(x, x) over them.
+    pub max_error_of_prior: f64,
+    /// Queries the f32 model refused with its precision-loss screen, the f64 one answering.
+    pub f32_refusals: usize,
+    /// Queries the f64 model refused with its precision-loss screen (not compared).
+    pub f64_refusals: usize,
+    /// The f32 model's relative pivot (smallest Cholesky pivot over largest).
+    pub relative_pivot: f64,
+}
+
+/// Compares the variances of the shipped f32 model with the f64 model's on the test states.
+fn variance_check(env: &Environment, tests: &TestSet, shipped: &[u8], reference: &[u8]) -> Result<VarianceCheck> {
+    use gptd_core::{Kernel, PredictError};
+    let relative_pivot =
+        gptd_core::frozen::relative_pivot(shipped)?.context("the shipped model has no variance factors")?;
+    let (shipped, reference) = (ModelRef::parse(shipped)?, ModelRef::parse(reference)?);
+    let ModelRef::F64(f64_model) = reference else { bail!("the reference model is not stored in f64") };
+    let actions: Vec<Option<usize>> =
+        if reference.header().state_action { (0..env.action_count()).map(Some).collect() } else { vec![None] };
+    let (mut queries, mut max_error_of_prior, mut f32_refusals, mut f64_refusals) = (0, 0.0_f64, 0, 0);
+    for (i, state) in tests.states.iter().enumerate() {
+        let x = env.features(state);
+        let mut scaled = x;
+        ensure!(f64_model.scaling().apply(&x, &mut scaled), "test state {i}: its scaled inputs are not finite");
+        let prior = f64_model.kernel().eval(&scaled, &scaled);
+        for &action in &actions {
+            queries += 1;
+            let exact = match reference.variance(&x, action) {
+                Ok(v) => v,
+                Err(PredictError::PrecisionLoss) => {
+                    f64_refusals += 1;
+                    continue;
+                }
+                Err(e) => bail!("test state {i}: f64 variance: {e}"),
+            };
+            match shipped.variance(&x, action) {
+                Ok(v) => max_error_of_prior = max_error_of_prior.max((v - exact).abs() / prior),
+                Err(PredictError::PrecisionLoss) => f32_refusals += 1,
+                Err(e) => bail!("test state {i}: f32 variance: {e}"),
+            }
+        }
+    }
+    Ok(VarianceCheck { queries, max_error_of_prior, f32_refusals, f64_refusals, relative_pivot })
 }
 
 /// `summary.json`.
@@ -424,6 +480,11 @@ fn run_job(
                 first_decisions_tied: tied,
                 test_states: tests.states.len(),
                 bytes: outcome.model_f32.len(),
+                variance: job
+                    .settings
+                    .freeze_variance
+                    .then(|| variance_check(env, tests, &outcome.model_f32, &outcome.model_f64))
+                    .transpose()?,
             },
             settings: job.settings.clone(),
             task_spec: job.task.clone(),

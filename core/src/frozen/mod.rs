@@ -7,4 +7,4 @@ mod model;
 
 pub use format::{Layout, MAGIC, ModelHeader, VERSION};
 pub use freeze::FreezeOptions;
-pub use model::{FrozenModel, min_relative_pivot, validate};
+pub use model::{FrozenModel, min_relative_pivot, relative_pivot, validate};

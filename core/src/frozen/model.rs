@@ -82,6 +82,38 @@ pub fn validate(bytes: &[u8]) -> Result<(ModelHeader, Layout), ModelError> {
     Ok((header, layout))
 }
 
+/// The smallest and the largest diagonal entry of the packed Cholesky factor of an
+/// m-point dictionary.
+fn pivot_range<T: Real>(l: &LeRows<'_>, m: usize) -> (T, T) {
+    let (mut smallest, mut largest) = (T::MAX, T::ZERO);
+    for i in 0..m {
+        let p = PackedRows::<T>::diagonal(l, i);
+        smallest = if p < smallest { p } else { smallest };
+        largest = largest.max_of(p);
+    }
+    (smallest, largest)
+}
+
+/// The relative pivot r of a model file with variance factors (its smallest Cholesky pivot
+/// over its largest, in f64 whatever the stored type), after validating it completely as
+/// [`validate`] does; `None` for a mean-only model. [`min_relative_pivot`] is the least r
+/// a file of its scalar type may have, so r says how far a model is from being refused.
+pub fn relative_pivot(bytes: &[u8]) -> Result<Option<f64>, ModelError> {
+    let (header, layout) = validate(bytes)?;
+    if !header.has_variance {
+        return Ok(None);
+    }
+    fn ratio<T: Real>(cholesky: &[u8], m: usize) -> f64 {
+        let (smallest, largest) = pivot_range::<T>(&LeRows::new(cholesky), m);
+        smallest.to_f64() / largest.to_f64()
+    }
+    let (cholesky, m) = (&bytes[layout.cholesky..layout.covariance], header.dictionary_len as usize);
+    Ok(Some(match header.scalar {
+        ScalarKind::F32 => ratio::<f32>(cholesky, m),
+        ScalarKind::F64 => ratio::<f64>(cholesky, m),
+    }))
+}
+
 fn check_values<T: Real>(bytes: &[u8], header: &ModelHeader, layout: &Layout) -> Result<(), ModelError> {
     // The header's f64 kernel parameters must stay valid in the file's scalar type (an
     // amplitude of 1e-50 is 0 in f32).
@@ -114,12 +146,7 @@ fn check_values<T: Real>(bytes: &[u8], header: &ModelHeader, layout: &Layout) ->
         // Pivots must be positive, and not negligible next to the largest, or the variances
         // would be noise (or overflow). The bound depends on the stored type, as rounding
         // does (see `min_relative_pivot`).
-        let (mut smallest, mut largest) = (T::MAX, T::ZERO);
-        for i in 0..m {
-            let p = PackedRows::<T>::diagonal(&l, i);
-            smallest = if p < smallest { p } else { smallest };
-            largest = largest.max_of(p);
-        }
+        let (smallest, largest) = pivot_range::<T>(&l, m);
         if !(smallest > T::ZERO && smallest >= T::from_f64(min_relative_pivot(T::KIND)) * largest) {
             return Err(ModelError::OutOfRange(Section::Cholesky));
         }

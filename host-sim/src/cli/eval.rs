@@ -218,6 +218,14 @@ pub fn run_inspect(args: &InspectArgs) -> Result<()> {
             header.dictionary_len,
             header.dictionary_len as usize * header.scalar.size()
         );
+        // validate passed, so the file has the factors and the ratio is there.
+        if let Ok(Some(r)) = gptd_core::frozen::relative_pivot(&bytes) {
+            println!(
+                "  relative pivot    {r:.2e}: smallest Cholesky pivot over largest (at least {:e} in {})",
+                gptd_core::frozen::min_relative_pivot(header.scalar),
+                header.scalar
+            );
+        }
     } else {
         println!("  variance factors  no (mean only); a mean query needs no scratch");
     }

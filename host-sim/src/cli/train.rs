@@ -94,6 +94,11 @@ pub struct TrainArgs {
     /// Actor-critic: swap at the latest after this many episodes in one phase (default 25).
     #[arg(long)]
     pub swap_max_episodes: Option<usize>,
+    /// Freeze the models with their posterior-variance factors, so that the controller can
+    /// also answer variance queries (σ of V̂ or Q̂; m(m + 1) more stored values). Refused
+    /// at the end if the dictionary is too ill-conditioned for f32 variances.
+    #[arg(long)]
+    pub freeze_variance: bool,
     /// Directory holding run directories.
     #[arg(long, default_value = "runs")]
     pub runs_dir: PathBuf,
@@ -159,6 +164,7 @@ impl TrainArgs {
         if self.kernel_length_scale.is_some() {
             s.kernel_length_scale = self.kernel_length_scale;
         }
+        s.freeze_variance = self.freeze_variance;
         let name =
             self.name.clone().unwrap_or_else(|| format!("{}-{}-seed{}", task.name, self.method.name(), self.seed));
         Ok(TrainJob {
@@ -279,6 +285,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         s.shipped_model.test_states,
         s.shipped_model.first_decisions_tied
     );
+    if let Some(v) = &s.shipped_model.variance {
+        println!(
+            "variance factors: relative pivot {:.2e}; the f32 variances differ from the f64 ones by at most {:.1e} of \
+             the prior variance k(x, x) over {} queries at the test states (refused for precision loss: {} in f32, \
+             {} in f64)",
+            v.relative_pivot, v.max_error_of_prior, v.queries, v.f32_refusals, v.f64_refusals
+        );
+    }
     println!("files: {}", crate::run::RUN_FILES.join(" "));
     Ok(())
 }
