@@ -4,6 +4,7 @@
 
 pub mod projected;
 pub mod tampered;
+pub mod workload88;
 
 use gptd_core::{Buffers, BuffersMut, NoiseModel, Real, Storage, packed_len, storage::VECTOR_COUNT};
 use nalgebra::{DMatrix, DVector};
