@@ -44,10 +44,21 @@ fn finite<T: Real>(v: T) -> Result<T, PredictError> {
 /// states, each model's f32 variances against its own f64 ones): within 8.1·10⁻⁶ of k(x,x) for
 /// r ≥ 1.0·10⁻⁴, up to 1.5·10⁻⁴ at r ≈ 4·10⁻⁵, and up to 1.5·10⁻² at r ≈ 10⁻⁵, where some
 /// variances came back as 0 inside the [`crate::learner::VARIANCE_SLACK`] screen; 10⁻⁴ is
-/// that knee. In `f64` the bound is the format's earlier one, 10⁻¹², not measured; the f32
-/// error grew much faster than 1/r, so an f64 file far below r ≈ 10⁻⁷ may load with
-/// inaccurate variances. (Until this bound, f32 files down to 10⁻¹² loaded; they are refused
-/// now, under the same format version.)
+/// that knee. (Until this bound, f32 files down to 10⁻¹² loaded; they are refused now, under
+/// the same format version.)
+///
+/// In `f64` the bound is the format's earlier one, 10⁻¹²; its accuracy is measured
+/// (`cargo test --release -p gptd-core --test f64_accuracy -- --nocapture` at commit
+/// 36b2b17: the same dictionaries, each model's f64 variances against a double-double
+/// evaluation of the same stored values). f64 learning itself stays far above the bound: its
+/// growth floor stops admitting near-duplicates below r ≈ 4·10⁻⁸, and learned models answer
+/// within 2.4·10⁻¹⁵ of k(x,x). Smaller r was reached with files whose factor was computed in
+/// double-double: within 2.1·10⁻¹⁵ of k(x,x) at r ≈ 4·10⁻⁸, 1.9·10⁻¹³ at r ≈ 4·10⁻⁹, 2.2·10⁻⁹
+/// at r ≈ 4·10⁻¹⁰, 2.9·10⁻⁵ at r ≈ 4·10⁻¹¹ (relative errors up to 5 %), and 0.14 at r ≈
+/// 4·10⁻¹², where up to 29 % of the queries are refused as [`PredictError::PrecisionLoss`] and
+/// some variances come back as 0 though the exact value is above 10⁻⁶·k(x,x); at r ≈ 10⁻¹²
+/// they are off by about k(x,x). The knee lies between r ≈ 4·10⁻⁹ and 4·10⁻¹⁰, so files
+/// between 10⁻¹² and 10⁻⁹ load although their variances can be far off.
 pub const fn min_relative_pivot(scalar: ScalarKind) -> f64 {
     match scalar {
         ScalarKind::F32 => 1e-4,
