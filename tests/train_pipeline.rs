@@ -13,12 +13,12 @@ use std::process::{Command, Output};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use gptd_core::frozen::format::ModelHeader;
-use gptd_core::{FrozenModel, QFunction, ValueFunction};
+use gptd_core::{FrozenModel, PredictError, QFunction, ValueFunction};
 use host_sim::arm::{ArmConfig, ArmModel, BaseMode, Preset};
 use host_sim::controller::{Controller, ModelRef};
 use host_sim::env::Environment;
 use host_sim::eval::{Evaluator, TestSet, evaluate, random_policy, run_episode};
-use host_sim::pipeline::{TrainJob, execute};
+use host_sim::pipeline::{F32_VARIANCE_TOLERANCE, TrainJob, execute};
 use host_sim::run::{INCOMPLETE_FILE, RUN_FILES, SUMMARY_FILE, interrupted_runs, require_complete};
 use host_sim::task::{TaskSpec, TimeOut};
 use host_sim::train::{CurvePoint, Method, Noise, Progress, TrainOutcome, TrainSettings, train, train_with};
@@ -179,7 +179,7 @@ fn the_frozen_model_decides_like_the_learner() {
 #[test]
 fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
     let root = tempfile::tempdir().unwrap();
-    for method in [Method::Opi, Method::Sarsa] {
+    for method in [Method::Opi, Method::ActorCritic, Method::Sarsa] {
         let name = method.name();
         let plain = job(root.path(), &format!("{name}-mean"), 4, method);
         let mut with_variance = job(root.path(), &format!("{name}-var"), 4, method);
@@ -194,13 +194,33 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
         assert!(summary["shipped_model"].get("variance").is_none(), "{summary}");
         assert_eq!(read_summary(&b)["settings"]["freeze_variance"], true);
         assert_eq!(sa.shipped_model.variance, None);
-        let check = sb.shipped_model.variance.expect("the variance check");
+        let check = sb.shipped_model.variance.clone().expect("the variance check");
+        assert!(check.shipped_in_f32 && check.withheld_because.is_none(), "{name}: {check:?}");
         let per_state = if method == Method::Sarsa { plain.task.actions.len() } else { 1 };
-        assert_eq!(check.queries, 12 * per_state, "{name}");
+        assert_eq!((check.queries, check.compared), (12 * per_state, 12 * per_state), "{name}");
         assert_eq!((check.f32_refusals, check.f64_refusals), (0, 0), "{name}");
-        assert!(check.max_error_of_prior > 0.0 && check.max_error_of_prior < 1e-4, "{name}: {check:?}");
         assert!(check.relative_pivot >= gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32));
         let (env, tests) = setup(12);
+        let (shipped, reference) =
+            (std::fs::read(b.join("model.gptd")).unwrap(), std::fs::read(b.join("model-f64.gptd")).unwrap());
+        let (shipped, reference) = (ModelRef::parse(&shipped).unwrap(), ModelRef::parse(&reference).unwrap());
+        // The largest error, recomputed with the prior from the run's own kernel and the
+        // task's input scaling rather than from the model.
+        let kernel = with_variance.settings.kernel();
+        let mut largest = 0.0_f64;
+        for state in &tests.states {
+            let x = env.features(state);
+            let mut scaled = x;
+            assert!(env.scaling().apply(&x, &mut scaled));
+            let prior = gptd_core::Kernel::eval(&kernel, &scaled, &scaled);
+            for a in 0..per_state {
+                let action = (method == Method::Sarsa).then_some(a);
+                let error = (shipped.variance(&x, action).unwrap() - reference.variance(&x, action).unwrap()).abs();
+                largest = largest.max(error / prior);
+            }
+        }
+        assert_eq!(check.max_error_over_prior, Some(largest), "{name}");
+        assert!(largest > 0.0 && largest <= F32_VARIANCE_TOLERANCE, "{name}: {check:?}");
         for file in ["model.gptd", "model-f64.gptd"] {
             let (mean_only, full) = (std::fs::read(a.join(file)).unwrap(), std::fs::read(b.join(file)).unwrap());
             assert!(!ModelHeader::parse(&mean_only).unwrap().has_variance, "{name}: {file}");
@@ -214,9 +234,8 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
                 } else {
                     assert_eq!(m.value(&x).unwrap(), f.value(&x).unwrap(), "{name}: {file}");
                 }
-                let v = f.variance(&x, action).unwrap();
-                assert!(v.is_finite() && v >= 0.0, "{name}: {file}: {v}");
-                assert!(m.variance(&x, action).is_err(), "a mean-only model answers no variance");
+                assert!(f.variance(&x, action).unwrap() >= 0.0, "{name}: {file}");
+                assert_eq!(m.variance(&x, action), Err(PredictError::NoVariance), "{name}: {file}");
             }
         }
         assert_eq!(sb.shipped_model.bytes, std::fs::read(b.join("model.gptd")).unwrap().len());
@@ -230,8 +249,72 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
     let out = scratch.train_briefly(&["--name", "v", "--freeze-variance"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let printed = String::from_utf8_lossy(&out.stdout);
-    assert!(printed.contains("variance factors: relative pivot"), "{printed}");
+    assert!(printed.contains("variance factors: in model.gptd and model-f64.gptd; relative pivot"), "{printed}");
     assert_eq!(read_summary(format!("{}/v", scratch.runs))["settings"]["freeze_variance"], true);
+}
+
+/// A dictionary f32 cannot hold variances for still makes a complete run: `model.gptd`
+/// ships mean only, `model-f64.gptd` carries the factors, and the summary and a warning say
+/// why. Two ways, both on the built-in task 1 with every state admitted (ν = 0): f32
+/// variances beyond the tolerance though the pivot passes, and a pivot below f32's bound.
+#[test]
+fn a_dictionary_f32_cannot_hold_variances_for_ships_mean_only_with_a_warning() {
+    let root = tempfile::tempdir().unwrap();
+    let run = |name: &str, method: Method, seed: u64, episodes: usize| {
+        let mut task = TaskSpec::builtin("fixed-zero-g").unwrap();
+        task.test_states.count = 5;
+        let mut settings = TrainSettings::from_task(&task, method, seed);
+        (settings.episodes, settings.eval_every, settings.ald_threshold) = (episodes, 100, 0.0);
+        settings.freeze_variance = true;
+        let job = TrainJob {
+            task,
+            settings,
+            runs_root: root.path().into(),
+            name: name.into(),
+            reproducible: true,
+            force: false,
+        };
+        execute(&job, &mut (), &never()).unwrap()
+    };
+    let (beyond, summary) = run("beyond-tolerance", Method::Opi, 1, 6);
+    let check = summary.shipped_model.variance.unwrap();
+    assert!(check.relative_pivot >= gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32), "{check:?}");
+    assert!(check.max_error_over_prior.unwrap() > F32_VARIANCE_TOLERANCE, "{check:?}");
+    assert!(!check.shipped_in_f32, "{check:?}");
+    assert!(check.withheld_because.unwrap().contains("more than the 1e-4 tolerated"));
+    let (below, summary) = run("below-bound", Method::ActorCritic, 3, 12);
+    let check = summary.shipped_model.variance.unwrap();
+    assert!(check.relative_pivot < gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32), "{check:?}");
+    assert_eq!((check.queries, check.max_error_over_prior), (0, None));
+    assert!(check.withheld_because.unwrap().contains("is below f32's bound of 1e-4"));
+    for dir in [&beyond, &below] {
+        require_complete(dir).unwrap();
+        let shipped = std::fs::read(dir.join("model.gptd")).unwrap();
+        assert!(!ModelHeader::parse(&shipped).unwrap().has_variance, "{}", dir.display());
+        assert!(ModelHeader::parse(&std::fs::read(dir.join("model-f64.gptd")).unwrap()).unwrap().has_variance);
+        assert_eq!(read_summary(dir)["shipped_model"]["bytes"], shipped.len());
+    }
+    let runs = root.path().join("cli");
+    let out = octo(&[
+        "train",
+        "--freeze-variance",
+        "--episodes",
+        "6",
+        "--test-states",
+        "5",
+        "--eval-every",
+        "100",
+        "--ald-threshold",
+        "0",
+        "--quiet",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let warned = String::from_utf8_lossy(&out.stderr);
+    assert!(warned.contains("warning: model.gptd ships without variance factors (mean only)"), "{warned}");
+    assert!(warned.contains("--ald-threshold"), "{warned}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("variance factors: in model-f64.gptd only"));
 }
 
 fn random_policy_success(env: &Environment, tests: &TestSet, seed: u64) -> f64 {

@@ -263,7 +263,7 @@ impl fmt::Display for ModelError {
             ModelError::NonFinite(s) => write!(f, "NaN or infinite value in the {s}"),
             ModelError::OutOfRange(Section::Cholesky) => f.write_str(
                 "value out of range in the Cholesky factor (a pivot that is not positive, or too small beside the \
-                 largest for the stored type: 1e-4 of it in f32, 1e-12 in f64)",
+                 largest for the stored type: 1e-4 of it in f32, 1e-9 in f64)",
             ),
             ModelError::OutOfRange(s) => write!(f, "value out of range in the {s}"),
             ModelError::WrongKind => f.write_str("operation does not fit this kind of model"),

@@ -18,7 +18,8 @@ mod common;
 
 use common::workload88::{D, freeze, prior_variance, try_train, with_near_duplicates};
 use gptd_core::error::{ModelError, Section};
-use gptd_core::frozen::{relative_pivot, validate};
+use gptd_core::frozen::format::ModelHeader;
+use gptd_core::frozen::{min_relative_pivot, relative_pivot, validate};
 use gptd_core::{AnyKernel, FrozenModel, NoiseModel, PredictError, ScalarKind};
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -372,15 +373,23 @@ fn measure(bytes: &[u8], probes: &[[f64; D]]) -> Row {
     row
 }
 
-/// The relative pivot above which every f64 variance here is within 10⁻¹² of k(x,x) of the
-/// reference (measured: at most 1.9·10⁻¹³ for r ≥ 3.4·10⁻⁹; 2.2·10⁻⁹ at r ≈ 4·10⁻¹⁰).
-const ACCURATE_ABOVE: f64 = 1e-9;
+/// The relative pivot of a file's factor, read without validating the file (which refuses
+/// one below the bound).
+fn unvalidated_relative_pivot(bytes: &[u8]) -> f64 {
+    let header = ModelHeader::parse(bytes).unwrap();
+    let layout = header.layout().unwrap();
+    let l = read_f64s(&bytes[layout.cholesky..layout.covariance]);
+    let pivots: Vec<f64> = (0..header.dictionary_len as usize).map(|i| l[i * (i + 1) / 2 + i]).collect();
+    pivots.iter().copied().fold(f64::INFINITY, f64::min) / pivots.iter().copied().fold(0.0, f64::max)
+}
 
 /// The f64 variance queries against the double-double reference, on the near-duplicate
 /// dictionaries of the f32 sweep pushed further: learned ones down to where f64 learning
 /// stops admitting the near-duplicates (its growth floor), then built ones (see
-/// [`built_model`]) down to where freezing's bound refuses them. Prints one row per model
-/// (`-- --nocapture`).
+/// [`built_model`]) down to r ≈ 10⁻¹². Prints one row per model (`-- --nocapture`). Files
+/// below `min_relative_pivot(F64)` are refused (the figures below the bound in its docs were
+/// measured at 36b2b17, before it was raised from 10⁻¹² to 10⁻⁹); every file above it
+/// answers every query within 10⁻¹² of k(x,x).
 #[test]
 fn f64_variance_accuracy_against_the_relative_pivot() {
     eprintln!("seed noise            h        m   r_min     max|Δv|/k  max|Δv|/v  refused  zeros  ref-spread");
@@ -390,6 +399,7 @@ fn f64_variance_accuracy_against_the_relative_pivot() {
             row.worst_of_prior, row.worst_of_value, row.refused, row.zeros, row.reference_spread
         );
     };
+    let bound = min_relative_pivot(ScalarKind::F64);
     let (mut rows, mut refused_files) = (Vec::new(), 0);
     for seed in [7u64, 11] {
         for (noise, sigma2) in [(NoiseModel::MonteCarlo, 1.0), (NoiseModel::Deterministic, 0.1)] {
@@ -434,7 +444,9 @@ fn f64_variance_accuracy_against_the_relative_pivot() {
                     }
                     Err(e) => {
                         assert_eq!(e, ModelError::OutOfRange(Section::Cholesky));
-                        eprintln!("{lead} {m:>3}  below the f64 bound, refused");
+                        let ratio = unvalidated_relative_pivot(&bytes);
+                        assert!(ratio < bound, "r = {ratio:e} refused");
+                        eprintln!("{lead} {m:>3}  {ratio:.2e}  below the f64 bound, refused");
                         refused_files += 1;
                     }
                 }
@@ -448,7 +460,8 @@ fn f64_variance_accuracy_against_the_relative_pivot() {
             "r = {ratio:e}: reference routes differ by {:e} of k(x,x)",
             row.reference_spread
         );
-        if *ratio >= ACCURATE_ABOVE {
+        assert!(*ratio >= bound, "r = {ratio:e} loaded");
+        {
             assert!(row.refused == 0 && row.zeros == 0, "r = {ratio:e}: refused or zero variances");
             assert!(
                 row.worst_of_prior <= 1e-12,
@@ -458,10 +471,7 @@ fn f64_variance_accuracy_against_the_relative_pivot() {
             assert!(row.worst_of_value <= 1e-8, "r = {ratio:e}: f64 relative variance error {:e}", row.worst_of_value);
         }
     }
-    // The sweep reaches past the knee: below it some model is inaccurate by 10⁻⁶·k(x,x) or
-    // more, and files below the f64 bound are refused.
-    let below: Vec<f64> = rows.iter().filter(|(r, _)| *r < ACCURATE_ABOVE).map(|(_, row)| row.worst_of_prior).collect();
-    assert!(below.len() >= 8 && below.iter().any(|e| *e > 1e-6), "the sweep spans the knee: {below:?}");
-    assert!(rows.iter().filter(|(r, _)| *r >= ACCURATE_ABOVE).count() >= 16);
-    assert_eq!(refused_files, 4);
+    // The sweep reaches past the bound on both sides: 20 learned and 8 built models load,
+    // and the 20 built ones from r ≈ 4·10⁻¹⁰ down are refused.
+    assert_eq!((rows.len(), refused_files), (28, 20));
 }

@@ -276,7 +276,7 @@ fn non_finite_predictions_are_typed_errors() {
 
 /// The smallest pivot a file may hold is set by its stored type: a pivot of row 1 just above
 /// `min_relative_pivot` times the largest of the others loads, one just below it is refused,
-/// in f32 (10⁻⁴) and in f64 (10⁻¹²).
+/// in f32 (10⁻⁴) and in f64 (10⁻⁹).
 #[test]
 fn the_smallest_pivot_a_file_may_hold_depends_on_its_scalar_type() {
     for (scalar, width) in [(ScalarKind::F32, 4), (ScalarKind::F64, 8)] {
@@ -357,6 +357,14 @@ fn frozen_f32_mean_only_model_is_close_and_small() {
     // σ²/k(x,x) ≈ 1e-3). The spec measured 1e-5 to 5e-4 for such frozen f32 means.
     assert!(max_err / max_value <= 2e-4, "frozen f32 relative error {:e}", max_err / max_value);
     assert_eq!(model.variance(&[0.0; D], &mut [0.0; 64]), Err(gptd_core::PredictError::NoVariance));
+    // The prior variance needs no factors: k(x̃, x̃) of the scaled input, here
+    // 0.5·(x̃ · x̃ + 1)³, x̃ = (x − o)·s with the scaling set in `trained`.
+    let x = [0.6, 0.2, -0.5, 0.9];
+    let scaled: f64 = [(0.6 - 0.1) * 1.5, (0.2 + 0.2) * 0.8, -0.5 * 1.0, (0.9 - 0.3) * 2.0].iter().map(|v| v * v).sum();
+    let prior = 0.5 * (scaled + 1.0f64).powi(3);
+    let shipped = f64::from(model.prior_variance(&x.map(|v| v as f32)).unwrap());
+    assert!((shipped - prior).abs() <= 1e-6 * prior, "{shipped} against {prior}");
+    assert_eq!(model.prior_variance(&[f32::NAN, 0.0, 0.0, 0.0]), Err(gptd_core::PredictError::NonFiniteInput));
     assert_eq!(model.q_value(&[0.0; D], 0), Err(gptd_core::PredictError::WrongKind));
     assert_eq!(model.value(&[f32::NAN, 0.0, 0.0, 0.0]), Err(gptd_core::PredictError::NonFiniteInput));
 }

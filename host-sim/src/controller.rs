@@ -45,6 +45,26 @@ impl<'a> ModelRef<'a> {
         }
     }
 
+    /// The posterior variance at `x` (of Q(x, a) for a state-action model, which needs the
+    /// action), in f64 whatever the stored type; the model must carry variance factors.
+    pub fn variance(&self, x: &Features, action: Option<usize>) -> Result<f64, PredictError> {
+        let m = self.header().dictionary_len as usize;
+        match (self, action) {
+            (ModelRef::F64(model), None) => model.variance(x, &mut vec![0.0; m]),
+            (ModelRef::F64(model), Some(a)) => model.q_variance(x, a, &mut vec![0.0; m]),
+            (ModelRef::F32(model), None) => model.variance(&to_f32(x), &mut vec![0.0; m]).map(f64::from),
+            (ModelRef::F32(model), Some(a)) => model.q_variance(&to_f32(x), a, &mut vec![0.0; m]).map(f64::from),
+        }
+    }
+
+    /// The prior variance k(x, x) at `x`, in f64 whatever the stored type.
+    pub fn prior_variance(&self, x: &Features) -> Result<f64, PredictError> {
+        match self {
+            ModelRef::F64(model) => model.prior_variance(x),
+            ModelRef::F32(model) => model.prior_variance(&to_f32(x)).map(f64::from),
+        }
+    }
+
     /// Checks that the model was trained for `env`'s kernel inputs with the given kernel and
     /// discount, and on `env`'s task if it records a task fingerprint. The input scaling is a
     /// property of the task (base centre, position and velocity scales of its preset), so a
@@ -94,20 +114,6 @@ impl<'a> ModelRef<'a> {
             );
         }
         env.check_task_fingerprint(h.task_fingerprint)
-    }
-}
-
-impl ModelRef<'_> {
-    /// The posterior variance at `x` (of Q(x, a) for a state-action model, which needs the
-    /// action), in f64 whatever the stored type; the model must carry variance factors.
-    pub fn variance(&self, x: &Features, action: Option<usize>) -> Result<f64, PredictError> {
-        let m = self.header().dictionary_len as usize;
-        match (self, action) {
-            (ModelRef::F64(model), None) => model.variance(x, &mut vec![0.0; m]),
-            (ModelRef::F64(model), Some(a)) => model.q_variance(x, a, &mut vec![0.0; m]),
-            (ModelRef::F32(model), None) => model.variance(&to_f32(x), &mut vec![0.0; m]).map(f64::from),
-            (ModelRef::F32(model), Some(a)) => model.q_variance(&to_f32(x), a, &mut vec![0.0; m]).map(f64::from),
-        }
     }
 }
 

@@ -152,62 +152,122 @@ pub struct ShippedModelCheck {
     pub test_states: usize,
     /// Size of `model.gptd` in bytes.
     pub bytes: usize,
-    /// With `--freeze-variance`: the shipped model's posterior variances against the f64
-    /// model's (absent for mean-only models, and so in runs from before the option).
+    /// With `--freeze-variance`: whether `model.gptd` carries the variance factors, and the
+    /// check that decided it (absent for mean-only runs, and so in runs from before the
+    /// option).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub variance: Option<VarianceCheck>,
 }
 
-/// The f32 model's posterior variances against the f64 model's at the test states (for a
-/// state-action model, at every action there): how much of the prior variance rounding
-/// moves them, measured on the run itself rather than taken from `gptd-core`'s sweep.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// The largest difference, as a fraction of the prior variance k(x, x), that the f32 model's
+/// posterior variances may show against the f64 model's for `model.gptd` to carry its
+/// variance factors: the accuracy `gptd-core`'s f32 sweep asserts above its pivot bound
+/// (`core/tests/f32_accuracy.rs`). The bound alone does not ensure it on the arm's states.
+pub const F32_VARIANCE_TOLERANCE: f64 = 1e-4;
+
+/// `--freeze-variance`: the f32 model's posterior variances against the f64 model's at the
+/// test states (for a state-action model, at every action there), measured on the run
+/// itself, and whether the f32 model shipped with its factors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VarianceCheck {
-    /// Queries compared.
+    /// `model.gptd` carries the variance factors (`model-f64.gptd` always does).
+    pub shipped_in_f32: bool,
+    /// Why `model.gptd` ships mean only, if it does.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub withheld_because: Option<String>,
+    /// The f64 model's relative pivot (smallest Cholesky pivot over largest).
+    pub relative_pivot: f64,
+    /// Variance queries made (test states × actions of a state-action model).
     pub queries: usize,
-    /// The largest |v_f32 − v_f64| / k(x, x) over them.
-    pub max_error_of_prior: f64,
+    /// Queries both models answered, and so compared.
+    pub compared: usize,
+    /// The largest |v_f32 − v_f64| / k(x, x) over the compared queries (`None` if none).
+    pub max_error_over_prior: Option<f64>,
+    /// [`F32_VARIANCE_TOLERANCE`].
+    pub tolerance: f64,
     /// Queries the f32 model refused with its precision-loss screen, the f64 one answering.
     pub f32_refusals: usize,
     /// Queries the f64 model refused with its precision-loss screen (not compared).
     pub f64_refusals: usize,
-    /// The f32 model's relative pivot (smallest Cholesky pivot over largest).
-    pub relative_pivot: f64,
 }
 
-/// Compares the variances of the shipped f32 model with the f64 model's on the test states.
-fn variance_check(env: &Environment, tests: &TestSet, shipped: &[u8], reference: &[u8]) -> Result<VarianceCheck> {
-    use gptd_core::{Kernel, PredictError};
+/// Compares the variances of the f32 model with variance factors (or why freezing refused
+/// it) with the f64 model's on the test states, and decides whether it ships.
+fn variance_check(
+    env: &Environment,
+    tests: &TestSet,
+    candidate: Result<&[u8], &str>,
+    reference: &[u8],
+) -> Result<VarianceCheck> {
+    use gptd_core::PredictError;
     let relative_pivot =
-        gptd_core::frozen::relative_pivot(shipped)?.context("the shipped model has no variance factors")?;
-    let (shipped, reference) = (ModelRef::parse(shipped)?, ModelRef::parse(reference)?);
-    let ModelRef::F64(f64_model) = reference else { bail!("the reference model is not stored in f64") };
+        gptd_core::frozen::relative_pivot(reference)?.context("the f64 model has no variance factors")?;
+    let reference = ModelRef::parse(reference)?;
+    let mut check = VarianceCheck {
+        shipped_in_f32: false,
+        withheld_because: None,
+        relative_pivot,
+        queries: 0,
+        compared: 0,
+        max_error_over_prior: None,
+        tolerance: F32_VARIANCE_TOLERANCE,
+        f32_refusals: 0,
+        f64_refusals: 0,
+    };
+    let shipped = match candidate {
+        Ok(bytes) => ModelRef::parse(bytes)?,
+        Err(refusal) => {
+            let bound = gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32);
+            check.withheld_because = Some(if relative_pivot < bound {
+                format!("the dictionary's relative pivot {relative_pivot:.2e} is below f32's bound of {bound:e}")
+            } else {
+                format!("freezing refused its variance factors ({refusal})")
+            });
+            return Ok(check);
+        }
+    };
+    let header = reference.header();
     let actions: Vec<Option<usize>> =
-        if reference.header().state_action { (0..env.action_count()).map(Some).collect() } else { vec![None] };
-    let (mut queries, mut max_error_of_prior, mut f32_refusals, mut f64_refusals) = (0, 0.0_f64, 0, 0);
+        if header.state_action { (0..header.action_count as usize).map(Some).collect() } else { vec![None] };
     for (i, state) in tests.states.iter().enumerate() {
         let x = env.features(state);
-        let mut scaled = x;
-        ensure!(f64_model.scaling().apply(&x, &mut scaled), "test state {i}: its scaled inputs are not finite");
-        let prior = f64_model.kernel().eval(&scaled, &scaled);
+        let prior = reference.prior_variance(&x).with_context(|| format!("test state {i}: prior variance"))?;
         for &action in &actions {
-            queries += 1;
+            check.queries += 1;
             let exact = match reference.variance(&x, action) {
                 Ok(v) => v,
                 Err(PredictError::PrecisionLoss) => {
-                    f64_refusals += 1;
+                    check.f64_refusals += 1;
                     continue;
                 }
                 Err(e) => bail!("test state {i}: f64 variance: {e}"),
             };
             match shipped.variance(&x, action) {
-                Ok(v) => max_error_of_prior = max_error_of_prior.max((v - exact).abs() / prior),
-                Err(PredictError::PrecisionLoss) => f32_refusals += 1,
+                Ok(v) => {
+                    check.compared += 1;
+                    let error = (v - exact).abs() / prior;
+                    check.max_error_over_prior = Some(check.max_error_over_prior.map_or(error, |m| m.max(error)));
+                }
+                Err(PredictError::PrecisionLoss) => check.f32_refusals += 1,
                 Err(e) => bail!("test state {i}: f32 variance: {e}"),
             }
         }
     }
-    Ok(VarianceCheck { queries, max_error_of_prior, f32_refusals, f64_refusals, relative_pivot })
+    check.withheld_because = match check.max_error_over_prior {
+        _ if check.f32_refusals > 0 => Some(format!(
+            "the f32 model refused {} of its {} variance queries at the test states for precision loss, which the \
+             f64 model answered",
+            check.f32_refusals, check.queries
+        )),
+        None => Some("no variance query at the test states could be compared".into()),
+        Some(error) if error > F32_VARIANCE_TOLERANCE => Some(format!(
+            "its f32 variances differ from the f64 ones by up to {error:.1e} of the prior variance k(x, x) at the \
+             test states, more than the {F32_VARIANCE_TOLERANCE:e} tolerated"
+        )),
+        Some(_) => None,
+    };
+    check.shipped_in_f32 = check.withheld_because.is_none();
+    Ok(check)
 }
 
 /// `summary.json`.
@@ -437,10 +497,21 @@ fn run_job(
         let paper_duration = job.task.episode.duration * job.task.episode.paper_seconds_per_unit();
         let svg = curve_svg(&title, &[Series { label: "", points: &points }], paper_duration)?;
         writer.write("curve.svg", svg.as_bytes())?;
-        writer.write("model.gptd", &outcome.model_f32)?;
+        let variance = match &outcome.model_f32_with_variance {
+            None => None,
+            Some(candidate) => Some(
+                variance_check(env, tests, candidate.as_deref().map_err(|e| e.as_str()), &outcome.model_f64)
+                    .context("checking the f32 model's variances")?,
+            ),
+        };
+        let shipped_bytes = match (&outcome.model_f32_with_variance, &variance) {
+            (Some(Ok(with_variance)), Some(check)) if check.shipped_in_f32 => with_variance,
+            _ => &outcome.model_f32,
+        };
+        writer.write("model.gptd", shipped_bytes)?;
         writer.write("model-f64.gptd", &outcome.model_f64)?;
 
-        let shipped = Controller::new(ModelRef::parse(&outcome.model_f32)?, env)?;
+        let shipped = Controller::new(ModelRef::parse(shipped_bytes)?, env)?;
         let reference = Controller::new(ModelRef::parse(&outcome.model_f64)?, env)?;
         let shipped_eval = evaluator.evaluate(&shipped).map_err(|e| interrupted(e, episodes))?;
         let (agree, tied) = first_decisions(&evaluator, &shipped, &reference).map_err(|e| interrupted(e, episodes))?;
@@ -479,12 +550,8 @@ fn run_job(
                 first_decisions_agreeing: agree,
                 first_decisions_tied: tied,
                 test_states: tests.states.len(),
-                bytes: outcome.model_f32.len(),
-                variance: job
-                    .settings
-                    .freeze_variance
-                    .then(|| variance_check(env, tests, &outcome.model_f32, &outcome.model_f64))
-                    .transpose()?,
+                bytes: shipped_bytes.len(),
+                variance,
             },
             settings: job.settings.clone(),
             task_spec: job.task.clone(),

@@ -417,11 +417,16 @@ pub struct TrainOutcome {
     pub episodes: Vec<EpisodeLog>,
     /// The last evaluation.
     pub final_evaluation: Evaluation,
-    /// The evaluated estimator frozen in f64 (mean only), as evaluated.
+    /// The evaluated estimator frozen in f64, as evaluated (with its variance factors if
+    /// `freeze_variance` is set).
     pub model_f64: Vec<u8>,
     /// The evaluated estimator frozen in f32, mean only (the shipped controller, as a
     /// microcontroller embeds it).
     pub model_f32: Vec<u8>,
+    /// With `freeze_variance`: the same f32 model with its variance factors, or why freezing
+    /// refused it (a dictionary below the f32 pivot bound). The pipeline ships it only if its
+    /// variances pass its check against the f64 model's.
+    pub model_f32_with_variance: Option<Result<Vec<u8>, String>>,
     /// Learner counters of the frozen estimator.
     pub stats: LearnerStats,
     /// Training episodes ended by a simulation failure.
@@ -587,30 +592,6 @@ impl Policy<'_> {
                 evaluator.evaluate(&Controller::new(ModelRef::parse(&bytes)?, env)?)
             }
         }
-    }
-}
-
-/// The shipped f32 model. With variance factors it can be refused where the f64 one is not:
-/// an ill-conditioned dictionary (relative pivot below `min_relative_pivot(F32)`) would give
-/// f32 variances that are rounding noise, and the refusal then says so and what to change.
-fn freeze_shipped(policy: &Policy<'_>, task_fingerprint: u64, include_variance: bool) -> Result<Vec<u8>> {
-    let refused = match policy.freeze(ScalarKind::F32, task_fingerprint, include_variance) {
-        Ok(bytes) => return Ok(bytes),
-        Err(e) => e,
-    };
-    let pivot = policy
-        .freeze(ScalarKind::F64, task_fingerprint, true)
-        .ok()
-        .and_then(|f64_model| gptd_core::frozen::relative_pivot(&f64_model).ok().flatten());
-    match pivot {
-        Some(r) if include_variance && r < gptd_core::frozen::min_relative_pivot(ScalarKind::F32) => bail!(
-            "`--freeze-variance`: the f32 model (model.gptd) cannot hold this estimator's variance factors: their \
-             relative pivot (smallest Cholesky pivot over largest) is {r:.2e}, below the {:e} under which f32 \
-             variances are rounding noise; train again with a larger ALD threshold ν (`--ald-threshold`), which keeps \
-             the dictionary's states apart, or without --freeze-variance",
-            gptd_core::frozen::min_relative_pivot(ScalarKind::F32)
-        ),
-        _ => Err(refused),
     }
 }
 
@@ -1048,8 +1029,17 @@ pub fn train_with(
         curve,
         episodes,
         final_evaluation: last_eval,
-        model_f64: policy.freeze(ScalarKind::F64, env.task_fingerprint(), settings.freeze_variance)?,
-        model_f32: freeze_shipped(&policy, env.task_fingerprint(), settings.freeze_variance)?,
+        model_f64: policy.freeze(ScalarKind::F64, env.task_fingerprint(), settings.freeze_variance).map_err(|e| {
+            if settings.freeze_variance {
+                e.context("`--freeze-variance`: the f64 model with its variance factors")
+            } else {
+                e
+            }
+        })?,
+        model_f32: policy.freeze(ScalarKind::F32, env.task_fingerprint(), false)?,
+        model_f32_with_variance: settings
+            .freeze_variance
+            .then(|| policy.freeze(ScalarKind::F32, env.task_fingerprint(), true).map_err(|e| format!("{e:#}"))),
         stats: policy.stats(),
         simulation_failures: failures,
         swaps,
@@ -1093,49 +1083,6 @@ fn greedy_decisions(evaluator: &Evaluator<'_>, estimators: &mut Estimators) -> R
 mod tests {
     use super::*;
     use crate::env::Transition;
-
-    /// `--freeze-variance` ships the factors in both models when f32 can hold them, and
-    /// refuses, naming the relative pivot and what to change, when the dictionary is too
-    /// ill-conditioned for f32 variances: here pairs of states 10⁻⁶ apart in one velocity
-    /// input, which ν = 0 lets into the dictionary.
-    #[test]
-    fn freezing_the_variance_refuses_a_dictionary_f32_cannot_hold() {
-        let env = Environment::new(TaskSpec::builtin("fixed-zero-g").unwrap()).unwrap();
-        let mut settings = TrainSettings::from_task(env.task(), Method::Opi, 1);
-        settings.ald_threshold = 0.0;
-        let fingerprint = env.task_fingerprint();
-        let learn = |apart: f64| {
-            let mut learner = new_state_learner(&settings, &env).unwrap();
-            let x0 = env.features(&env.model().initial_state());
-            for j in 0..4 {
-                let mut a = x0;
-                a[STATE_DIM - 1 - 4 * j] = 0.5;
-                let mut b = a;
-                b[STATE_DIM - 1 - 4 * j] += apart;
-                learner.start_episode(&a).unwrap();
-                learner.observe(-1.0, Next::State(&b)).unwrap();
-                learner.observe(10.0, Next::Terminal).unwrap();
-            }
-            learner
-        };
-        let far = learn(0.1);
-        let policy = Policy::State(&far);
-        let shipped = freeze_shipped(&policy, fingerprint, true).unwrap();
-        assert!(gptd_core::ModelHeader::parse(&shipped).unwrap().has_variance);
-        assert!(gptd_core::frozen::relative_pivot(&shipped).unwrap().unwrap() >= 1e-4);
-        let near = learn(1e-6);
-        let policy = Policy::State(&near);
-        let f64_model = policy.freeze(ScalarKind::F64, fingerprint, true).unwrap();
-        let r = gptd_core::frozen::relative_pivot(&f64_model).unwrap().unwrap();
-        assert!(r < gptd_core::frozen::min_relative_pivot(ScalarKind::F32), "r = {r:e}");
-        let refusal = format!("{:#}", freeze_shipped(&policy, fingerprint, true).unwrap_err());
-        for needle in ["`--freeze-variance`", &format!("{r:.2e}"), "--ald-threshold"] {
-            assert!(refusal.contains(needle), "`{needle}` in: {refusal}");
-        }
-        // Mean-only, the same dictionary ships.
-        let mean_only = freeze_shipped(&policy, fingerprint, false).unwrap();
-        assert!(!gptd_core::ModelHeader::parse(&mean_only).unwrap().has_variance);
-    }
 
     /// Every setting out of its range is refused by its own check, naming it (the command
     /// line's ranges refuse most of these first; task files and library callers reach these).

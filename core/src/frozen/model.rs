@@ -45,24 +45,30 @@ fn finite<T: Real>(v: T) -> Result<T, PredictError> {
 /// r ≥ 1.0·10⁻⁴, up to 1.5·10⁻⁴ at r ≈ 4·10⁻⁵, and up to 1.5·10⁻² at r ≈ 10⁻⁵, where some
 /// variances came back as 0 inside the [`crate::learner::VARIANCE_SLACK`] screen; 10⁻⁴ is
 /// that knee. (Until this bound, f32 files down to 10⁻¹² loaded; they are refused now, under
-/// the same format version.)
+/// the same format version.) The bound is necessary, not sufficient: on the host
+/// simulator's arm states with every state admitted (ν = 0), f32 variances were off by up to
+/// 1.3·10⁻⁴ of k(x,x) at r = 3.5·10⁻³ and 1.1·10⁻² at r = 2·10⁻⁴, so a freezer that ships
+/// f32 variances should compare them with the f64 model's, as `octo train
+/// --freeze-variance` does.
 ///
-/// In `f64` the bound is the format's earlier one, 10⁻¹²; its accuracy is measured
-/// (`cargo test --release -p gptd-core --test f64_accuracy -- --nocapture` at commit
-/// 36b2b17: the same dictionaries, each model's f64 variances against a double-double
-/// evaluation of the same stored values). f64 learning itself stays far above the bound: its
-/// growth floor stops admitting near-duplicates below r ≈ 4·10⁻⁸, and learned models answer
-/// within 2.4·10⁻¹⁵ of k(x,x). Smaller r was reached with files whose factor was computed in
+/// In `f64` the bound is 10⁻⁹, also measured (`cargo test --release -p gptd-core --test
+/// f64_accuracy -- --nocapture` at commit 36b2b17, when the bound was still the format's
+/// earlier 10⁻¹²: the same dictionaries, each model's f64 variances against a double-double
+/// evaluation of the same stored values). f64 learning itself stays far above it: its growth
+/// floor stops admitting near-duplicates below r ≈ 4·10⁻⁸, and learned models answer within
+/// 2.4·10⁻¹⁵ of k(x,x). Smaller r was reached with files whose factor was computed in
 /// double-double: within 2.1·10⁻¹⁵ of k(x,x) at r ≈ 4·10⁻⁸, 1.9·10⁻¹³ at r ≈ 4·10⁻⁹, 2.2·10⁻⁹
 /// at r ≈ 4·10⁻¹⁰, 2.9·10⁻⁵ at r ≈ 4·10⁻¹¹ (relative errors up to 5 %), and 0.14 at r ≈
-/// 4·10⁻¹², where up to 29 % of the queries are refused as [`PredictError::PrecisionLoss`] and
-/// some variances come back as 0 though the exact value is above 10⁻⁶·k(x,x); at r ≈ 10⁻¹²
-/// they are off by about k(x,x). The knee lies between r ≈ 4·10⁻⁹ and 4·10⁻¹⁰, so files
-/// between 10⁻¹² and 10⁻⁹ load although their variances can be far off.
+/// 4·10⁻¹², where up to 29 % of the queries were refused as [`PredictError::PrecisionLoss`]
+/// and some variances came back as 0 though the exact value is above 10⁻⁶·k(x,x); at r ≈
+/// 10⁻¹² they were off by about k(x,x). The knee lies between r ≈ 4·10⁻⁹ and 4·10⁻¹⁰; 10⁻⁹
+/// keeps every accepted file within 10⁻¹² of k(x,x) on that sweep. (f64 files with 10⁻¹² ≤
+/// r < 10⁻⁹, which loaded before, are refused now under the same format version; no model
+/// learned in f64 comes near them.)
 pub const fn min_relative_pivot(scalar: ScalarKind) -> f64 {
     match scalar {
         ScalarKind::F32 => 1e-4,
-        ScalarKind::F64 => 1e-12,
+        ScalarKind::F64 => 1e-9,
     }
 }
 
@@ -249,6 +255,11 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
         if self.scaling.apply(x, &mut s) { Ok(s) } else { Err(PredictError::NonFiniteInput) }
     }
 
+    /// k(s, s) of a scaled input (the action kernel is 1 at equal actions).
+    fn prior_of(&self, s: &[T; D]) -> T {
+        self.kernel.of_statistic(crate::kernel::pair_statistic(self.kernel.statistic(), s, s))
+    }
+
     /// k(x̃_i, s) for every dictionary point, with the action factor for `action`.
     fn kernel_terms<'s>(&'s self, s: &'s [T; D], action: Option<u32>) -> impl Iterator<Item = T> + 's {
         let stat = self.kernel.statistic();
@@ -303,7 +314,7 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
         for (b, k) in buf.iter_mut().zip(self.kernel_terms(s, action)) {
             *b = k;
         }
-        let self_k = self.kernel.of_statistic(crate::kernel::pair_statistic(self.kernel.statistic(), s, s));
+        let self_k = self.prior_of(s);
         let l = LeRows::new(self.cholesky);
         forward_solve::<T, _>(&l, m, buf);
         let delta = self_k - crate::linalg::dot(buf, buf);
@@ -314,6 +325,13 @@ impl<'a, T: Real, const D: usize> FrozenModel<'a, T, D> {
             Ok(None) => Err(PredictError::PrecisionLoss),
             Err(()) => Err(PredictError::NonFiniteResult),
         }
+    }
+
+    /// The prior variance k(x, x) at `x` (of V(x), or of Q(x, a) for any action a): what the
+    /// posterior variance falls from as the model learns, so that the ratio of the two says
+    /// how much of the prior's uncertainty is left. Needs no variance factors.
+    pub fn prior_variance(&self, x: &[T; D]) -> Result<T, PredictError> {
+        finite(self.prior_of(&self.scaled(x)?))
     }
 
     /// Posterior variance P(x) of a state-value model; needs a scratch slice of at least m

@@ -286,12 +286,26 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         s.shipped_model.first_decisions_tied
     );
     if let Some(v) = &s.shipped_model.variance {
-        println!(
-            "variance factors: relative pivot {:.2e}; the f32 variances differ from the f64 ones by at most {:.1e} of \
-             the prior variance k(x, x) over {} queries at the test states (refused for precision loss: {} in f32, \
-             {} in f64)",
-            v.relative_pivot, v.max_error_of_prior, v.queries, v.f32_refusals, v.f64_refusals
-        );
+        let mut measured = format!("relative pivot {:.2e}", v.relative_pivot);
+        if v.queries > 0 {
+            let error = v.max_error_over_prior.map_or("none compared".into(), |e| format!("at most {e:.1e}"));
+            measured += &format!(
+                "; f32 variances against f64 at the test states: {error} of the prior variance k(x, x) (tolerance \
+                 {:e}) over {} of {} queries (refused for precision loss: {} in f32, {} in f64)",
+                v.tolerance, v.compared, v.queries, v.f32_refusals, v.f64_refusals
+            );
+        }
+        match &v.withheld_because {
+            None => println!("variance factors: in model.gptd and model-f64.gptd; {measured}"),
+            Some(why) => {
+                println!("variance factors: in model-f64.gptd only; {measured}");
+                eprintln!(
+                    "warning: model.gptd ships without variance factors (mean only), although --freeze-variance asked \
+                     for them: {why}. model-f64.gptd carries them. A larger ALD threshold ν (`--ald-threshold`) keeps \
+                     the dictionary's states apart, which is what f32 variances need."
+                );
+            }
+        }
     }
     println!("files: {}", crate::run::RUN_FILES.join(" "));
     Ok(())
