@@ -199,7 +199,8 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
         let per_state = if method == Method::Sarsa { plain.task.actions.len() } else { 1 };
         assert_eq!((check.queries, check.compared), (12 * per_state, 12 * per_state), "{name}");
         assert_eq!((check.f32_refusals, check.f64_refusals), (0, 0), "{name}");
-        assert!(check.relative_pivot >= gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32));
+        let r = check.relative_pivot.expect("the f64 model holds the factors");
+        assert!(r >= gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32));
         let (env, tests) = setup(12);
         let (shipped, reference) =
             (std::fs::read(b.join("model.gptd")).unwrap(), std::fs::read(b.join("model-f64.gptd")).unwrap());
@@ -240,9 +241,11 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
         }
         assert_eq!(sb.shipped_model.bytes, std::fs::read(b.join("model.gptd")).unwrap().len());
         assert!(sb.shipped_model.bytes > sa.shipped_model.bytes);
-        let shown = octo(&["inspect", &b.join("model.gptd").display().to_string()]);
+        let shown = octo(&["inspect", &b.join("model-f64.gptd").display().to_string()]);
         let shown = String::from_utf8_lossy(&shown.stdout);
-        assert!(shown.contains(&format!("relative pivot    {:.2e}", check.relative_pivot)), "{shown}");
+        assert!(shown.contains(&format!("relative pivot    {r:.2e}")), "{shown}");
+        let shown = octo(&["inspect", &b.join("model.gptd").display().to_string()]);
+        assert!(String::from_utf8_lossy(&shown.stdout).contains("relative pivot    "));
     }
     // The flag reaches the settings, and the closing lines report the check.
     let scratch = CliScratch::new();
@@ -250,6 +253,7 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let printed = String::from_utf8_lossy(&out.stdout);
     assert!(printed.contains("variance factors: in model.gptd and model-f64.gptd; relative pivot"), "{printed}");
+    assert!(printed.contains("at most ") && printed.contains("over 3 of 3 queries"), "{printed}");
     assert_eq!(read_summary(format!("{}/v", scratch.runs))["settings"]["freeze_variance"], true);
 }
 
@@ -278,13 +282,13 @@ fn a_dictionary_f32_cannot_hold_variances_for_ships_mean_only_with_a_warning() {
     };
     let (beyond, summary) = run("beyond-tolerance", Method::Opi, 1, 6);
     let check = summary.shipped_model.variance.unwrap();
-    assert!(check.relative_pivot >= gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32), "{check:?}");
+    assert!(check.relative_pivot.unwrap() >= gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32));
     assert!(check.max_error_over_prior.unwrap() > F32_VARIANCE_TOLERANCE, "{check:?}");
     assert!(!check.shipped_in_f32, "{check:?}");
     assert!(check.withheld_because.unwrap().contains("more than the 1e-4 tolerated"));
     let (below, summary) = run("below-bound", Method::ActorCritic, 3, 12);
     let check = summary.shipped_model.variance.unwrap();
-    assert!(check.relative_pivot < gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32), "{check:?}");
+    assert!(check.relative_pivot.unwrap() < gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32));
     assert_eq!((check.queries, check.max_error_over_prior), (0, None));
     assert!(check.withheld_because.unwrap().contains("is below f32's bound of 1e-4"));
     for dir in [&beyond, &below] {
@@ -315,6 +319,7 @@ fn a_dictionary_f32_cannot_hold_variances_for_ships_mean_only_with_a_warning() {
     assert!(warned.contains("warning: model.gptd ships without variance factors (mean only)"), "{warned}");
     assert!(warned.contains("--ald-threshold"), "{warned}");
     assert!(String::from_utf8_lossy(&out.stdout).contains("variance factors: in model-f64.gptd only"));
+    assert!(warned.contains("model-f64.gptd carries them"), "{warned}");
 }
 
 fn random_policy_success(env: &Environment, tests: &TestSet, seed: u64) -> f64 {

@@ -12,7 +12,9 @@
 //! relies on (its pull request 42 of 2025, "Fix Precision to match Double-Double", shows
 //! that property has needed fixing there). The reference checks itself: every 16th query is
 //! also computed by a second route (other loop orders, δ = k(x,x) − kᵀa), and the two must
-//! agree far closer than the f64 error they measure.
+//! agree far closer than the f64 error they measure. The two routes share the kernel code,
+//! and the workload's scaling is the identity, so a kernel or scaling bug would show only as
+//! disagreement with the f64 model itself (which is within 2.4·10⁻¹⁵ on the learned files).
 
 mod common;
 
@@ -373,6 +375,10 @@ fn measure(bytes: &[u8], probes: &[[f64; D]]) -> Row {
     row
 }
 
+/// What every accepted file's variances must be within, as a fraction of k(x,x) (measured:
+/// at most 2.0·10⁻¹¹ at r ≈ 1.0–1.5·10⁻⁹, just above the bound; 1.9·10⁻¹³ at r ≈ 3.4·10⁻⁹).
+const ACCURATE_TO: f64 = 1e-10;
+
 /// The relative pivot of a file's factor, read without validating the file (which refuses
 /// one below the bound).
 fn unvalidated_relative_pivot(bytes: &[u8]) -> f64 {
@@ -388,8 +394,8 @@ fn unvalidated_relative_pivot(bytes: &[u8]) -> f64 {
 /// stops admitting the near-duplicates (its growth floor), then built ones (see
 /// [`built_model`]) down to r ≈ 10⁻¹². Prints one row per model (`-- --nocapture`). Files
 /// below `min_relative_pivot(F64)` are refused (the figures below the bound in its docs were
-/// measured at 36b2b17, before it was raised from 10⁻¹² to 10⁻⁹); every file above it
-/// answers every query within 10⁻¹² of k(x,x).
+/// measured at 3574e5a, before it was raised from 10⁻¹² to 10⁻⁹); every file above it
+/// answers every query within [`ACCURATE_TO`] of k(x,x).
 #[test]
 fn f64_variance_accuracy_against_the_relative_pivot() {
     eprintln!("seed noise            h        m   r_min     max|Δv|/k  max|Δv|/v  refused  zeros  ref-spread");
@@ -421,7 +427,9 @@ fn f64_variance_accuracy_against_the_relative_pivot() {
             }
             let template = template.unwrap();
             let m = FrozenModel::<f64, D>::parse(&template).unwrap().len();
-            for h in [1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 3e-12, 1e-12] {
+            // 5e-9 and 3e-9 land just above the bound (r ≈ 1.0–1.7·10⁻⁹), where accepted files
+            // are least accurate; 1e-10 to 3e-12, measured at 3574e5a, are refused like 1e-9.
+            for h in [1e-7, 1e-8, 5e-9, 3e-9, 1e-9, 1e-12] {
                 let (w, probes) = with_near_duplicates(seed, h);
                 let lead = format!("{seed:>4} built σ²={sigma2:<6} {h:<8.0e}");
                 // The template's dictionary, its 20 near-duplicates (the last 20 points, at
@@ -460,18 +468,17 @@ fn f64_variance_accuracy_against_the_relative_pivot() {
             "r = {ratio:e}: reference routes differ by {:e} of k(x,x)",
             row.reference_spread
         );
-        assert!(*ratio >= bound, "r = {ratio:e} loaded");
-        {
-            assert!(row.refused == 0 && row.zeros == 0, "r = {ratio:e}: refused or zero variances");
-            assert!(
-                row.worst_of_prior <= 1e-12,
-                "r = {ratio:e}: f64 variance error {:e} of k(x,x)",
-                row.worst_of_prior
-            );
-            assert!(row.worst_of_value <= 1e-8, "r = {ratio:e}: f64 relative variance error {:e}", row.worst_of_value);
-        }
+        assert!(row.refused == 0 && row.zeros == 0, "r = {ratio:e}: refused or zero variances");
+        assert!(
+            row.worst_of_prior <= ACCURATE_TO,
+            "r = {ratio:e}: f64 variance error {:e} of k(x,x)",
+            row.worst_of_prior
+        );
+        assert!(row.worst_of_value <= 1e-6, "r = {ratio:e}: f64 relative variance error {:e}", row.worst_of_value);
     }
-    // The sweep reaches past the bound on both sides: 20 learned and 8 built models load,
-    // and the 20 built ones from r ≈ 4·10⁻¹⁰ down are refused.
-    assert_eq!((rows.len(), refused_files), (28, 20));
+    // The sweep reaches past the bound on both sides: 20 learned and 16 built models load,
+    // 6 of the built ones within a factor 2 of it, and the 8 built ones from r ≈ 3·10⁻¹⁰
+    // down are refused.
+    assert_eq!((rows.len(), refused_files), (36, 8));
+    assert_eq!(rows.iter().filter(|(r, _)| *r < 2.0 * bound).count(), 6);
 }

@@ -170,13 +170,15 @@ pub const F32_VARIANCE_TOLERANCE: f64 = 1e-4;
 /// itself, and whether the f32 model shipped with its factors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VarianceCheck {
-    /// `model.gptd` carries the variance factors (`model-f64.gptd` always does).
+    /// `model.gptd` carries the variance factors (`model-f64.gptd` does whenever
+    /// `relative_pivot` is known).
     pub shipped_in_f32: bool,
     /// Why `model.gptd` ships mean only, if it does.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub withheld_because: Option<String>,
-    /// The f64 model's relative pivot (smallest Cholesky pivot over largest).
-    pub relative_pivot: f64,
+    /// The f64 model's relative pivot (smallest Cholesky pivot over largest); `None` if
+    /// even the f64 model could not hold the factors and ships mean only too.
+    pub relative_pivot: Option<f64>,
     /// Variance queries made (test states × actions of a state-action model).
     pub queries: usize,
     /// Queries both models answered, and so compared.
@@ -192,7 +194,8 @@ pub struct VarianceCheck {
 }
 
 /// Compares the variances of the f32 model with variance factors (or why freezing refused
-/// it) with the f64 model's on the test states, and decides whether it ships.
+/// it) with the f64 model's on the test states, and decides whether it ships. A query
+/// either model cannot answer is a reason to withhold the factors, never to fail the run.
 fn variance_check(
     env: &Environment,
     tests: &TestSet,
@@ -200,8 +203,7 @@ fn variance_check(
     reference: &[u8],
 ) -> Result<VarianceCheck> {
     use gptd_core::PredictError;
-    let relative_pivot =
-        gptd_core::frozen::relative_pivot(reference)?.context("the f64 model has no variance factors")?;
+    let relative_pivot = gptd_core::frozen::relative_pivot(reference)?;
     let reference = ModelRef::parse(reference)?;
     let mut check = VarianceCheck {
         shipped_in_f32: false,
@@ -214,60 +216,73 @@ fn variance_check(
         f32_refusals: 0,
         f64_refusals: 0,
     };
-    let shipped = match candidate {
-        Ok(bytes) => ModelRef::parse(bytes)?,
-        Err(refusal) => {
+    let shipped = match (candidate, relative_pivot) {
+        (Ok(bytes), Some(_)) => ModelRef::parse(bytes)?,
+        (Err(_), Some(r)) if r < gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32) => {
             let bound = gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32);
-            check.withheld_because = Some(if relative_pivot < bound {
-                format!("the dictionary's relative pivot {relative_pivot:.2e} is below f32's bound of {bound:e}")
-            } else {
-                format!("freezing refused its variance factors ({refusal})")
-            });
+            check.withheld_because =
+                Some(format!("the dictionary's relative pivot {r:.2e} is below f32's bound of {bound:e}"));
             return Ok(check);
         }
+        (Err(refusal), _) => {
+            check.withheld_because = Some(format!("freezing refused its variance factors: {refusal}"));
+            return Ok(check);
+        }
+        (Ok(_), None) => bail!("the f64 model has no variance factors to check the f32 ones against"),
     };
     let header = reference.header();
     let actions: Vec<Option<usize>> =
         if header.state_action { (0..header.action_count as usize).map(Some).collect() } else { vec![None] };
-    for (i, state) in tests.states.iter().enumerate() {
+    let mut failure = None;
+    'states: for (i, state) in tests.states.iter().enumerate() {
         let x = env.features(state);
-        let prior = reference.prior_variance(&x).with_context(|| format!("test state {i}: prior variance"))?;
         for &action in &actions {
             check.queries += 1;
-            let exact = match reference.variance(&x, action) {
-                Ok(v) => v,
-                Err(PredictError::PrecisionLoss) => {
-                    check.f64_refusals += 1;
-                    continue;
-                }
-                Err(e) => bail!("test state {i}: f64 variance: {e}"),
-            };
-            match shipped.variance(&x, action) {
-                Ok(v) => {
+            let (exact, single, prior) =
+                (reference.variance(&x, action), shipped.variance(&x, action), reference.prior_variance(&x));
+            let refused = |r: &Result<f64, PredictError>| r == &Err(PredictError::PrecisionLoss);
+            check.f64_refusals += usize::from(refused(&exact));
+            check.f32_refusals += usize::from(refused(&single));
+            match (exact, single, prior) {
+                (Ok(exact), Ok(single), Ok(prior)) => {
                     check.compared += 1;
-                    let error = (v - exact).abs() / prior;
+                    let error = (single - exact).abs() / prior;
                     check.max_error_over_prior = Some(check.max_error_over_prior.map_or(error, |m| m.max(error)));
                 }
-                Err(PredictError::PrecisionLoss) => check.f32_refusals += 1,
-                Err(e) => bail!("test state {i}: f32 variance: {e}"),
+                (Err(PredictError::PrecisionLoss), _, _) | (_, Err(PredictError::PrecisionLoss), _) => {}
+                (Err(e), _, _) | (_, Err(e), _) | (_, _, Err(e)) => {
+                    failure = Some(format!("a variance query at test state {i} failed: {e}"));
+                    break 'states;
+                }
             }
         }
     }
-    check.withheld_because = match check.max_error_over_prior {
-        _ if check.f32_refusals > 0 => Some(format!(
-            "the f32 model refused {} of its {} variance queries at the test states for precision loss, which the \
-             f64 model answered",
-            check.f32_refusals, check.queries
-        )),
-        None => Some("no variance query at the test states could be compared".into()),
-        Some(error) if error > F32_VARIANCE_TOLERANCE => Some(format!(
-            "its f32 variances differ from the f64 ones by up to {error:.1e} of the prior variance k(x, x) at the \
-             test states, more than the {F32_VARIANCE_TOLERANCE:e} tolerated"
-        )),
-        Some(_) => None,
-    };
+    check.withheld_because = failure.or_else(|| withheld_because(&check));
     check.shipped_in_f32 = check.withheld_because.is_none();
     Ok(check)
+}
+
+/// Why the measured variances keep the factors out of `model.gptd`, if they do: any
+/// precision-loss refusal (in f32, or in f64, the sign of an ill-conditioned dictionary), no
+/// comparison at all, or an error beyond the tolerance.
+fn withheld_because(check: &VarianceCheck) -> Option<String> {
+    let refusals = |n: usize, model: &str| {
+        format!(
+            "the {model} model refused {n} of the {} variance queries at the test states for precision loss",
+            check.queries
+        )
+    };
+    match check.max_error_over_prior {
+        _ if check.f64_refusals > 0 => Some(refusals(check.f64_refusals, "f64")),
+        _ if check.f32_refusals > 0 => Some(refusals(check.f32_refusals, "f32")),
+        None => Some("no variance query at the test states could be compared".into()),
+        Some(error) if error > check.tolerance => Some(format!(
+            "its f32 variances differ from the f64 ones by up to {error:.1e} of the prior variance k(x, x) at the \
+             test states, more than the {:e} tolerated",
+            check.tolerance
+        )),
+        Some(_) => None,
+    }
 }
 
 /// `summary.json`.
@@ -506,7 +521,8 @@ fn run_job(
         };
         let shipped_bytes = match (&outcome.model_f32_with_variance, &variance) {
             (Some(Ok(with_variance)), Some(check)) if check.shipped_in_f32 => with_variance,
-            _ => &outcome.model_f32,
+            (None, None) | (Some(_), Some(_)) => &outcome.model_f32,
+            (None, Some(_)) | (Some(_), None) => bail!("a variance check without a model to check, or the reverse"),
         };
         writer.write("model.gptd", shipped_bytes)?;
         writer.write("model-f64.gptd", &outcome.model_f64)?;
@@ -644,6 +660,34 @@ mod tests {
         assert_eq!(tally_agreement(&choices), (2, 1));
         assert_eq!(tally_agreement(&choices[1..2]), (0, 0));
         assert_eq!(tally_agreement(&choices[2..3]), (0, 1));
+    }
+
+    /// The f32 variance factors ship only when every query was compared and none is off by
+    /// more than the tolerance; a single f32 refusal keeps them out whatever the error.
+    #[test]
+    fn f32_variances_ship_only_when_all_compared_within_the_tolerance() {
+        let check = |compared: usize, error: Option<f64>, f32_refusals: usize, f64_refusals: usize| VarianceCheck {
+            shipped_in_f32: false,
+            withheld_because: None,
+            relative_pivot: Some(1e-2),
+            queries: 10,
+            compared,
+            max_error_over_prior: error,
+            tolerance: F32_VARIANCE_TOLERANCE,
+            f32_refusals,
+            f64_refusals,
+        };
+        assert_eq!(withheld_because(&check(10, Some(F32_VARIANCE_TOLERANCE), 0, 0)), None);
+        let beyond = withheld_because(&check(10, Some(2e-4), 0, 0)).unwrap();
+        assert!(beyond.contains("up to 2.0e-4") && beyond.contains("more than the 1e-4 tolerated"), "{beyond}");
+        let refused = withheld_because(&check(9, Some(1e-6), 1, 0)).unwrap();
+        assert!(refused.contains("the f32 model refused 1 of the 10 variance queries"), "{refused}");
+        // An f64 refusal marks an ill-conditioned dictionary, whatever f32 did there.
+        let refused = withheld_because(&check(9, Some(1e-6), 0, 1)).unwrap();
+        assert!(refused.contains("the f64 model refused 1 of the 10 variance queries"), "{refused}");
+        // Queries neither refused nor compared (a failed one ends the check with its own reason).
+        let none = withheld_because(&check(0, None, 0, 0)).unwrap();
+        assert!(none.contains("no variance query"), "{none}");
     }
 
     /// The training log's columns, one row per episode; `start` says where the episode

@@ -418,14 +418,14 @@ pub struct TrainOutcome {
     /// The last evaluation.
     pub final_evaluation: Evaluation,
     /// The evaluated estimator frozen in f64, as evaluated (with its variance factors if
-    /// `freeze_variance` is set).
+    /// `freeze_variance` is set and f64 can hold them).
     pub model_f64: Vec<u8>,
-    /// The evaluated estimator frozen in f32, mean only (the shipped controller, as a
-    /// microcontroller embeds it).
+    /// The evaluated estimator frozen in f32, mean only: the shipped controller, as a
+    /// microcontroller embeds it, unless `model_f32_with_variance` passes the pipeline's check.
     pub model_f32: Vec<u8>,
     /// With `freeze_variance`: the same f32 model with its variance factors, or why freezing
-    /// refused it (a dictionary below the f32 pivot bound). The pipeline ships it only if its
-    /// variances pass its check against the f64 model's.
+    /// refused it (a dictionary below the pivot bound of f32, or of f64 too). The pipeline
+    /// ships it only if its variances pass its check against the f64 model's.
     pub model_f32_with_variance: Option<Result<Vec<u8>, String>>,
     /// Learner counters of the frozen estimator.
     pub stats: LearnerStats,
@@ -1025,21 +1025,26 @@ pub fn train_with(
     let learner_decisions =
         greedy_decisions(evaluator, &mut estimators).map_err(|e| interrupted(e, settings.episodes))?;
     let policy = estimators.policy();
+    let fingerprint = env.task_fingerprint();
+    // A dictionary that cannot hold its variance factors still ships its means: the run is
+    // not lost, and the pipeline reports why the factors are missing.
+    let (model_f64, model_f32_with_variance) = match settings.freeze_variance {
+        false => (policy.freeze(ScalarKind::F64, fingerprint, false)?, None),
+        true => match policy.freeze(ScalarKind::F64, fingerprint, true) {
+            Ok(bytes) => (bytes, Some(policy.freeze(ScalarKind::F32, fingerprint, true).map_err(|e| format!("{e:#}")))),
+            Err(e) => (
+                policy.freeze(ScalarKind::F64, fingerprint, false)?,
+                Some(Err(format!("the f64 model could not hold them either ({e:#})"))),
+            ),
+        },
+    };
     Ok(TrainOutcome {
         curve,
         episodes,
         final_evaluation: last_eval,
-        model_f64: policy.freeze(ScalarKind::F64, env.task_fingerprint(), settings.freeze_variance).map_err(|e| {
-            if settings.freeze_variance {
-                e.context("`--freeze-variance`: the f64 model with its variance factors")
-            } else {
-                e
-            }
-        })?,
+        model_f64,
         model_f32: policy.freeze(ScalarKind::F32, env.task_fingerprint(), false)?,
-        model_f32_with_variance: settings
-            .freeze_variance
-            .then(|| policy.freeze(ScalarKind::F32, env.task_fingerprint(), true).map_err(|e| format!("{e:#}"))),
+        model_f32_with_variance,
         stats: policy.stats(),
         simulation_failures: failures,
         swaps,

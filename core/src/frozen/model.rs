@@ -52,7 +52,7 @@ fn finite<T: Real>(v: T) -> Result<T, PredictError> {
 /// --freeze-variance` does.
 ///
 /// In `f64` the bound is 10⁻⁹, also measured (`cargo test --release -p gptd-core --test
-/// f64_accuracy -- --nocapture` at commit 36b2b17, when the bound was still the format's
+/// f64_accuracy -- --nocapture` at commit 3574e5a, when the bound was still the format's
 /// earlier 10⁻¹²: the same dictionaries, each model's f64 variances against a double-double
 /// evaluation of the same stored values). f64 learning itself stays far above it: its growth
 /// floor stops admitting near-duplicates below r ≈ 4·10⁻⁸, and learned models answer within
@@ -61,10 +61,13 @@ fn finite<T: Real>(v: T) -> Result<T, PredictError> {
 /// at r ≈ 4·10⁻¹⁰, 2.9·10⁻⁵ at r ≈ 4·10⁻¹¹ (relative errors up to 5 %), and 0.14 at r ≈
 /// 4·10⁻¹², where up to 29 % of the queries were refused as [`PredictError::PrecisionLoss`]
 /// and some variances came back as 0 though the exact value is above 10⁻⁶·k(x,x); at r ≈
-/// 10⁻¹² they were off by about k(x,x). The knee lies between r ≈ 4·10⁻⁹ and 4·10⁻¹⁰; 10⁻⁹
-/// keeps every accepted file within 10⁻¹² of k(x,x) on that sweep. (f64 files with 10⁻¹² ≤
-/// r < 10⁻⁹, which loaded before, are refused now under the same format version; no model
-/// learned in f64 comes near them.)
+/// 10⁻¹² they were off by about k(x,x). The error grows about as r⁻⁴ in the knee, between
+/// r ≈ 4·10⁻⁹ and 4·10⁻¹⁰; at the bound of 10⁻⁹ it is at most 2.0·10⁻¹¹ of k(x,x) (files
+/// at r ≈ 1.0–1.7·10⁻⁹, which the test keeps in its sweep and holds within 10⁻¹⁰). (f64
+/// files with 10⁻¹² ≤ r < 10⁻⁹, which loaded before, are refused now under the same format
+/// version. The learners here stay far from them, but the growth floor bounds r only
+/// relative to √(k_min/k_max) over the dictionary, so a dictionary whose prior variances
+/// span many decades can come nearer.)
 pub const fn min_relative_pivot(scalar: ScalarKind) -> f64 {
     match scalar {
         ScalarKind::F32 => 1e-4,

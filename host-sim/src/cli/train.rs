@@ -95,8 +95,9 @@ pub struct TrainArgs {
     #[arg(long)]
     pub swap_max_episodes: Option<usize>,
     /// Freeze the models with their posterior-variance factors, so that the controller can
-    /// also answer variance queries (σ of V̂ or Q̂; m(m + 1) more stored values). Refused
-    /// at the end if the dictionary is too ill-conditioned for f32 variances.
+    /// also answer variance queries (σ of V̂ or Q̂; m(m + 1) more stored values).
+    /// model-f64.gptd gets them; model.gptd only if its f32 variances pass a check against
+    /// the f64 ones at the test states, else it ships mean only, with a warning.
     #[arg(long)]
     pub freeze_variance: bool,
     /// Directory holding run directories.
@@ -286,25 +287,30 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         s.shipped_model.first_decisions_tied
     );
     if let Some(v) = &s.shipped_model.variance {
-        let mut measured = format!("relative pivot {:.2e}", v.relative_pivot);
+        let mut measured = v.relative_pivot.map_or(String::new(), |r| format!("; relative pivot {r:.2e}"));
         if v.queries > 0 {
-            let error = v.max_error_over_prior.map_or("none compared".into(), |e| format!("at most {e:.1e}"));
+            let compared = match v.max_error_over_prior {
+                Some(e) => format!("at most {e:.1e} of the prior variance k(x, x) (tolerance {:e})", v.tolerance),
+                None => "none compared".into(),
+            };
             measured += &format!(
-                "; f32 variances against f64 at the test states: {error} of the prior variance k(x, x) (tolerance \
-                 {:e}) over {} of {} queries (refused for precision loss: {} in f32, {} in f64)",
-                v.tolerance, v.compared, v.queries, v.f32_refusals, v.f64_refusals
+                "; f32 variances against f64 at the test states: {compared}, over {} of {} queries (refused for \
+                 precision loss: {} in f32, {} in f64)",
+                v.compared, v.queries, v.f32_refusals, v.f64_refusals
             );
         }
-        match &v.withheld_because {
-            None => println!("variance factors: in model.gptd and model-f64.gptd; {measured}"),
-            Some(why) => {
-                println!("variance factors: in model-f64.gptd only; {measured}");
-                eprintln!(
-                    "warning: model.gptd ships without variance factors (mean only), although --freeze-variance asked \
-                     for them: {why}. model-f64.gptd carries them. A larger ALD threshold ν (`--ald-threshold`) keeps \
-                     the dictionary's states apart, which is what f32 variances need."
-                );
-            }
+        let (held_by, f64_note) = match (v.shipped_in_f32, v.relative_pivot.is_some()) {
+            (true, _) => ("model.gptd and model-f64.gptd", ""),
+            (false, true) => ("model-f64.gptd only", " model-f64.gptd carries them."),
+            (false, false) => ("neither model", " Neither does model-f64.gptd."),
+        };
+        println!("variance factors: in {held_by}{measured}");
+        if let Some(why) = &v.withheld_because {
+            eprintln!(
+                "warning: model.gptd ships without variance factors (mean only), although --freeze-variance asked \
+                 for them: {why}.{f64_note} A larger ALD threshold ν (`--ald-threshold`) keeps the dictionary's \
+                 states apart, which is what f32 variances need."
+            );
         }
     }
     println!("files: {}", crate::run::RUN_FILES.join(" "));
