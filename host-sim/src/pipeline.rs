@@ -187,7 +187,7 @@ pub struct VarianceCheck {
     pub max_error_over_prior: Option<f64>,
     /// [`F32_VARIANCE_TOLERANCE`].
     pub tolerance: f64,
-    /// Queries the f32 model refused with its precision-loss screen, the f64 one answering.
+    /// Queries the f32 model refused with its precision-loss screen (not compared).
     pub f32_refusals: usize,
     /// Queries the f64 model refused with its precision-loss screen (not compared).
     pub f64_refusals: usize,
