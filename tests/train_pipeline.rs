@@ -18,7 +18,7 @@ use host_sim::arm::{ArmConfig, ArmModel, BaseMode, Preset};
 use host_sim::controller::{Controller, ModelRef};
 use host_sim::env::Environment;
 use host_sim::eval::{Evaluator, TestSet, evaluate, random_policy, run_episode};
-use host_sim::pipeline::{F32_VARIANCE_TOLERANCE, TrainJob, execute};
+use host_sim::pipeline::{F32_VARIANCE_TOLERANCE, TrainJob, execute, visited_states};
 use host_sim::run::{INCOMPLETE_FILE, RUN_FILES, SUMMARY_FILE, interrupted_runs, require_complete};
 use host_sim::task::{TaskSpec, TimeOut};
 use host_sim::train::{CurvePoint, Method, Noise, Progress, TrainOutcome, TrainSettings, train, train_with};
@@ -197,7 +197,6 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
         let check = sb.shipped_model.variance.clone().expect("the variance check");
         assert!(check.shipped_in_f32 && check.withheld_because.is_none(), "{name}: {check:?}");
         let per_state = if method == Method::Sarsa { plain.task.actions.len() } else { 1 };
-        assert_eq!((check.queries, check.compared), (12 * per_state, 12 * per_state), "{name}");
         assert_eq!((check.f32_refusals, check.f64_refusals), (0, 0), "{name}");
         let r = check.relative_pivot.expect("the f64 model holds the factors");
         assert!(r >= gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32));
@@ -205,11 +204,17 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
         let (shipped, reference) =
             (std::fs::read(b.join("model.gptd")).unwrap(), std::fs::read(b.join("model-f64.gptd")).unwrap());
         let (shipped, reference) = (ModelRef::parse(&shipped).unwrap(), ModelRef::parse(&reference).unwrap());
+        // The probes: every state of the f64 model's greedy episodes from the test states.
+        let episodes = evaluate(&env, &Controller::new(reference, &env).unwrap(), &tests).unwrap().episodes;
+        let probes = visited_states(&env, &tests, &episodes).unwrap();
+        let steps: usize = episodes.iter().map(|e| e.actions.len()).sum();
+        assert!(probes.len() > tests.states.len() && probes.len() <= tests.states.len() + steps, "{name}");
+        assert_eq!((check.queries, check.compared), (probes.len() * per_state, probes.len() * per_state), "{name}");
         // The largest error, recomputed with the prior from the run's own kernel and the
         // task's input scaling rather than from the model.
         let kernel = with_variance.settings.kernel();
         let mut largest = 0.0_f64;
-        for state in &tests.states {
+        for state in &probes {
             let x = env.features(state);
             let mut scaled = x;
             assert!(env.scaling().apply(&x, &mut scaled));
@@ -253,7 +258,7 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let printed = String::from_utf8_lossy(&out.stdout);
     assert!(printed.contains("variance factors: in model.gptd and model-f64.gptd; relative pivot"), "{printed}");
-    assert!(printed.contains("at most ") && printed.contains("over 3 of 3 queries"), "{printed}");
+    assert!(printed.contains("along the greedy test episodes: at most "), "{printed}");
     assert_eq!(read_summary(format!("{}/v", scratch.runs))["settings"]["freeze_variance"], true);
 }
 

@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail, ensure};
 use gptd_core::Choice;
 use serde::{Deserialize, Serialize};
 
-use crate::arm::ArmState;
+use crate::arm::{ArmState, Workspace};
 use crate::controller::{Controller, ModelRef};
 use crate::env::Environment;
 use crate::eval::{EpisodeResult, Evaluator, TestSet};
@@ -165,9 +165,9 @@ pub struct ShippedModelCheck {
 /// (`core/tests/f32_accuracy.rs`). The bound alone does not ensure it on the arm's states.
 pub const F32_VARIANCE_TOLERANCE: f64 = 1e-4;
 
-/// `--freeze-variance`: the f32 model's posterior variances against the f64 model's at the
-/// test states (for a state-action model, at every action there), measured on the run
-/// itself, and whether the f32 model shipped with its factors.
+/// `--freeze-variance`: the f32 model's posterior variances against the f64 model's at
+/// every state of the final greedy test episodes (for a state-action model, at every action
+/// there), measured on the run itself, and whether the f32 model shipped with its factors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VarianceCheck {
     /// `model.gptd` carries the variance factors (`model-f64.gptd` does whenever
@@ -179,7 +179,8 @@ pub struct VarianceCheck {
     /// The f64 model's relative pivot (smallest Cholesky pivot over largest); `None` if
     /// even the f64 model could not hold the factors and ships mean only too.
     pub relative_pivot: Option<f64>,
-    /// Variance queries made (test states × actions of a state-action model).
+    /// Variance queries made (the episodes' states, times the actions of a state-action
+    /// model).
     pub queries: usize,
     /// Queries both models answered, and so compared.
     pub compared: usize,
@@ -194,11 +195,11 @@ pub struct VarianceCheck {
 }
 
 /// Compares the variances of the f32 model with variance factors (or why freezing refused
-/// it) with the f64 model's on the test states, and decides whether it ships. A query
+/// it) with the f64 model's at the probed states, and decides whether it ships. A query
 /// either model cannot answer is a reason to withhold the factors, never to fail the run.
 fn variance_check(
     env: &Environment,
-    tests: &TestSet,
+    probes: &[ArmState],
     candidate: Result<&[u8], &str>,
     reference: &[u8],
 ) -> Result<VarianceCheck> {
@@ -234,7 +235,7 @@ fn variance_check(
     let actions: Vec<Option<usize>> =
         if header.state_action { (0..header.action_count as usize).map(Some).collect() } else { vec![None] };
     let mut failure = None;
-    'states: for (i, state) in tests.states.iter().enumerate() {
+    'states: for (i, state) in probes.iter().enumerate() {
         let x = env.features(state);
         for &action in &actions {
             check.queries += 1;
@@ -251,7 +252,7 @@ fn variance_check(
                 }
                 (Err(PredictError::PrecisionLoss), _, _) | (_, Err(PredictError::PrecisionLoss), _) => {}
                 (Err(e), _, _) | (_, Err(e), _) | (_, _, Err(e)) => {
-                    failure = Some(format!("a variance query at test state {i} failed: {e}"));
+                    failure = Some(format!("a variance query at probed state {i} failed: {e}"));
                     break 'states;
                 }
             }
@@ -267,18 +268,15 @@ fn variance_check(
 /// comparison at all, or an error beyond the tolerance.
 fn withheld_because(check: &VarianceCheck) -> Option<String> {
     let refusals = |n: usize, model: &str| {
-        format!(
-            "the {model} model refused {n} of the {} variance queries at the test states for precision loss",
-            check.queries
-        )
+        format!("the {model} model refused {n} of the {} variance queries for precision loss", check.queries)
     };
     match check.max_error_over_prior {
         _ if check.f64_refusals > 0 => Some(refusals(check.f64_refusals, "f64")),
         _ if check.f32_refusals > 0 => Some(refusals(check.f32_refusals, "f32")),
-        None => Some("no variance query at the test states could be compared".into()),
+        None => Some("no variance query could be compared".into()),
         Some(error) if error > check.tolerance => Some(format!(
-            "its f32 variances differ from the f64 ones by up to {error:.1e} of the prior variance k(x, x) at the \
-             test states, more than the {:e} tolerated",
+            "its f32 variances differ from the f64 ones by up to {error:.1e} of the prior variance k(x, x), more \
+             than the {:e} tolerated",
             check.tolerance
         )),
         Some(_) => None,
@@ -430,19 +428,39 @@ fn policy_picture(env: &Environment, tests: &TestSet, episodes: &[EpisodeResult]
     let index = episodes.iter().position(|e| e.success).unwrap_or(0);
     let start = tests.states.get(index).context("no test states")?;
     let actions = episodes.get(index).map_or(&[][..], |e| &e.actions[..]);
-    let mut ws = env.workspace();
+    let states = replay(env, start, actions, &mut env.workspace())?;
+    let opts = RenderOptions { title: Some(title.to_string()), ..RenderOptions::default() };
+    Ok(trajectory_svg(env.model(), &states, env.circles(), &opts))
+}
+
+/// The states an episode passes through when its actions are taken again from `start`: the
+/// start, then the state after each action, up to the one that ended it.
+fn replay(env: &Environment, start: &ArmState, actions: &[usize], ws: &mut Workspace) -> Result<Vec<ArmState>> {
     let mut states: Vec<ArmState> = vec![start.clone()];
     let mut state = start.clone();
     for &a in actions {
-        let t = env.step(&state, a, &mut ws)?;
+        let t = env.step(&state, a, ws)?;
         states.push(t.state.clone());
         if t.outcome.is_terminal() {
             break;
         }
         state = t.state;
     }
-    let opts = RenderOptions { title: Some(title.to_string()), ..RenderOptions::default() };
-    Ok(trajectory_svg(env.model(), &states, env.circles(), &opts))
+    Ok(states)
+}
+
+/// Every state the greedy test episodes pass through (the test states among them), in
+/// test-state order: where the controller's own queries fall.
+pub fn visited_states(env: &Environment, tests: &TestSet, episodes: &[EpisodeResult]) -> Result<Vec<ArmState>> {
+    use rayon::prelude::*;
+    ensure!(episodes.len() == tests.states.len(), "one episode per test state");
+    let per_episode: Vec<Vec<ArmState>> = tests
+        .states
+        .par_iter()
+        .zip(episodes)
+        .map_init(|| env.workspace(), |ws, (start, e)| replay(env, start, &e.actions, ws))
+        .collect::<Result<_>>()?;
+    Ok(per_episode.into_iter().flatten().collect())
 }
 
 fn check_cancel(cancel: &AtomicBool, episodes: usize) -> Result<()> {
@@ -514,10 +532,15 @@ fn run_job(
         writer.write("curve.svg", svg.as_bytes())?;
         let variance = match &outcome.model_f32_with_variance {
             None => None,
-            Some(candidate) => Some(
-                variance_check(env, tests, candidate.as_deref().map_err(|e| e.as_str()), &outcome.model_f64)
-                    .context("checking the f32 model's variances")?,
-            ),
+            Some(candidate) => {
+                // Where the controller goes: the final evaluation's episodes (of the f64
+                // model, whose decisions the shipped one matches up to ties).
+                let probes = visited_states(env, tests, &outcome.final_evaluation.episodes)?;
+                Some(
+                    variance_check(env, &probes, candidate.as_deref().map_err(|e| e.as_str()), &outcome.model_f64)
+                        .context("checking the f32 model's variances")?,
+                )
+            }
         };
         let shipped_bytes = match (&outcome.model_f32_with_variance, &variance) {
             (Some(Ok(with_variance)), Some(check)) if check.shipped_in_f32 => with_variance,

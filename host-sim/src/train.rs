@@ -1043,7 +1043,7 @@ pub fn train_with(
         episodes,
         final_evaluation: last_eval,
         model_f64,
-        model_f32: policy.freeze(ScalarKind::F32, env.task_fingerprint(), false)?,
+        model_f32: policy.freeze(ScalarKind::F32, fingerprint, false)?,
         model_f32_with_variance,
         stats: policy.stats(),
         simulation_failures: failures,
