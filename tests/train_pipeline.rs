@@ -18,7 +18,7 @@ use host_sim::arm::{ArmConfig, ArmModel, BaseMode, Preset};
 use host_sim::controller::{Controller, ModelRef};
 use host_sim::env::Environment;
 use host_sim::eval::{Evaluator, TestSet, evaluate, random_policy, run_episode};
-use host_sim::pipeline::{F32_VARIANCE_TOLERANCE, TrainJob, execute, visited_states};
+use host_sim::pipeline::{F32_VARIANCE_TOLERANCE, TrainJob, execute, queried_states};
 use host_sim::run::{INCOMPLETE_FILE, RUN_FILES, SUMMARY_FILE, interrupted_runs, require_complete};
 use host_sim::task::{TaskSpec, TimeOut};
 use host_sim::train::{CurvePoint, Method, Noise, Progress, TrainOutcome, TrainSettings, train, train_with};
@@ -173,7 +173,8 @@ fn the_frozen_model_decides_like_the_learner() {
 }
 
 /// `--freeze-variance` ships both models with their variance factors, measures the f32
-/// variances against the f64 ones on the test states, and changes nothing else: the models'
+/// variances against the f64 ones where the controller queries along its greedy test
+/// episodes, and changes nothing else: the models'
 /// means, the curve and the episodes are those of the same run without it, and a run
 /// without it writes neither the setting nor the check (so older summaries still compare).
 #[test]
@@ -204,11 +205,17 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
         let (shipped, reference) =
             (std::fs::read(b.join("model.gptd")).unwrap(), std::fs::read(b.join("model-f64.gptd")).unwrap());
         let (shipped, reference) = (ModelRef::parse(&shipped).unwrap(), ModelRef::parse(&reference).unwrap());
-        // The probes: every state of the f64 model's greedy episodes from the test states.
+        // The probes: where the controller queries along the f64 model's greedy episodes
+        // from the test states; for GPSARSA each decision's state, for the lookahead methods
+        // the running successors of every decision (at most one per action).
         let episodes = evaluate(&env, &Controller::new(reference, &env).unwrap(), &tests).unwrap().episodes;
-        let probes = visited_states(&env, &tests, &episodes).unwrap();
-        let steps: usize = episodes.iter().map(|e| e.actions.len()).sum();
-        assert!(probes.len() > tests.states.len() && probes.len() <= tests.states.len() + steps, "{name}");
+        let probes = queried_states(&env, &tests, &episodes, method == Method::Sarsa).unwrap();
+        let decisions: usize = episodes.iter().map(|e| e.actions.len()).sum();
+        if method == Method::Sarsa {
+            assert_eq!(probes.len(), decisions);
+        } else {
+            assert!(probes.len() > decisions && probes.len() <= decisions * plain.task.actions.len(), "{name}");
+        }
         assert_eq!((check.queries, check.compared), (probes.len() * per_state, probes.len() * per_state), "{name}");
         // The largest error, recomputed with the prior from the run's own kernel and the
         // task's input scaling rather than from the model.
@@ -258,7 +265,9 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let printed = String::from_utf8_lossy(&out.stdout);
     assert!(printed.contains("variance factors: in model.gptd and model-f64.gptd; relative pivot"), "{printed}");
-    assert!(printed.contains("along the greedy test episodes: at most "), "{printed}");
+    let summary = read_summary(format!("{}/v", scratch.runs));
+    let queries = &summary["shipped_model"]["variance"]["queries"];
+    assert!(printed.contains(&format!("over {queries} of {queries} queries")), "{printed}");
     assert_eq!(read_summary(format!("{}/v", scratch.runs))["settings"]["freeze_variance"], true);
 }
 

@@ -64,6 +64,12 @@ impl Lookahead {
         &self.transitions[action]
     }
 
+    /// The successor states whose value a choice queries: those of the viable actions whose
+    /// transition does not end the episode.
+    pub fn queried_successors(&self) -> impl Iterator<Item = &ArmState> + '_ {
+        self.viable.iter().map(|&a| &self.transitions[a]).filter(|t| !t.outcome.is_terminal()).map(|t| &t.state)
+    }
+
     /// Takes the transition of `action` out of the lookahead.
     pub fn into_transition(mut self, action: usize) -> Transition {
         self.transitions.swap_remove(action)

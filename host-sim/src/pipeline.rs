@@ -13,6 +13,7 @@ use crate::arm::{ArmState, Workspace};
 use crate::controller::{Controller, ModelRef};
 use crate::env::Environment;
 use crate::eval::{EpisodeResult, Evaluator, TestSet};
+use crate::lookahead::Lookahead;
 use crate::plot::{Series, curve_svg};
 use crate::render::{RenderOptions, trajectory_svg};
 use crate::run::{RunWriter, SUMMARY_FILE, check_name, require_complete};
@@ -165,9 +166,10 @@ pub struct ShippedModelCheck {
 /// (`core/tests/f32_accuracy.rs`). The bound alone does not ensure it on the arm's states.
 pub const F32_VARIANCE_TOLERANCE: f64 = 1e-4;
 
-/// `--freeze-variance`: the f32 model's posterior variances against the f64 model's at
-/// every state of the final greedy test episodes (for a state-action model, at every action
-/// there), measured on the run itself, and whether the f32 model shipped with its factors.
+/// `--freeze-variance`: the f32 model's posterior variances against the f64 model's at every
+/// state the controller queries along the final greedy test episodes ([`queried_states`];
+/// for a state-action model, at every action there), measured on the run itself, and
+/// whether the f32 model shipped with its factors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VarianceCheck {
     /// `model.gptd` carries the variance factors (`model-f64.gptd` does whenever
@@ -179,7 +181,7 @@ pub struct VarianceCheck {
     /// The f64 model's relative pivot (smallest Cholesky pivot over largest); `None` if
     /// even the f64 model could not hold the factors and ships mean only too.
     pub relative_pivot: Option<f64>,
-    /// Variance queries made (the episodes' states, times the actions of a state-action
+    /// Variance queries made (the queried states, times the actions of a state-action
     /// model).
     pub queries: usize,
     /// Queries both models answered, and so compared.
@@ -449,16 +451,38 @@ fn replay(env: &Environment, start: &ArmState, actions: &[usize], ws: &mut Works
     Ok(states)
 }
 
-/// Every state the greedy test episodes pass through (the test states among them), in
-/// test-state order: where the controller's own queries fall.
-pub fn visited_states(env: &Environment, tests: &TestSet, episodes: &[EpisodeResult]) -> Result<Vec<ArmState>> {
+/// The states at which a controller queries its model along the greedy test episodes, in
+/// test-state order: the state of every decision for a state-action model (Q̂ at each
+/// action), and for a state-value model the successor of every viable action that does not
+/// end the episode, at every decision (V̂ there; one-step lookahead).
+pub fn queried_states(
+    env: &Environment,
+    tests: &TestSet,
+    episodes: &[EpisodeResult],
+    state_action: bool,
+) -> Result<Vec<ArmState>> {
     use rayon::prelude::*;
     ensure!(episodes.len() == tests.states.len(), "one episode per test state");
     let per_episode: Vec<Vec<ArmState>> = tests
         .states
         .par_iter()
         .zip(episodes)
-        .map_init(|| env.workspace(), |ws, (start, e)| replay(env, start, &e.actions, ws))
+        .map_init(
+            || env.workspace(),
+            |ws, (start, e)| {
+                // The state before each action is a decision's.
+                let mut decisions = replay(env, start, &e.actions, ws)?;
+                decisions.truncate(e.actions.len());
+                if state_action {
+                    return Ok(decisions);
+                }
+                let mut successors = Vec::new();
+                for state in &decisions {
+                    successors.extend(Lookahead::simulate(env, state, false, ws)?.queried_successors().cloned());
+                }
+                Ok(successors)
+            },
+        )
         .collect::<Result<_>>()?;
     Ok(per_episode.into_iter().flatten().collect())
 }
@@ -533,9 +557,10 @@ fn run_job(
         let variance = match &outcome.model_f32_with_variance {
             None => None,
             Some(candidate) => {
-                // Where the controller goes: the final evaluation's episodes (of the f64
-                // model, whose decisions the shipped one matches up to ties).
-                let probes = visited_states(env, tests, &outcome.final_evaluation.episodes)?;
+                // The final evaluation's episodes are the f64 model's, whose decisions the
+                // shipped one matches up to ties.
+                let state_action = ModelRef::parse(&outcome.model_f64)?.header().state_action;
+                let probes = queried_states(env, tests, &outcome.final_evaluation.episodes, state_action)?;
                 Some(
                     variance_check(env, &probes, candidate.as_deref().map_err(|e| e.as_str()), &outcome.model_f64)
                         .context("checking the f32 model's variances")?,

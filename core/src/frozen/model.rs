@@ -47,7 +47,7 @@ fn finite<T: Real>(v: T) -> Result<T, PredictError> {
 /// that knee. (Until this bound, f32 files down to 10⁻¹² loaded; they are refused now, under
 /// the same format version.) The bound is necessary, not sufficient: on the host
 /// simulator's arm states with every state admitted (ν = 0), f32 variances were off by up to
-/// 1.3·10⁻⁴ of k(x,x) at r = 3.5·10⁻³ and 2.5·10⁻² at r = 2·10⁻⁴, so a freezer that ships
+/// 4.8·10⁻⁴ of k(x,x) at r = 3.5·10⁻³ and 1.1·10⁻² at r = 2·10⁻⁴, so a freezer that ships
 /// f32 variances should compare them with the f64 model's, as `octo train
 /// --freeze-variance` does.
 ///

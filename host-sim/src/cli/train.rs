@@ -97,7 +97,8 @@ pub struct TrainArgs {
     /// Freeze the models with their posterior-variance factors, so that the controller can
     /// also answer variance queries (σ of V̂ or Q̂; m(m + 1) more stored values).
     /// model-f64.gptd gets them; model.gptd only if its f32 variances pass a check against
-    /// the f64 ones along the greedy test episodes, else it ships mean only, with a warning.
+    /// the f64 ones where the controller queries along its greedy test episodes, else it
+    /// ships mean only, with a warning.
     #[arg(long)]
     pub freeze_variance: bool,
     /// Directory holding run directories.
@@ -294,8 +295,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 None => "none compared".into(),
             };
             measured += &format!(
-                "; f32 variances against f64 along the greedy test episodes: {compared}, over {} of {} queries \
-                 (refused for precision loss: {} in f32, {} in f64)",
+                "; f32 variances against f64 where the controller queries along its greedy test episodes: \
+                 {compared}, over {} of {} queries (refused for precision loss: {} in f32, {} in f64)",
                 v.compared, v.queries, v.f32_refusals, v.f64_refusals
             );
         }
