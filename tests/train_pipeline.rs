@@ -16,7 +16,7 @@ use gptd_core::frozen::format::ModelHeader;
 use gptd_core::{FrozenModel, PredictError, QFunction, ValueFunction};
 use host_sim::arm::{ArmConfig, ArmModel, BaseMode, Preset};
 use host_sim::controller::{Controller, ModelRef};
-use host_sim::env::Environment;
+use host_sim::env::{Environment, Outcome};
 use host_sim::eval::{Evaluator, TestSet, evaluate, random_policy, run_episode};
 use host_sim::pipeline::{F32_VARIANCE_TOLERANCE, TrainJob, execute, queried_states};
 use host_sim::run::{INCOMPLETE_FILE, RUN_FILES, SUMMARY_FILE, interrupted_runs, require_complete};
@@ -269,6 +269,54 @@ fn a_run_frozen_with_variance_ships_the_factors_and_measures_them() {
     let queries = &summary["shipped_model"]["variance"]["queries"];
     assert!(printed.contains(&format!("over {queries} of {queries} queries")), "{printed}");
     assert_eq!(read_summary(format!("{}/v", scratch.runs))["settings"]["freeze_variance"], true);
+}
+
+/// The states `queried_states` replays are the evaluated episodes' own: stepping each
+/// episode's recorded actions again from its test state gives the same decision states (the
+/// GPSARSA probes), the same total reward, and the same ending (goal, obstacle, simulation
+/// failure or time-out), on task 1 and the obstacle task, between which goal, obstacle and
+/// time-out endings all occur.
+#[test]
+fn the_replayed_episodes_are_the_evaluated_ones() {
+    let mut endings = [0usize; 4];
+    for name in ["fixed-zero-g", "rotating-obstacle"] {
+        let mut task = TaskSpec::builtin(name).unwrap();
+        task.test_states.count = 30;
+        let env = Environment::new(task.clone()).unwrap();
+        let tests = TestSet::generate(&env, &task.test_states).unwrap();
+        let mut settings = TrainSettings::from_task(&task, Method::Opi, 2);
+        (settings.episodes, settings.eval_every) = (6, 6);
+        let out = train(&env, &tests, &settings, true, &mut (), &never()).unwrap();
+        let episodes = &out.final_evaluation.episodes;
+        let decisions = queried_states(&env, &tests, episodes, true).unwrap();
+        let mut ws = env.workspace();
+        let mut at = 0;
+        for (start, e) in tests.states.iter().zip(episodes) {
+            let (mut state, mut reward, mut last) = (start.clone(), 0.0, None);
+            for &a in &e.actions {
+                assert_eq!(decisions[at], state, "{name}: decision {at}");
+                at += 1;
+                let t = env.step(&state, a, &mut ws).unwrap();
+                reward += t.reward;
+                state = t.state.clone();
+                last = Some(t.outcome);
+            }
+            assert_eq!(reward, e.total_reward, "{name}");
+            let ending = match last {
+                Some(Outcome::Goal { .. }) => 0,
+                Some(Outcome::Obstacle { .. }) => 1,
+                Some(Outcome::Failure(_)) => 2,
+                _ => 3,
+            };
+            assert_eq!([e.success, e.obstacle, e.failure], [ending == 0, ending == 1, ending == 2], "{name}");
+            if ending == 3 {
+                assert_eq!(e.actions.len(), task.episode.max_decisions(), "{name}: a time-out runs every decision");
+            }
+            endings[ending] += 1;
+        }
+        assert_eq!(at, decisions.len(), "{name}");
+    }
+    assert!(endings[0] > 0 && endings[1] > 0 && endings[3] > 0, "goal, obstacle and time-out endings: {endings:?}");
 }
 
 /// A dictionary f32 cannot hold variances for still makes a complete run: `model.gptd`
