@@ -197,11 +197,14 @@ pub struct VarianceCheck {
 }
 
 /// Compares the variances of the f32 model with variance factors (or why freezing refused
-/// it) with the f64 model's at the probed states, and decides whether it ships. A query
-/// either model cannot answer is a reason to withhold the factors, never to fail the run.
+/// it) with the f64 model's at the states the controller queries along `episodes` (the
+/// final evaluation's, of the f64 model, whose decisions the shipped one matches up to
+/// ties), and decides whether it ships. A query either model cannot answer is a reason to
+/// withhold the factors, never to fail the run.
 fn variance_check(
     env: &Environment,
-    probes: &[ArmState],
+    tests: &TestSet,
+    episodes: &[EpisodeResult],
     candidate: Result<&[u8], &str>,
     reference: &[u8],
 ) -> Result<VarianceCheck> {
@@ -236,24 +239,25 @@ fn variance_check(
     let header = reference.header();
     let actions: Vec<Option<usize>> =
         if header.state_action { (0..header.action_count as usize).map(Some).collect() } else { vec![None] };
+    let probes = queried_states(env, tests, episodes, header.state_action)?;
     let mut failure = None;
     'states: for (i, state) in probes.iter().enumerate() {
         let x = env.features(state);
+        let prior = reference.prior_variance(&x);
         for &action in &actions {
             check.queries += 1;
-            let (exact, single, prior) =
-                (reference.variance(&x, action), shipped.variance(&x, action), reference.prior_variance(&x));
+            let (exact, single) = (reference.variance(&x, action), shipped.variance(&x, action));
             let refused = |r: &Result<f64, PredictError>| r == &Err(PredictError::PrecisionLoss);
             check.f64_refusals += usize::from(refused(&exact));
             check.f32_refusals += usize::from(refused(&single));
-            match (exact, single, prior) {
+            match (exact, single, &prior) {
                 (Ok(exact), Ok(single), Ok(prior)) => {
                     check.compared += 1;
-                    let error = (single - exact).abs() / prior;
+                    let error = (single - exact).abs() / *prior;
                     check.max_error_over_prior = Some(check.max_error_over_prior.map_or(error, |m| m.max(error)));
                 }
                 (Err(PredictError::PrecisionLoss), _, _) | (_, Err(PredictError::PrecisionLoss), _) => {}
-                (Err(e), _, _) | (_, Err(e), _) | (_, _, Err(e)) => {
+                (Err(e), _, _) | (_, Err(e), _) | (_, _, &Err(e)) => {
                     failure = Some(format!("a variance query at probed state {i} failed: {e}"));
                     break 'states;
                 }
@@ -556,16 +560,16 @@ fn run_job(
         writer.write("curve.svg", svg.as_bytes())?;
         let variance = match &outcome.model_f32_with_variance {
             None => None,
-            Some(candidate) => {
-                // The final evaluation's episodes are the f64 model's, whose decisions the
-                // shipped one matches up to ties.
-                let state_action = ModelRef::parse(&outcome.model_f64)?.header().state_action;
-                let probes = queried_states(env, tests, &outcome.final_evaluation.episodes, state_action)?;
-                Some(
-                    variance_check(env, &probes, candidate.as_deref().map_err(|e| e.as_str()), &outcome.model_f64)
-                        .context("checking the f32 model's variances")?,
+            Some(candidate) => Some(
+                variance_check(
+                    env,
+                    tests,
+                    &outcome.final_evaluation.episodes,
+                    candidate.as_deref().map_err(|e| e.as_str()),
+                    &outcome.model_f64,
                 )
-            }
+                .context("checking the f32 model's variances")?,
+            ),
         };
         let shipped_bytes = match (&outcome.model_f32_with_variance, &variance) {
             (Some(Ok(with_variance)), Some(check)) if check.shipped_in_f32 => with_variance,
