@@ -7,7 +7,8 @@ use core::fmt;
 pub enum ConfigError {
     /// The discount γ is not in [0, 1].
     Discount,
-    /// The noise variance σ² is not finite and positive.
+    /// The noise variance σ² is not finite and positive (or, with Monte-Carlo noise, σ⁴
+    /// overflows).
     NoiseVariance,
     /// The ALD threshold ν is not finite and non-negative.
     AldThreshold,
@@ -25,7 +26,9 @@ impl fmt::Display for ConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
             ConfigError::Discount => "discount factor must lie in [0, 1]",
-            ConfigError::NoiseVariance => "noise variance must be finite and positive",
+            ConfigError::NoiseVariance => {
+                "noise variance must be finite and positive (with Monte-Carlo noise, its square finite too)"
+            }
             ConfigError::AldThreshold => "ALD threshold must be finite and non-negative",
             ConfigError::Kernel => "kernel parameters are out of range",
             ConfigError::Scaling => "input scaling needs finite offsets and finite non-zero scales",
@@ -344,6 +347,10 @@ pub enum FreezeError {
     /// step has yet shown freezes, and its variance queries then apply the same screen
     /// ([`PredictError::PrecisionLoss`]); its means are not screened.
     PrecisionLoss,
+    /// [`Learner::freeze_into`](crate::Learner::freeze_into) was asked to write a state-value
+    /// model of a state-action learner (the one inside a [`crate::GpSarsa`]), which only
+    /// [`GpSarsa::freeze_into`](crate::GpSarsa::freeze_into) can freeze, with its actions.
+    StateActionLearner,
     /// The written file would not pass [`crate::FrozenModel::parse`] (for example a Cholesky
     /// pivot that underflows in the output scalar type); the reason is the parser's.
     Invalid(ModelError),
@@ -363,6 +370,9 @@ impl fmt::Display for FreezeError {
             FreezeError::TooLarge => f.write_str("model size overflows the address space"),
             FreezeError::Storage => f.write_str("learner storage is inconsistent with its dictionary"),
             FreezeError::PrecisionLoss => f.write_str("learner has lost precision: its model is not frozen"),
+            FreezeError::StateActionLearner => {
+                f.write_str("a state-action learner freezes only as a state-action model (GpSarsa::freeze_into)")
+            }
             FreezeError::Invalid(e) => write!(f, "frozen model would not load: {e}"),
         }
     }

@@ -81,6 +81,11 @@ impl<T: Real> LearnerConfig<T> {
         if !(self.noise_variance.is_finite() && self.noise_variance > T::ZERO) {
             return Err(ConfigError::NoiseVariance);
         }
+        // The Monte-Carlo update takes γ²σ⁴ (γ ≤ 1); an infinite one would turn the first
+        // step's 0 innovation weight into NaN, and every step would fail.
+        if self.noise == NoiseModel::MonteCarlo && !(self.noise_variance * self.noise_variance).is_finite() {
+            return Err(ConfigError::NoiseVariance);
+        }
         if !(self.ald_threshold.is_finite() && self.ald_threshold >= T::ZERO) {
             return Err(ConfigError::AldThreshold);
         }

@@ -86,9 +86,10 @@ impl EpsilonGreedy {
 }
 
 /// The paper's schedule ε = ε₀·N½ / (N½ + N_goals): ε halves after N½ successful episodes.
-/// Returns ε₀ when `n_half` is not positive.
+/// Returns ε₀ when `n_half` is not positive, or infinite (ε never halves). ε₀ is not
+/// checked here: [`EpsilonGreedy::new`] refuses a result outside [0, 1].
 pub fn epsilon_schedule(epsilon0: f64, n_half: f64, successes: u64) -> f64 {
-    if n_half > 0.0 { epsilon0 * n_half / (n_half + successes as f64) } else { epsilon0 }
+    if n_half > 0.0 && n_half.is_finite() { epsilon0 * n_half / (n_half + successes as f64) } else { epsilon0 }
 }
 
 /// A chosen action and the evidence behind it.
@@ -111,7 +112,10 @@ pub struct Choice<T> {
 
 /// Uniform integer in 0..n (n ≥ 1) from one 32-bit draw, by multiply-shift (bias ≤ n/2³²).
 fn uniform_below<R: Rng + ?Sized>(rng: &mut R, n: usize) -> usize {
-    ((u64::from(rng.next_u32()) * n as u64) >> 32) as usize
+    let (draw, n) = (u64::from(rng.next_u32()), n as u64);
+    // ⌊draw·n / 2³²⌋ with n split at 2³², so that no product overflows (n > 2³² only on a
+    // 64-bit host); the high half is 0 for every n a 32-bit target can hold.
+    (draw * (n >> 32) + ((draw * (n & 0xffff_ffff)) >> 32)) as usize
 }
 
 /// Picks greedily or ε-greedily among `n` actions given a scoring function.
@@ -260,5 +264,44 @@ impl<T: Real, const D: usize> QFunction<T, D> for FrozenModel<'_, T, D> {
     }
     fn q_value(&mut self, x: &[T; D], action: usize) -> Result<T, PredictError> {
         FrozenModel::q_value(self, x, action)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::uniform_below;
+    use core::convert::Infallible;
+    use rand_core::TryRng;
+
+    /// Hands out the same 32-bit draw every time.
+    struct Fixed(u32);
+
+    impl TryRng for Fixed {
+        type Error = Infallible;
+        fn try_next_u32(&mut self) -> Result<u32, Infallible> {
+            Ok(self.0)
+        }
+        fn try_next_u64(&mut self) -> Result<u64, Infallible> {
+            Ok(u64::from(self.0))
+        }
+        fn try_fill_bytes(&mut self, dst: &mut [u8]) -> Result<(), Infallible> {
+            dst.fill(0);
+            Ok(())
+        }
+    }
+
+    /// The split multiply is ⌊draw·n / 2³²⌋ exactly, also where draw·n overflows 64 bits
+    /// (the plain product panicked there in debug builds and wrapped in release).
+    #[test]
+    fn uniform_below_is_the_exact_multiply_shift_for_every_n() {
+        let ns = [1usize, 2, 3, 7, 1 << 16, u32::MAX as usize, 1 << 32, (1 << 33) + 1, usize::MAX];
+        for &n in &ns {
+            for draw in [0u32, 1, 12345, 1 << 31, u32::MAX - 1, u32::MAX] {
+                let exact = ((u128::from(draw) * n as u128) >> 32) as usize;
+                let got = uniform_below(&mut Fixed(draw), n);
+                assert_eq!(got, exact, "n = {n}, draw = {draw}");
+                assert!(got < n, "n = {n}, draw = {draw}");
+            }
+        }
     }
 }

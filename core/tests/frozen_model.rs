@@ -319,6 +319,51 @@ fn the_smallest_pivot_a_file_may_hold_depends_on_its_scalar_type() {
     assert!(message.contains(&f32_bound) && message.contains(&f64_bound), "{f32_bound}, {f64_bound}: {message}");
 }
 
+/// The parser compares pivots in the stored type, and `relative_pivot` reports r in f64:
+/// an f32 file with r at least 10⁻⁴ loads, and one that loads has r no more than 10⁻⁷
+/// (relatively) below it, also for the f32 pivots within a rounding of the bound (10⁻⁴ is
+/// not an f32 number); those are the files with r in the gap, which load.
+#[test]
+fn an_f32_file_loads_when_its_reported_pivot_ratio_meets_the_bound() {
+    let good = freeze(&trained(), ScalarKind::F32, true);
+    let header = ModelHeader::parse(&good).unwrap();
+    let layout = header.layout().unwrap();
+    let diagonal = |i: usize| layout.cholesky + 4 * (i * (i + 1) / 2 + i);
+    let read = |i: usize| f32::from_le_bytes(good[diagonal(i)..diagonal(i) + 4].try_into().unwrap());
+    let m = header.dictionary_len as usize;
+    let largest_at = (0..m).max_by(|&a, &b| read(a).total_cmp(&read(b))).unwrap();
+    let pivot_at = (largest_at + 1) % m;
+    let bound = min_relative_pivot(ScalarKind::F32);
+    let (mut in_the_gap, mut loaded, mut refused) = (0, 0, 0);
+    // Pivots a few f32 steps either side of 10⁻⁴ times slightly different largest pivots.
+    for k in 0..200u32 {
+        let largest = f32::from_bits(read(largest_at).to_bits() + k);
+        let near = (f64::from(largest) * bound) as f32;
+        for step in -3i32..=3 {
+            let pivot = f32::from_bits(near.to_bits().wrapping_add_signed(step));
+            let mut b = good.clone();
+            b[diagonal(largest_at)..diagonal(largest_at) + 4].copy_from_slice(&largest.to_le_bytes());
+            b[diagonal(pivot_at)..diagonal(pivot_at) + 4].copy_from_slice(&pivot.to_le_bytes());
+            reseal(&mut b);
+            let r = f64::from(pivot) / f64::from(largest);
+            match validate(&b) {
+                Ok(_) => {
+                    assert!(r >= bound * (1.0 - 1e-7), "r = {r:e} loads");
+                    assert_eq!(relative_pivot(&b), Ok(Some(r)));
+                    in_the_gap += usize::from(r < bound);
+                    loaded += 1;
+                }
+                Err(e) => {
+                    assert!(r < bound, "r = {r:e} refused: {e:?}");
+                    assert_eq!(e, ModelError::OutOfRange(Section::Cholesky));
+                    refused += 1;
+                }
+            }
+        }
+    }
+    assert!(in_the_gap > 0 && loaded > 0 && refused > 0, "{in_the_gap} in the gap, {loaded} loaded, {refused} refused");
+}
+
 /// Freezing checks its own output with the parser's rules, so a model that freezes loads.
 #[test]
 fn freezing_validates_what_it_writes() {

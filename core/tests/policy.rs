@@ -76,7 +76,8 @@ fn the_paper_schedule_halves_epsilon_after_n_half_successes() {
     assert!((epsilon_schedule(0.4, 10.0, 10) - 0.2).abs() < 1e-15);
     assert!((epsilon_schedule(0.4, 10.0, 30) - 0.1).abs() < 1e-15);
     // No schedule: ε₀ whatever the successes.
-    for (n_half, successes) in [(0.0, 0), (0.0, 5), (-1.0, 5)] {
+    // An infinite N½ never halves ε (ε₀·∞/∞ would be NaN).
+    for (n_half, successes) in [(0.0, 0), (0.0, 5), (-1.0, 5), (f64::INFINITY, 5)] {
         assert_eq!(epsilon_schedule(0.4, n_half, successes), 0.4, "N½ = {n_half}, {successes} goals");
     }
 }

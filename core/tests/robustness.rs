@@ -692,6 +692,16 @@ fn each_configuration_range_is_checked_at_its_ends() {
         (LearnerConfig { ald_threshold: f64::MAX, ..base }, Ok(())),
         (LearnerConfig { ald_threshold: -f64::MIN_POSITIVE, ..base }, Err(ConfigError::AldThreshold)),
         (LearnerConfig { ald_threshold: f64::INFINITY, ..base }, Err(ConfigError::AldThreshold)),
+        // Monte-Carlo noise takes σ⁴, which must stay finite (f64's largest is 1.8e308).
+        (LearnerConfig { noise_variance: 1e154, noise: NoiseModel::MonteCarlo, ..base }, Ok(())),
+        (
+            LearnerConfig { noise_variance: 1e155, noise: NoiseModel::MonteCarlo, ..base },
+            Err(ConfigError::NoiseVariance),
+        ),
+        (
+            LearnerConfig { noise_variance: f64::MAX, noise: NoiseModel::MonteCarlo, ..base },
+            Err(ConfigError::NoiseVariance),
+        ),
     ] {
         assert_eq!(cfg.validate(), expected, "{cfg:?}");
         let mut l: L<VecStorage<f64, D>> = Learner::new(gaussian(), cfg, VecStorage::new(4));

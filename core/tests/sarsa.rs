@@ -123,3 +123,38 @@ fn gpsarsa_learns_nothing_after_its_episode_ends() {
     let after = q.posterior(&[0.5; D], 1).unwrap();
     assert_eq!((q.learner().len(), after.mean, after.variance), (2, before.mean, before.variance));
 }
+
+/// The learner inside a GPSARSA freezes only as the state-action model it is: asked through
+/// `Learner::freeze_into` for a state-value model it refuses, where it used to write a file
+/// that loaded and answered the sum of the actions' Q as a state value.
+#[test]
+fn a_gpsarsa_learner_does_not_freeze_as_a_state_value_model() {
+    use gptd_core::{FreezeError, FreezeOptions, FrozenModel, ScalarKind};
+    let config =
+        LearnerConfig { discount: 0.9, noise_variance: 0.1, ald_threshold: 1e-3, noise: NoiseModel::Deterministic };
+    let mut q: GpSarsa<f64, _, VecStorage<f64, D>, D> = GpSarsa::new(
+        Gaussian { length_scale: 0.5, amplitude: 1.0 },
+        ActionKernel { cross: 0.0 },
+        3,
+        config,
+        VecStorage::new(16),
+    );
+    q.start_episode(&[0.0; D], 0).unwrap();
+    q.observe(1.0, NextPair::Pair(&[0.5, 0.0, 0.0], 1)).unwrap();
+    q.observe(5.0, NextPair::Terminal).unwrap();
+    let mut out = vec![0u8; 1 << 14];
+    for include_variance in [false, true] {
+        let options = FreezeOptions { scalar: ScalarKind::F64, include_variance, task_fingerprint: None };
+        assert_eq!(q.learner().frozen_len(options), Err(FreezeError::StateActionLearner));
+        assert_eq!(q.learner().freeze_into(options, &mut out, &mut [0.0; 16]), Err(FreezeError::StateActionLearner));
+        // As the model it is, it freezes and answers per action.
+        let n = q.freeze_into(options, &mut out, &mut [0.0; 16]).unwrap();
+        let model = FrozenModel::<f64, D>::parse(&out[..n]).unwrap();
+        let x = [0.5, 0.0, 0.0];
+        for a in 0..3 {
+            let frozen = model.q_value(&x, a).unwrap();
+            assert!((frozen - q.posterior(&x, a).unwrap().mean).abs() < 1e-9, "action {a}");
+        }
+    }
+    assert!(FreezeError::StateActionLearner.to_string().contains("GpSarsa::freeze_into"));
+}

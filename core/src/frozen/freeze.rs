@@ -99,6 +99,12 @@ impl Writer<'_> {
 
 impl<T: Real, K: Kernel<T>, S: Storage<T, D>, const D: usize> Learner<T, K, S, D> {
     fn frozen_header(&self, options: FreezeOptions, state_action: Option<u16>) -> Result<ModelHeader, FreezeError> {
+        // A GPSARSA learner's weights and factor are those of the product kernel over its
+        // tagged pairs: written untagged, they would load as a state-value model and answer
+        // with nonsense (with ρ = 0, the sum of the actions' Q).
+        if state_action.is_none() && self.action_kernel().is_some() {
+            return Err(FreezeError::StateActionLearner);
+        }
         Ok(ModelHeader {
             version: VERSION,
             scalar: options.scalar,

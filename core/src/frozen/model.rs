@@ -118,6 +118,9 @@ fn pivot_range<T: Real>(l: &LeRows<'_>, m: usize) -> (T, T) {
 /// over its largest, in f64 whatever the stored type), after validating it completely as
 /// [`validate`] does; `None` for a mean-only model. [`min_relative_pivot`] is the least r
 /// a file of its scalar type may have, so r says how far a model is from being refused.
+/// The parser compares in the stored type (the bound rounded to it, times the largest
+/// pivot, rounded), which spares an f32 target f64 division: every file with r at least
+/// the bound loads, and a file that loads has r within 10⁻⁷ of it (relatively) or above.
 pub fn relative_pivot(bytes: &[u8]) -> Result<Option<f64>, ModelError> {
     let (header, layout) = validate(bytes)?;
     if !header.has_variance {
