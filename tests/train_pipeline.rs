@@ -753,6 +753,14 @@ fn a_run_is_replaced_only_by_the_same_job_or_with_force() {
     let (dir, summary) = execute(&edited, &mut (), &never()).unwrap();
     assert_eq!(summary.task_spec.goal.circle.radius, 1.0);
     require_complete(&dir).unwrap();
+    // A file under the run's name is no run, and --force does not replace it either.
+    let mut on_a_file = job(root.path(), "f", 1, Method::Opi);
+    on_a_file.force = true;
+    std::fs::write(root.path().join("f"), "notes").unwrap();
+    let msg = format!("{:#}", execute(&on_a_file, &mut (), &never()).unwrap_err());
+    assert!(msg.contains("exists and is not a directory"), "{msg}");
+    assert_eq!(std::fs::read_to_string(root.path().join("f")).unwrap(), "notes");
+    assert!(interrupted_runs(root.path()).is_empty(), "the refusal comes before any work");
 }
 
 /// A temporary directory holding the test task as `a.toml`, for runs of `octo train` under

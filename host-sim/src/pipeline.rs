@@ -62,6 +62,14 @@ impl TrainJob {
     /// built-in task's run.
     pub fn check_replace(&self) -> Result<()> {
         let dir = self.runs_root.join(&self.name);
+        // Not even with --force: a run is moved aside and deleted as a directory, and a file
+        // moved aside would be left behind, hidden.
+        ensure!(
+            !dir.exists() || dir.is_dir(),
+            "{} exists and is not a directory, so it is no run to replace; move it away or write the run elsewhere \
+             (`train --name`, `reproduce --out`)",
+            dir.display()
+        );
         if self.force || !dir.exists() {
             return Ok(());
         }

@@ -50,9 +50,9 @@ pub fn check_plain_name(what: &str, name: &str) -> Result<()> {
             && !name.starts_with('.')
             && name.trim() == name
             && !name.contains(['/', '\\'])
-            && !name.chars().any(char::is_control),
+            && !name.chars().any(|c| c.is_control() || is_bidi_control(c)),
         "invalid {what} {name:?}: a {what} is a plain file name (not empty, not starting with `.`, without \
-         `/`, `\\`, control characters, or spaces at either end)"
+         `/`, `\\`, control or text-direction characters, or spaces at either end)"
     );
     // The partial directory's name adds up to 24 bytes (`.`, the tag, a PID, `.old`), and
     // file systems stop at 255.
@@ -62,6 +62,12 @@ pub fn check_plain_name(what: &str, name: &str) -> Result<()> {
         "invalid {what} {name:?}: `{PARTIAL_TAG}` marks the directories of unfinished runs"
     );
     Ok(())
+}
+
+/// The Unicode characters that reorder the text around them (the bidirectional marks,
+/// embeddings, overrides and isolates): in a name they would make a listing show another.
+fn is_bidi_control(c: char) -> bool {
+    matches!(c, '\u{061C}' | '\u{200E}' | '\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}')
 }
 
 /// Refuses an output directory `dir` (named `what` in the message, e.g. `--out`) where
@@ -240,16 +246,31 @@ fn rename_into_place(from: &Path, to: &Path) -> std::io::Result<()> {
 /// half-written file. The temporary file is removed if anything fails. A symbolic link is
 /// followed: the file it points to is replaced and the link kept (rather than the link
 /// replaced by a file). Missing directories are created for `path` as given, not for a
-/// link's target.
+/// link's target. Only a regular file is replaced: a device, FIFO, socket or directory is
+/// refused (the rename would put a file in its place: `/dev/null` among them, as root).
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     create_parent(path)?;
-    let path = &through_links(path)?;
+    let path = &replaceable(path)?;
     let tmp = stage(path, bytes)?;
     fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display())).inspect_err(
         |_| {
             let _ = fs::remove_file(&tmp);
         },
     )
+}
+
+/// The file an atomic write of `path` replaces: `path` with its symbolic links followed
+/// ([`through_links`]), provided that it is missing or a regular file.
+fn replaceable(path: &Path) -> Result<PathBuf> {
+    // Following the links as the system does (not as `through_links` reads them) also sees
+    // what a link names that is no path, such as /dev/stdout naming a pipe.
+    if let Ok(meta) = fs::metadata(path)
+        && !meta.is_file()
+    {
+        let kind = if meta.is_dir() { "a directory" } else { "not a regular file (a device, FIFO or socket)" };
+        bail!("{} is {kind}: only a regular file is replaced by a write", path.display());
+    }
+    through_links(path)
 }
 
 /// The file that `path` names once its symbolic links (if any) are followed; it need not
@@ -273,7 +294,6 @@ fn through_links(path: &Path) -> Result<PathBuf> {
     bail!("{}: more than {MAX_LINKS} symbolic links to follow", path.display())
 }
 
-/// The directory `path` is in (`.` for a bare file name).
 /// The directory `path` is in (`.` for a bare file name).
 pub(crate) fn parent_of(path: &Path) -> &Path {
     path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
@@ -334,10 +354,7 @@ pub fn write_files(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
         create_parent(path)?;
     }
     let files: Vec<(PathBuf, &[u8])> =
-        files.iter().map(|(path, bytes)| Ok((through_links(path)?, bytes.as_slice()))).collect::<Result<_>>()?;
-    for (path, _) in &files {
-        ensure!(!path.is_dir(), "{} is a directory, not a file to replace", path.display());
-    }
+        files.iter().map(|(path, bytes)| Ok((replaceable(path)?, bytes.as_slice()))).collect::<Result<_>>()?;
     let discard = |staged: &[(PathBuf, &PathBuf)]| {
         for (tmp, _) in staged {
             let _ = fs::remove_file(tmp);
@@ -396,7 +413,11 @@ pub fn require_complete(dir: &Path) -> Result<()> {
     let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("");
     if name.contains(PARTIAL_TAG) || dir.join(INCOMPLETE_FILE).exists() {
         let why = fs::read_to_string(dir.join(INCOMPLETE_FILE)).unwrap_or_default();
-        bail!("{} is an incomplete run ({})", dir.display(), why.trim());
+        let why = match why.trim() {
+            "" => String::new(),
+            said => format!(" ({said})"),
+        };
+        bail!("{} is an incomplete run{why}", dir.display());
     }
     // try_exists, not exists: a directory that cannot be read is not reported as missing.
     if !dir.try_exists().with_context(|| format!("looking for the run directory {}", dir.display()))? {
@@ -433,11 +454,15 @@ mod tests {
             "trail ",
             &long,
             "a.partial-1",
+            "a\u{202E}b",
+            "\u{2066}x",
+            "x\u{200F}",
         ] {
             let err = check_name(bad).unwrap_err().to_string();
             assert!(err.contains("invalid run name"), "{bad:?}: {err}");
         }
         check_name(&long[1..]).unwrap();
+        check_name("bras-pieuvre-ß-Ω").unwrap();
     }
 
     #[test]
@@ -504,6 +529,8 @@ mod tests {
         require_complete(&unfinished).unwrap();
         fs::write(unfinished.join(INCOMPLETE_FILE), "stopped\n").unwrap();
         assert!(refusal(&unfinished).contains("is an incomplete run (stopped)"));
+        fs::write(unfinished.join(INCOMPLETE_FILE), "").unwrap();
+        assert!(refusal(&unfinished).ends_with("is an incomplete run"), "an empty note adds no empty brackets");
         assert!(refusal(&root.path().join("missing")).contains("there is no run directory"));
     }
 
@@ -557,6 +584,44 @@ mod tests {
         let twice = [(kept.clone(), b"a".to_vec()), (to_kept.clone(), b"b".to_vec())];
         assert!(format!("{:#}", write_files(&twice).unwrap_err()).contains("name the same file"));
         assert_eq!(std::fs::read_to_string(&kept).unwrap(), "new");
+    }
+
+    /// Only regular files are replaced: a socket, a FIFO (through a link too) or a
+    /// directory is refused and left as it was, by both writers. (Devices are refused by
+    /// the same test of the file type; the test makes none, which needs root, and would
+    /// not risk /dev/null.)
+    #[test]
+    fn atomic_writes_replace_only_regular_files() {
+        use std::os::unix::fs::FileTypeExt;
+        let dir = tempfile::tempdir().unwrap();
+        let socket = dir.path().join("s.svg");
+        let _listener = std::os::unix::net::UnixListener::bind(&socket).unwrap();
+        let fifo = dir.path().join("f.csv");
+        assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+        let to_fifo = dir.path().join("to-fifo");
+        std::os::unix::fs::symlink(&fifo, &to_fifo).unwrap();
+        let folder = dir.path().join("d");
+        fs::create_dir(&folder).unwrap();
+        for (target, kind) in [
+            (&socket, "not a regular file"),
+            (&fifo, "not a regular file"),
+            (&to_fifo, "not a regular file"),
+            (&folder, "a directory"),
+        ] {
+            for error in
+                [write_file(target, b"x").unwrap_err(), write_files(&[(target.clone(), b"x".to_vec())]).unwrap_err()]
+            {
+                let message = format!("{error:#}");
+                assert!(message.contains(kind) && message.contains(&target.display().to_string()), "{message}");
+            }
+        }
+        assert!(fs::symlink_metadata(&socket).unwrap().file_type().is_socket());
+        assert!(fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+        assert!(fs::symlink_metadata(&to_fifo).unwrap().file_type().is_symlink());
+        assert!(fs::read_dir(&folder).unwrap().next().is_none());
+        let mut names: Vec<_> = fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        names.sort();
+        assert_eq!(names, ["d", "f.csv", "s.svg", "to-fifo"], "no temporary file is left");
     }
 
     /// The tests below check what happens to a dead process's directories only where
