@@ -63,11 +63,11 @@ fn flags_are_validated() {
 }
 
 #[test]
-fn records_csv_and_json_lines_atomically() {
+fn records_csv_json_lines_and_a_json_array_atomically() {
     let dir = tempfile::tempdir().unwrap();
     // The last frame as each format gives it: the same numbers in the same order.
     let mut last_rows: Vec<Vec<f64>> = Vec::new();
-    for ext in ["csv", "jsonl"] {
+    for ext in ["csv", "jsonl", "json"] {
         let file = dir.path().join(format!("traj.{ext}"));
         let svg = dir.path().join("traj.svg");
         let f = file.to_str().unwrap();
@@ -105,8 +105,15 @@ fn records_csv_and_json_lines_atomically() {
             assert_eq!(lines[4].split(',').count(), 6 + 88);
             last_rows.push(lines[4].split(',').map(|v| v.parse::<f64>().unwrap()).collect::<Vec<_>>());
         } else {
-            assert_eq!(lines.len(), 4);
-            let v: serde_json::Value = serde_json::from_str(lines[3]).unwrap();
+            let frames: Vec<serde_json::Value> = if ext == "jsonl" {
+                assert_eq!(lines.len(), 4);
+                lines.iter().map(|l| serde_json::from_str(l).unwrap()).collect()
+            } else {
+                // One document: an array of the same frames.
+                serde_json::from_str::<serde_json::Value>(&text).unwrap().as_array().unwrap().clone()
+            };
+            assert_eq!(frames.len(), 4, "initial state + 3 steps");
+            let v = &frames[3];
             assert_eq!(v["step"], 3);
             assert_eq!(v["nodes"].as_array().unwrap().len(), 22);
             let number = |v: &serde_json::Value| v.as_f64().unwrap();
@@ -124,12 +131,26 @@ fn records_csv_and_json_lines_atomically() {
         assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
     }
     assert_eq!(last_rows[0], last_rows[1]);
+    assert_eq!(last_rows[1], last_rows[2]);
     assert!(last_rows[0][4] != last_rows[0][5], "base angle and angular velocity tell apart");
     let bad = dir.path().join("traj.txt");
     let a =
         parse(&["--preset", "rl-competition", "--steps", "1", "--action", "zero", "--record", bad.to_str().unwrap()])
             .unwrap();
     assert!(run(&a).unwrap_err().to_string().contains("extension"));
+    let png = dir.path().join("traj.png");
+    let a = parse(&["--preset", "rl-competition", "--steps", "1", "--action", "zero", "--svg", png.to_str().unwrap()])
+        .unwrap();
+    assert!(run(&a).unwrap_err().to_string().contains("name it `.svg`"));
+    assert!(!png.exists());
+    // Every frame is held in memory until written: a record of more frames than the cap is
+    // refused before the run (the flags alone would allow 10⁹).
+    let long = dir.path().join("long.csv");
+    let too_many = ["--preset", "rl-competition", "--steps", "100000", "--frames", "2", "--action", "zero"];
+    let a = parse(&[&too_many[..], &["--record", long.to_str().unwrap()]].concat()).unwrap();
+    let err = run(&a).unwrap_err().to_string();
+    assert!(err.contains("200001 frames, at most 200000"), "{err}");
+    assert!(!long.exists());
     // The SVG would silently replace the record written a moment before, however the two
     // paths spell the file.
     let both = dir.path().join("both.svg");
@@ -157,4 +178,32 @@ fn records_csv_and_json_lines_atomically() {
         assert!(run(&a).unwrap_err().to_string().contains("name the same file"), "{record} {svg}");
         assert!(!both.exists());
     }
+}
+
+/// On rl-competition buoyancy cancels gravity below the water surface, so `--gravity` moves
+/// the arm only with `--surface-level` below it; the level is refused on paper-si and when
+/// not finite.
+#[test]
+fn gravity_acts_on_the_rl_competition_arm_above_the_surface_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let last_row = |extra: &[&str]| {
+        let file = dir.path().join("g.csv");
+        let f = file.to_str().unwrap();
+        let base = ["--preset", "rl-competition", "--base", "fixed", "--steps", "4", "--action", "zero", "--record", f];
+        run(&parse(&[&base[..], extra].concat()).unwrap()).unwrap();
+        let text = std::fs::read_to_string(&file).unwrap();
+        text.lines().last().unwrap().split(',').map(|v| v.parse::<f64>().unwrap()).collect::<Vec<_>>()
+    };
+    // The largest difference between two frames (gravity and buoyancy cancel up to rounding).
+    let apart = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    let still = last_row(&["--gravity", "0"]);
+    assert!(apart(&last_row(&["--gravity", "1000"]), &still) < 1e-9, "below the surface gravity is cancelled");
+    let dry = last_row(&["--gravity", "0.01", "--surface-level", "-100"]);
+    assert!(apart(&dry, &still) > 1e-3, "above the surface the arm falls");
+    assert!(apart(&last_row(&["--gravity", "0", "--surface-level", "-100"]), &still) < 1e-9);
+    let refused = |args: &[&str]| format!("{:#}", run(&parse(args).unwrap()).unwrap_err());
+    let err = refused(&["--preset", "paper-si", "--steps", "1", "--action", "zero", "--surface-level", "0"]);
+    assert!(err.contains("rl-competition preset only"), "{err}");
+    let err = refused(&["--preset", "rl-competition", "--steps", "1", "--action", "zero", "--surface-level", "nan"]);
+    assert!(err.contains("surface_level"), "{err}");
 }

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail, ensure};
 use clap::Args;
 use serde_json::json;
 
-use crate::arm::{ACTION_NAMES, Activations, ArmConfig, ArmModel, ArmState, BaseMode, Circle, Preset};
+use crate::arm::{ACTION_NAMES, Activations, ArmConfig, ArmModel, ArmState, BaseMode, Circle, GravityModel, Preset};
 use crate::render::{RenderOptions, trajectory_svg};
 
 /// Arguments of `octo simulate`.
@@ -28,9 +28,15 @@ pub struct SimulateArgs {
     /// Base: `fixed` or `rotating` (rotating as in the Java simulator).
     #[arg(long, default_value = "rotating", value_parser = clap::value_parser!(BaseMode))]
     pub base: BaseMode,
-    /// Gravity constant g, 0 to 1000 (default: 0.01 for rl-competition, 0 for paper-si).
+    /// Gravity constant g, 0 to 1000 (default: 0.01 for rl-competition, 0 for paper-si). On
+    /// rl-competition buoyancy cancels it on every node below the water surface (y = 5
+    /// unless `--surface-level`), so it acts only above it.
     #[arg(long)]
     pub gravity: Option<f64>,
+    /// rl-competition only: the water surface height (Java `surfaceLevel`, default 5; the
+    /// task files' `surface_level`). Below the arm (e.g. −100) it turns gravity on.
+    #[arg(long)]
+    pub surface_level: Option<f64>,
     /// Number of intervals to advance, each the preset's own decision interval: 5 time units on
     /// rl-competition (one step of the Java environment; the tasks decide every 25), 0.4 s on
     /// paper-si.
@@ -50,7 +56,8 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub json: bool,
     /// Write the whole trajectory to FILE (one row per frame, the initial state first):
-    /// `.csv` gives CSV, `.jsonl`/`.json` JSON lines.
+    /// `.csv` gives CSV, `.jsonl` JSON lines (one object per frame), `.json` one JSON array
+    /// of those objects.
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
     /// Draw the trajectory as an SVG picture into FILE.
@@ -112,8 +119,8 @@ fn record(path: &Path, rows: &[Row]) -> Result<()> {
             }
         }
         "jsonl" | "json" => {
-            for r in rows {
-                let line = json!({
+            let frame = |r: &Row| {
+                json!({
                     "step": r.step,
                     "time": r.time,
                     "energy": r.energy,
@@ -121,8 +128,15 @@ fn record(path: &Path, rows: &[Row]) -> Result<()> {
                     "base_angle": r.state.base_angle(),
                     "base_omega": r.state.base_omega(),
                     "nodes": r.state.nodes(),
-                });
-                out.push_str(&line.to_string());
+                })
+            };
+            if ext == "jsonl" {
+                for r in rows {
+                    out.push_str(&frame(r).to_string());
+                    out.push('\n');
+                }
+            } else {
+                out.push_str(&serde_json::Value::Array(rows.iter().map(frame).collect()).to_string());
                 out.push('\n');
             }
         }
@@ -131,8 +145,21 @@ fn record(path: &Path, rows: &[Row]) -> Result<()> {
     crate::run::write_file(path, out.as_bytes())
 }
 
+/// The most frames `--record` or `--svg` may ask for. Every frame is held until the files
+/// are written, about 2.7 KB of memory each with its CSV text on the rl-competition arm
+/// (500 001 frames took 1.37 GB), so this is about 0.55 GB; the flags' own ranges allow 10⁹.
+pub const MAX_RECORDED_FRAMES: u64 = 200_000;
+
 /// Runs `octo simulate`.
 pub fn run(args: &SimulateArgs) -> Result<()> {
+    let frames = args.steps.saturating_mul(args.frames).saturating_add(1);
+    ensure!(
+        (args.record.is_none() && args.svg.is_none()) || frames <= MAX_RECORDED_FRAMES,
+        "--record and --svg keep every frame in memory: {} steps of {} frames (and the initial state) are {frames} \
+         frames, at most {MAX_RECORDED_FRAMES}; record fewer --steps or --frames",
+        args.steps,
+        args.frames
+    );
     let mut config = ArmConfig::preset(args.preset, args.base);
     if let Some(dt) = args.dt {
         config = config.with_dt(dt);
@@ -140,12 +167,22 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     if let Some(g) = args.gravity {
         config = config.with_gravity(g);
     }
+    if let Some(level) = args.surface_level {
+        let GravityModel::JavaSurface { surface_level, .. } = &mut config.gravity else {
+            bail!("--surface-level applies to the rl-competition preset only");
+        };
+        *surface_level = level;
+    }
     for (flag, path) in [("--record", &args.record), ("--svg", &args.svg)] {
         if let Some(path) = path {
             // A mistyped directory is an error, not a new directory.
             let dir = crate::run::parent_of(path);
             ensure!(dir.is_dir(), "{flag} {}: the directory {} does not exist", path.display(), dir.display());
         }
+    }
+    if let Some(svg) = &args.svg {
+        let ext = svg.extension().and_then(|e| e.to_str()).unwrap_or("");
+        ensure!(ext.eq_ignore_ascii_case("svg"), "--svg {}: the picture is SVG, so name it `.svg`", svg.display());
     }
     if let (Some(record), Some(svg)) = (&args.record, &args.svg) {
         // Both are written whole to a temporary name and renamed: the second would replace the first.
