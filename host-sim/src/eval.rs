@@ -781,6 +781,18 @@ mod tests {
         let mut wrong = tests.clone();
         wrong.states[0].nodes_mut().iter_mut().for_each(|node| node[0] += 100.0);
         assert!(format!("{:#}", wrong.check(&env).unwrap_err()).contains("off the model's base"));
+        // Compartments blown up or shrunk about the base (areas about ×2.25 and ×0.81) are states
+        // no run reaches: refused by name, not scored as a simulation failure.
+        for factor in [1.5, 0.9] {
+            let mut wrong = tests.clone();
+            let base = wrong.states[0].nodes()[0];
+            wrong.states[0].nodes_mut().iter_mut().skip(2).for_each(|node| {
+                node[0] = base[0] + factor * (node[0] - base[0]);
+                node[1] = base[1] + factor * (node[1] - base[1]);
+            });
+            let err = refusal(&wrong);
+            assert!(err.contains("test state 0 does not fit") && err.contains("of its rest area"), "{err}");
+        }
         // Misspelled keys are refused, as in task files.
         let json = tests.to_json().unwrap().replacen("\"base_omega\"", "\"base_omga\"", 1);
         std::fs::write(&path, json).unwrap();

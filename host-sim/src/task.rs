@@ -195,7 +195,8 @@ pub const MAX_TEST_RUN_DECISIONS: usize = 100_000;
 /// thousand such rewards must stay far inside its range.
 pub const MAX_REWARD: f64 = 1e6;
 
-/// How far from the base centre, in rest lengths of the arm, a goal's nearest point may lie.
+/// How far from the base centre, in rest lengths of the arm, a goal's or an obstacle's
+/// nearest point may lie (and how large an obstacle's radius may be).
 /// Held fully transverse (its thinnest, longest shape) for 10 decisions, the arm ends 1.95
 /// rest lengths out on `paper-si` and 1.31 on `rl-competition` (`octo simulate --preset P
 /// --base fixed --steps 10 --action all-transverse --json`), and the base turns but does not
@@ -504,10 +505,6 @@ impl TaskSpec {
                 o.radius > 0.0 && o.x.is_finite() && o.y.is_finite() && o.radius.is_finite(),
                 "the obstacle needs a finite centre and a finite, positive radius"
             );
-            // Touching both at once would make the contact order decide between success and
-            // failure.
-            let gap = (o.x - g.x).hypot(o.y - g.y) - (o.radius + g.radius);
-            ensure!(gap > 0.0, "the obstacle overlaps the goal circle (they must be apart)");
         }
         let r = &self.rewards;
         for (name, v) in [
@@ -592,7 +589,24 @@ impl TaskSpec {
             gap / rest
         );
         if let Some(o) = &self.obstacle {
+            // As for the goal, and an obstacle larger than the reach is no obstacle on the way
+            // (and would swamp the pictures, which are scaled to hold every circle).
+            let gap = crate::arm::dist([o.x, o.y], base) - o.radius;
+            ensure!(
+                gap.is_finite() && gap <= MAX_GOAL_REST_LENGTHS * rest && o.radius <= MAX_GOAL_REST_LENGTHS * rest,
+                "the obstacle (centre ({:e}, {:e}), radius {:e}) lies beyond, or is larger than, the \
+                 {MAX_GOAL_REST_LENGTHS} rest lengths ({:.3}) the arm can reach (`[obstacle]` is in the preset's units)",
+                o.x,
+                o.y,
+                o.radius,
+                MAX_GOAL_REST_LENGTHS * rest
+            );
             ensure!(!arm_touches(initial.nodes(), &o.circle()), "the initial arm already touches the obstacle");
+            // Touching both at once would make the contact order decide between success and
+            // failure.
+            let g = &self.goal.circle;
+            let apart = (o.x - g.x).hypot(o.y - g.y) - (o.radius + g.radius);
+            ensure!(apart > 0.0, "the obstacle overlaps the goal circle (they must be apart)");
         }
         Ok(())
     }
@@ -674,6 +688,22 @@ mod tests {
         assert!(err.contains(needle), "expected `{needle}` in: {err}");
     }
 
+    /// On `paper-si` the time step is the interval of the contact checks, which the adaptive
+    /// integrator's own steps do not need: a longer one than the default would let a goal be
+    /// swept through unseen, and is refused.
+    #[test]
+    fn a_paper_si_time_step_longer_than_its_contact_checks_allow_is_refused() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../tasks/paper-si/fixed-zero-g.toml");
+        let mut t = TaskSpec::load(Path::new(path)).unwrap();
+        t.arm.dt = Some(0.4 / 320.0);
+        t.validate().unwrap();
+        for dt in [0.4 / 80.0, 0.1, 0.4] {
+            t.arm.dt = Some(dt);
+            let err = format!("{:#}", t.validate().unwrap_err());
+            assert!(err.contains("pass through a goal or obstacle unseen"), "dt {dt}: {err}");
+        }
+    }
+
     /// Values that would hang a run, overflow the f32 model or make contact ambiguous are
     /// refused up front, each by name (the reasons were once lumped together or found only
     /// when freezing, after the whole training).
@@ -697,6 +727,13 @@ mod tests {
         refused(&|t| t.actions[1].name = t.actions[0].name.clone(), "two actions are named `dorsal-all`");
         refused(&|t| t.actions[1].name = " ".into(), "action 2 has an empty name");
         refused(&|t| t.goal.circle.x = 1e6, "beyond the 3 rest lengths it can reach");
+        // An obstacle out of reach, or larger than it, is a mistake too (it once collapsed
+        // the run's picture, or was called an overlap with the goal).
+        let beyond = "lies beyond, or is larger than, the 3 rest lengths";
+        refused(&|t| t.obstacle = Some(CircleSpec { x: -1e300, y: 0.0, radius: 0.5 }), beyond);
+        refused(&|t| t.obstacle = Some(CircleSpec { x: -1e300, y: 0.0, radius: 1e300 }), beyond);
+        refused(&|t| t.obstacle = Some(CircleSpec { x: -40.0, y: 0.0, radius: 1.0 }), beyond);
+        refused(&|t| t.obstacle = Some(CircleSpec { x: 0.0, y: 60.0, radius: 50.0 }), beyond);
         refused(
             &|t| {
                 let mut twin = t.actions[0].clone();

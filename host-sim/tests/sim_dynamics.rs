@@ -49,6 +49,15 @@ fn invalid_configurations_are_rejected() {
     assert!(err.contains("set by the rotating base rod's angular damping"), "{err}");
     assert!(matches!(ArmModel::new(base().with_dt(-0.1)), Err(ConfigError::BadParameter { name: "dt", .. })));
     let si = || ArmConfig::preset(Preset::PaperSi, BaseMode::Fixed);
+    // The adaptive integrator's dt is the interval of the contact checks, which may not be
+    // longer than the default (its steps adapt, so a longer dt would change only the checks).
+    ArmModel::new(si().with_substeps(160)).unwrap();
+    ArmModel::new(si().with_substeps(320)).unwrap();
+    for substeps in [80, 4, 1] {
+        let err = ArmModel::new(si().with_substeps(substeps)).expect_err("refused");
+        assert!(matches!(err, ConfigError::CheckIntervalTooLong { limit, .. } if limit == 0.4 / 160.0), "{err}");
+        assert!(err.to_string().contains("pass through a goal or obstacle unseen"), "{err}");
+    }
     for tolerance in [0.0, -1e-5, f64::NAN] {
         let err = ArmModel::new(si().with_step_tolerance(tolerance)).unwrap_err();
         assert!(matches!(err, ConfigError::BadParameter { name: "step_tolerance", .. }), "{err:?}");

@@ -52,6 +52,20 @@ pub enum ConfigError {
         /// interval / dt.
         ratio: f64,
     },
+    /// The adaptive integrator's dt, the interval of the contact, area and failure checks,
+    /// is longer than the checks allow: its steps adapt and its trajectory hardly changes,
+    /// so only the checks would silently thin out.
+    #[error(
+        "dt = {dt:?} is longer than {limit:?}, the longest interval between the contact, area and failure \
+         checks of the adaptive integrator (at up to ≈ 5 m/s the tip moves ≈ 1.2 cm in it, less than a goal's \
+         diameter; a longer one lets the arm pass through a goal or obstacle unseen); lower dt"
+    )]
+    CheckIntervalTooLong {
+        /// Requested time step.
+        dt: f64,
+        /// The longest allowed ([`paper_si`](super::config::paper_si)'s default).
+        limit: f64,
+    },
     /// The linear stability estimate says the explicit integrator is unstable at this dt.
     #[error(
         "dt = {dt:?} exceeds the estimated stability limit {limit:.3e} of {integrator} for this arm \
@@ -142,6 +156,25 @@ pub enum StateError {
         area: f64,
         /// Rest area.
         rest_area: f64,
+    },
+    /// A compartment's area is further from its rest area than the simulator lets any
+    /// compartment drift ([`ArmConfig::area_tolerance`](super::ArmConfig::area_tolerance)):
+    /// a state no run of the arm reaches, whose first step would fail.
+    #[error(
+        "compartment {compartment} has area {area:?}, {error:.3e} of its rest area {rest_area:?} away; \
+         the arm keeps every compartment within {tolerance:e} of it"
+    )]
+    AreaOutOfTolerance {
+        /// Compartment index, 1..=N.
+        compartment: usize,
+        /// Current signed area.
+        area: f64,
+        /// Rest area.
+        rest_area: f64,
+        /// |area / rest area − 1|.
+        error: f64,
+        /// The largest allowed.
+        tolerance: f64,
     },
     /// A compartment's outline crosses itself (a "bow-tie"): opposite edges intersect. Its
     /// signed area can still be positive, so the sign test alone would miss it.

@@ -4,7 +4,7 @@
 use std::f64::consts::PI;
 
 use super::activation::Activations;
-use super::config::{ArmConfig, BaseMode, DragModel, GravityModel, Integrator, MuscleStrength, PressureLaw};
+use super::config::{ArmConfig, BaseMode, DragModel, GravityModel, Integrator, MuscleStrength, PressureLaw, paper_si};
 use super::error::{ActivationError, ConfigError, StateError};
 use super::geometry::signed_area;
 use super::state::ArmState;
@@ -450,6 +450,13 @@ impl ArmModel {
         };
         let fastest;
         (model.stability_rate, fastest) = model.fastest_rate_estimate();
+        if model.config.integrator == Integrator::AdaptiveEuler {
+            let limit = paper_si::DECISION_INTERVAL / paper_si::SUBSTEPS as f64;
+            // Within rounding of the default, as dt = interval / k computes it.
+            if model.config.dt > limit * (1.0 + 1e-9) {
+                return Err(ConfigError::CheckIntervalTooLong { dt: model.config.dt, limit });
+            }
+        }
         if model.config.integrator == Integrator::Rk4 {
             let limit = RK4_STABILITY_RADIUS / model.stability_rate;
             if model.config.dt > limit {
@@ -605,7 +612,8 @@ impl ArmModel {
     }
 
     /// Checks that `state` can be integrated by this model: node count, finiteness, no
-    /// inverted or twisted compartment, and base nodes at centre ± r(cos θ, sin θ) for the
+    /// inverted or twisted compartment, every compartment's area within the configured
+    /// tolerance of its rest area (as every substep checks), and base nodes at centre ± r(cos θ, sin θ) for the
     /// state's base angle θ, with velocities ω × r (within 1e-9·(1 + r)); a fixed base also
     /// needs zero base-node velocities and ω = 0.
     pub fn check_state(&self, state: &ArmState) -> Result<(), StateError> {
@@ -637,6 +645,16 @@ impl ArmModel {
             }
             if super::geometry::is_twisted(p(0), p(1), p(2), p(3)) {
                 return Err(StateError::TwistedCompartment { compartment: i + 1 });
+            }
+            let error = (area / c.rest_area - 1.0).abs();
+            if error > self.config.area_tolerance {
+                return Err(StateError::AreaOutOfTolerance {
+                    compartment: i + 1,
+                    area,
+                    rest_area: c.rest_area,
+                    error,
+                    tolerance: self.config.area_tolerance,
+                });
             }
         }
         if self.base.mode == BaseMode::Fixed {
