@@ -167,3 +167,43 @@ fn contradicting_flags_and_a_file_for_out_are_refused() {
         stderr(&out)
     );
 }
+
+/// `--freeze-variance` reaches every run (its settings say so, its f64 model carries the
+/// factors, its summary the check) and the report's line counts the seeds whose f32 model
+/// carries them; the runs' other settings are unchanged, so mean-only runs are not taken by
+/// `--reuse` with the flag (nor runs trained with it without the flag), and runs trained
+/// with it are.
+#[test]
+fn freeze_variance_reaches_every_run_and_the_report() {
+    let s = Scratch::new(3);
+    succeeds(&s.reproduce(&[]));
+    let mean_only_report = std::fs::read_to_string(s.out.join("report.md")).unwrap();
+    assert!(!mean_only_report.contains("Variance factors"), "{mean_only_report}");
+    let out = s.reproduce(&["--freeze-variance", "--reuse"]);
+    assert_fails(&out, "settings.freeze_variance");
+
+    succeeds(&s.reproduce(&["--freeze-variance", "--force"]));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(s.run_dir().join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["settings"]["freeze_variance"], true);
+    let check = &summary["shipped_model"]["variance"];
+    assert!(check["queries"].as_u64().unwrap() > 0, "{check}");
+    let shipped = check["shipped_in_f32"].as_bool().unwrap();
+    let shown = octo(&["inspect", s.run_dir().join("model-f64.gptd").to_str().unwrap()]);
+    succeeds(&shown);
+    assert!(String::from_utf8_lossy(&shown.stdout).contains("relative pivot"), "{}", stderr(&shown));
+    let report = std::fs::read_to_string(s.out.join("report.md")).unwrap();
+    let carried = format!("`model.gptd` carries them on {} of 1 seed", usize::from(shipped));
+    assert!(report.contains(&format!("Variance factors (`--freeze-variance`): {carried}")), "{report}");
+    if shipped {
+        assert!(report.contains("f32 variances within"), "{report}");
+    } else {
+        assert!(report.contains("Mean only: seed 1: "), "{report}");
+    }
+
+    let out = s.reproduce(&["--freeze-variance", "--reuse"]);
+    succeeds(&out);
+    assert!(std::fs::read_to_string(s.out.join("report.md")).unwrap().contains(&carried));
+    let out = s.reproduce(&["--reuse"]);
+    assert_fails(&out, "settings.freeze_variance");
+}

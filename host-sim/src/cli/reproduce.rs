@@ -12,7 +12,9 @@ use super::train::{Bar, cancel_flag};
 use crate::arm::{BaseMode, ContactPart, Preset};
 use crate::env::Environment;
 use crate::eval::TestSet;
-use crate::pipeline::{Summary, TrainJob, curve_csv, execute_on, make_test_states, reaches};
+use crate::pipeline::{
+    F32_VARIANCE_TOLERANCE, Summary, TrainJob, VarianceCheck, curve_csv, execute_on, make_test_states, reaches,
+};
 use crate::plot::{Series, curve_svg};
 use crate::run::{interrupted_runs, write_file};
 use crate::task::{BUILTIN_TASKS, TaskSpec, TimeOut};
@@ -87,6 +89,54 @@ pub struct ReproduceArgs {
     /// the program that made the run.) Not with `--force`, which replaces runs, not takes them.
     #[arg(long, conflicts_with = "force")]
     pub reuse: bool,
+    /// Freeze every run's models with their posterior-variance factors, as `octo train
+    /// --freeze-variance` does (each run checks its own f32 variances); the report says on
+    /// how many seeds of each task `model.gptd` carries them. With `--reuse`, only runs
+    /// trained with the flag are taken.
+    #[arg(long)]
+    pub freeze_variance: bool,
+}
+
+/// The report's line on the variance factors of runs frozen with them: on how many seeds
+/// `model.gptd` carries them, the largest f32 difference measured, the range of the
+/// relative pivot r, and why the others ship mean only.
+fn variance_line(summaries: &[Summary]) -> String {
+    let checks: Vec<&VarianceCheck> = summaries.iter().filter_map(|s| s.shipped_model.variance.as_ref()).collect();
+    let shipped = checks.iter().filter(|c| c.shipped_in_f32).count();
+    let mut line = format!(
+        "Variance factors (`--freeze-variance`): `model.gptd` carries them on {shipped} of {} seed{}",
+        summaries.len(),
+        if summaries.len() == 1 { "" } else { "s" }
+    );
+    if let Some(worst) = checks.iter().filter_map(|c| c.max_error_over_prior).reduce(f64::max) {
+        let queries: usize = checks.iter().map(|c| c.compared).sum();
+        line += &format!(
+            "; f32 variances within {worst:.1e} of k(x, x) of the f64 ones over {queries} compared queries \
+             (the largest over seeds; tolerance {:e})",
+            F32_VARIANCE_TOLERANCE
+        );
+    }
+    let pivots: Vec<f64> = checks.iter().filter_map(|c| c.relative_pivot).collect();
+    if let (Some(lo), Some(hi)) = (pivots.iter().copied().reduce(f64::min), pivots.iter().copied().reduce(f64::max)) {
+        line += &format!("; relative pivot r {lo:.2e}–{hi:.2e}");
+    }
+    let reasons: Vec<String> = summaries
+        .iter()
+        .filter_map(|s| {
+            let why = s
+                .shipped_model
+                .variance
+                .as_ref()
+                .map_or(Some("no variance check recorded"), |c| c.withheld_because.as_deref())?;
+            Some(format!("seed {}: {why}", s.settings.seed))
+        })
+        .collect();
+    if reasons.is_empty() {
+        line.push('.');
+    } else {
+        line += &format!(". Mean only: {}.", reasons.join("; "));
+    }
+    line
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -262,7 +312,10 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         let jobs: Vec<TrainJob> = (1..=args.seeds)
             .map(|seed| TrainJob {
                 task: task.clone(),
-                settings: TrainSettings::from_task(&task, args.method, seed),
+                settings: TrainSettings {
+                    freeze_variance: args.freeze_variance,
+                    ..TrainSettings::from_task(&task, args.method, seed)
+                },
                 runs_root: runs_root.clone(),
                 name: format!("{}-{}-seed{}", name, args.method.name(), seed),
                 reproducible: false,
@@ -442,6 +495,9 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             "Learner: {kernel}; noise variance σ² = {}; ALD threshold ν = {}; capacity {}; ε₀ = {}, N½ = {}.\n",
             learned.noise_variance, learned.ald_threshold, learned.capacity, learned.epsilon0, learned.n_half,
         );
+        if learned.freeze_variance {
+            let _ = writeln!(sections, "{}\n", variance_line(&summaries));
+        }
         let _ = writeln!(
             sections,
             "Arm picture of seed 1's learned policy: [policy.svg](runs/{}-{}-seed1/policy.svg).",
@@ -704,6 +760,7 @@ mod tests {
             quiet: true,
             force: true,
             reuse: true,
+            freeze_variance: false,
         };
         let err = run(&args).unwrap_err().to_string();
         assert!(err.contains("--force and --reuse contradict each other"), "{err}");
