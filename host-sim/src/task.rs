@@ -65,7 +65,8 @@ pub struct ArmSpec {
     /// Gravity constant in the preset's units (m/s² for `paper-si`), 0 to
     /// [`MAX_GRAVITY`](crate::arm::MAX_GRAVITY).
     pub gravity: f64,
-    /// Optional integrator time step override.
+    /// Optional integrator time step override (on `paper-si` at most its default 2.5 ms,
+    /// the interval of the contact checks).
     #[serde(default)]
     pub dt: Option<f64>,
     /// `rl-competition` only: the water surface height (Java `surfaceLevel`, default 5).

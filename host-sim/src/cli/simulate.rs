@@ -21,8 +21,10 @@ pub struct SimulateArgs {
     /// Model preset: `rl-competition` (Java simulator) or `paper-si` (SI, Yekutieli et al.).
     #[arg(long, value_parser = clap::value_parser!(Preset))]
     pub preset: Preset,
-    /// Integrator time step (default: the preset's own, 0.2 for rl-competition); must divide
-    /// the interval of `--steps` (5 time units on rl-competition, 0.4 s on paper-si).
+    /// Integrator time step (default: the preset's own, 0.2 for rl-competition, 0.0025 s for
+    /// paper-si, which is also its longest: there it is the interval of the contact checks);
+    /// must divide the interval of `--steps` (5 time units on rl-competition, 0.4 s on
+    /// paper-si).
     #[arg(long)]
     pub dt: Option<f64>,
     /// Base: `fixed` or `rotating` (rotating as in the Java simulator).
@@ -34,7 +36,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub gravity: Option<f64>,
     /// rl-competition only: the water surface height (Java `surfaceLevel`, default 5; the
-    /// task files' `surface_level`). Below the arm (e.g. −100) it turns gravity on.
+    /// task files' `surface_level`). Below the arm (e.g. -100) it turns gravity on.
     #[arg(long)]
     pub surface_level: Option<f64>,
     /// Number of intervals to advance, each the preset's own decision interval: 5 time units on
