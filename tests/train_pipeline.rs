@@ -760,6 +760,13 @@ fn a_run_is_replaced_only_by_the_same_job_or_with_force() {
     let msg = format!("{:#}", execute(&on_a_file, &mut (), &never()).unwrap_err());
     assert!(msg.contains("exists and is not a directory"), "{msg}");
     assert_eq!(std::fs::read_to_string(root.path().join("f")).unwrap(), "notes");
+    // Nor a link that names nothing, which `exists` calls absent.
+    std::os::unix::fs::symlink(root.path().join("nowhere"), root.path().join("g")).unwrap();
+    let mut on_a_dangling_link = job(root.path(), "g", 1, Method::Opi);
+    on_a_dangling_link.force = true;
+    let msg = format!("{:#}", execute(&on_a_dangling_link, &mut (), &never()).unwrap_err());
+    assert!(msg.contains("exists and is not a directory"), "{msg}");
+    assert!(std::fs::symlink_metadata(root.path().join("g")).unwrap().file_type().is_symlink());
     assert!(interrupted_runs(root.path()).is_empty(), "the refusal comes before any work");
 }
 

@@ -714,6 +714,16 @@ fn each_configuration_range_is_checked_at_its_ends() {
             }
         }
     }
+    // The largest Monte-Carlo σ² accepted also learns: steps, a terminal and a second
+    // episode (with σ⁴ overflowing, every step had failed).
+    let mc = LearnerConfig { noise_variance: 1e154, noise: NoiseModel::MonteCarlo, ..base };
+    let mut l: L<VecStorage<f64, D>> = Learner::new(gaussian(), mc, VecStorage::new(8));
+    l.start_episode(&[0.0; D]).unwrap();
+    l.observe(-1.0, Next::State(&[0.3; D])).unwrap();
+    l.observe(5.0, Next::Terminal).unwrap();
+    l.start_episode(&[0.1; D]).unwrap();
+    l.observe(-1.0, Next::State(&[0.6; D])).unwrap();
+    assert!(l.posterior(&[0.3; D]).unwrap().mean.is_finite());
 }
 
 /// The dictionary holds scaled inputs, so the scaling may change only while it is empty.

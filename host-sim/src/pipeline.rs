@@ -62,15 +62,22 @@ impl TrainJob {
     /// built-in task's run.
     pub fn check_replace(&self) -> Result<()> {
         let dir = self.runs_root.join(&self.name);
+        // A dangling link is there too, and an entry that cannot be looked at is not taken
+        // for an absent one.
+        let present = match std::fs::symlink_metadata(&dir) {
+            Ok(_) => true,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+            Err(e) => return Err(e).with_context(|| format!("looking at {}", dir.display())),
+        };
         // Not even with --force: a run is moved aside and deleted as a directory, and a file
-        // moved aside would be left behind, hidden.
+        // (or a dangling link) moved aside would be left behind, hidden, or lost.
         ensure!(
-            !dir.exists() || dir.is_dir(),
-            "{} exists and is not a directory, so it is no run to replace; move it away or write the run elsewhere \
-             (`train --name`, `reproduce --out`)",
+            !present || dir.is_dir(),
+            "{} exists and is not a directory (or a link to one), so it is no run to replace; move it away or \
+             write the run elsewhere (`train --name`, `reproduce --out`)",
             dir.display()
         );
-        if self.force || !dir.exists() {
+        if self.force || !present {
             return Ok(());
         }
         let hint = "pass --force to replace it, or write the run elsewhere (`train --name`, `reproduce --out`)";

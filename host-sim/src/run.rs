@@ -37,7 +37,8 @@ pub const MAX_NAME_BYTES: usize = 200;
 const OLD_SUFFIX: &str = ".old";
 
 /// Checks that `name` can name a run directory (not empty, not hidden, no path separators,
-/// no control characters such as a newline, which would make listings and reports lie).
+/// no control characters such as a newline, and no invisible or text-direction characters,
+/// which would make listings and reports lie).
 pub fn check_name(name: &str) -> Result<()> {
     check_plain_name("run name", name)
 }
@@ -50,9 +51,9 @@ pub fn check_plain_name(what: &str, name: &str) -> Result<()> {
             && !name.starts_with('.')
             && name.trim() == name
             && !name.contains(['/', '\\'])
-            && !name.chars().any(|c| c.is_control() || is_bidi_control(c)),
+            && !name.chars().any(|c| c.is_control() || is_invisible_or_reordering(c)),
         "invalid {what} {name:?}: a {what} is a plain file name (not empty, not starting with `.`, without \
-         `/`, `\\`, control or text-direction characters, or spaces at either end)"
+         `/`, `\\`, control, invisible or text-direction characters, or spaces at either end)"
     );
     // The partial directory's name adds up to 24 bytes (`.`, the tag, a PID, `.old`), and
     // file systems stop at 255.
@@ -65,9 +66,19 @@ pub fn check_plain_name(what: &str, name: &str) -> Result<()> {
 }
 
 /// The Unicode characters that reorder the text around them (the bidirectional marks,
-/// embeddings, overrides and isolates): in a name they would make a listing show another.
-fn is_bidi_control(c: char) -> bool {
-    matches!(c, '\u{061C}' | '\u{200E}' | '\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}')
+/// embeddings, overrides and isolates), that break lines without being control characters
+/// (U+2028, U+2029), or that show nothing (the zero-width space, joiners, word joiner and
+/// byte-order mark): in a name they would make a listing show another name, or none.
+fn is_invisible_or_reordering(c: char) -> bool {
+    matches!(
+        c,
+        '\u{061C}'
+            | '\u{200B}'..='\u{200F}'
+            | '\u{2028}'..='\u{202E}'
+            | '\u{2060}'
+            | '\u{2066}'..='\u{2069}'
+            | '\u{FEFF}'
+    )
 }
 
 /// Refuses an output directory `dir` (named `what` in the message, e.g. `--out`) where
@@ -342,7 +353,7 @@ fn stage(path: &Path, bytes: &[u8]) -> Result<PathBuf> {
 /// Writes a set of files that only make sense together (the firmware's embedded data): every
 /// file is written and synced under a temporary name first, and only when all of them are
 /// on disk are they renamed into place. A failure to write any of them (or a target that is
-/// a directory) leaves the previous set as it was; a rename that fails after others
+/// not a regular file, as [`write_file`] refuses) leaves the previous set as it was; a rename that fails after others
 /// succeeded (which the checks before make unlikely) is reported with the files it had
 /// already replaced.
 pub fn write_files(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
@@ -457,6 +468,9 @@ mod tests {
             "a\u{202E}b",
             "\u{2066}x",
             "x\u{200F}",
+            "line\u{2028}break",
+            "zero\u{200B}width",
+            "\u{FEFF}bom",
         ] {
             let err = check_name(bad).unwrap_err().to_string();
             assert!(err.contains("invalid run name"), "{bad:?}: {err}");

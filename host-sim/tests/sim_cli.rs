@@ -151,6 +151,10 @@ fn records_csv_json_lines_and_a_json_array_atomically() {
     let err = run(&a).unwrap_err().to_string();
     assert!(err.contains("200001 frames, at most 200000"), "{err}");
     assert!(!long.exists());
+    let picture = dir.path().join("long.svg");
+    let a = parse(&[&too_many[..], &["--svg", picture.to_str().unwrap()]].concat()).unwrap();
+    assert!(run(&a).unwrap_err().to_string().contains("at most 200000"));
+    assert!(!picture.exists());
     // The SVG would silently replace the record written a moment before, however the two
     // paths spell the file.
     let both = dir.path().join("both.svg");

@@ -338,7 +338,8 @@ pub struct ArmConfig {
     pub step_tolerance: f64,
     /// Duration of one decision interval (activations held constant).
     pub decision_interval: f64,
-    /// Largest admissible |A/A0 − 1| at any substep before stepping fails.
+    /// Largest admissible |A/A0 − 1| at any substep before stepping fails, and in any state
+    /// given to the model ([`ArmModel::check_state`](super::ArmModel::check_state)).
     pub area_tolerance: f64,
     /// How the reported muscle energy is defined.
     pub energy_model: EnergyModel,

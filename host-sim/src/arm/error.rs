@@ -157,12 +157,14 @@ pub enum StateError {
         /// Rest area.
         rest_area: f64,
     },
-    /// A compartment's area is further from its rest area than the simulator lets any
-    /// compartment drift ([`ArmConfig::area_tolerance`](super::ArmConfig::area_tolerance)):
-    /// a state no run of the arm reaches, whose first step would fail.
+    /// A compartment's area is further from its rest area than the arm's
+    /// [`ArmConfig::area_tolerance`](super::ArmConfig::area_tolerance), which every substep
+    /// holds: no run of the arm reaches such a state. Stepped, it would fail (the penalty
+    /// arm), or its nodes would first be moved back onto the rest areas (paper-si's exact
+    /// area constraint), so that the step would start from another state than the one given.
     #[error(
         "compartment {compartment} has area {area:?}, {error:.3e} of its rest area {rest_area:?} away; \
-         the arm keeps every compartment within {tolerance:e} of it"
+         every state of this arm keeps its compartments within {tolerance:e} of theirs"
     )]
     AreaOutOfTolerance {
         /// Compartment index, 1..=N.

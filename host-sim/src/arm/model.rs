@@ -450,6 +450,9 @@ impl ArmModel {
         };
         let fastest;
         (model.stability_rate, fastest) = model.fastest_rate_estimate();
+        // The adaptive integrator is paper-si's (no preset or task pairs it with another arm),
+        // so the limit and its message are that arm's. Its steps adapt whatever dt is, so a
+        // long dt thins only the checks; a fixed-step integrator's accuracy shows it.
         if model.config.integrator == Integrator::AdaptiveEuler {
             let limit = paper_si::DECISION_INTERVAL / paper_si::SUBSTEPS as f64;
             // Within rounding of the default, as dt = interval / k computes it.

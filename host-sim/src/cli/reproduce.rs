@@ -673,6 +673,7 @@ mod tests {
         Curve, PaperResult, ReproduceArgs, SeedResult, censored_stat, first_at_or_above, read_curve, stat, table_row,
         test_states_phrase,
     };
+    use super::{F32_VARIANCE_TOLERANCE, Summary, VarianceCheck, variance_line};
     use crate::task::TaskSpec;
 
     /// The built-in task 1 with 5 test states (its episode lasts 4 s on the paper's clock).
@@ -842,5 +843,56 @@ mod tests {
         assert_eq!(first_at_or_above(&[(5.0, 40.0 / 100.0 - 1e-15, 4.0)], 0.4), Some(5));
         assert_eq!(first_at_or_above(&curve, 0.95), None);
         assert_eq!(first_at_or_above(&[], 0.4), None);
+    }
+
+    /// The report's variance line over seeds that ship the f32 factors, one that withholds
+    /// them and one with no check recorded (a run from before the option): the count, the
+    /// largest error over the seeds that measured one, the range of r, and each reason by seed.
+    #[test]
+    fn the_variance_line_counts_the_shipped_seeds_and_names_the_others() {
+        let committed = include_str!("../../../docs/reproduce/runs/fixed-zero-g-opi-seed1/summary.json");
+        let seed = |n: u64, check: Option<VarianceCheck>| {
+            let mut s: Summary = serde_json::from_str(committed).unwrap();
+            s.settings.seed = n;
+            s.shipped_model.variance = check;
+            s
+        };
+        let check = |r: f64, error: f64, withheld: Option<&str>| VarianceCheck {
+            shipped_in_f32: withheld.is_none(),
+            withheld_because: withheld.map(str::to_string),
+            relative_pivot: Some(r),
+            queries: 10,
+            compared: 10,
+            max_error_over_prior: Some(error),
+            tolerance: F32_VARIANCE_TOLERANCE,
+            f32_refusals: 0,
+            f64_refusals: 0,
+        };
+        let all_shipped =
+            variance_line(&[seed(1, Some(check(2e-2, 3e-6, None))), seed(2, Some(check(5e-3, 1e-6, None)))]);
+        assert_eq!(
+            all_shipped,
+            "Variance factors (`--freeze-variance`): `model.gptd` carries them on 2 of 2 seeds; f32 variances within \
+             3.0e-6 of k(x, x) of the f64 ones over 20 compared queries (the largest over seeds; tolerance 1e-4); \
+             relative pivot r 5.00e-3–2.00e-2."
+        );
+        let mixed = variance_line(&[
+            seed(1, Some(check(2e-2, 3e-6, None))),
+            seed(2, Some(check(2e-4, 2e-3, Some("beyond the tolerance")))),
+            seed(3, None),
+        ]);
+        assert!(mixed.contains("carries them on 1 of 3 seeds; f32 variances within 2.0e-3"), "{mixed}");
+        assert!(mixed.contains("over 20 compared queries"), "{mixed}");
+        assert!(mixed.contains("relative pivot r 2.00e-4–2.00e-2"), "{mixed}");
+        assert!(
+            mixed.ends_with(". Mean only: seed 2: beyond the tolerance; seed 3: no variance check recorded."),
+            "{mixed}"
+        );
+        let one = variance_line(&[seed(7, None)]);
+        assert_eq!(
+            one,
+            "Variance factors (`--freeze-variance`): `model.gptd` carries them on 0 of 1 seed. Mean only: seed 7: no \
+             variance check recorded."
+        );
     }
 }

@@ -59,10 +59,12 @@ pub struct SimulateArgs {
     pub json: bool,
     /// Write the whole trajectory to FILE (one row per frame, the initial state first):
     /// `.csv` gives CSV, `.jsonl` JSON lines (one object per frame), `.json` one JSON array
-    /// of those objects.
+    /// of those objects. At most 200 000 frames (`--steps` × `--frames` + 1), which are held
+    /// in memory until written.
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
-    /// Draw the trajectory as an SVG picture into FILE.
+    /// Draw the trajectory as an SVG picture into FILE, whose name must end in `.svg` (at
+    /// most 200 000 frames, as `--record`).
     #[arg(long, value_name = "FILE")]
     pub svg: Option<PathBuf>,
     /// Record (and draw) K evenly spaced frames per decision interval instead of one; the
@@ -132,15 +134,16 @@ fn record(path: &Path, rows: &[Row]) -> Result<()> {
                     "nodes": r.state.nodes(),
                 })
             };
-            if ext == "jsonl" {
-                for r in rows {
-                    out.push_str(&frame(r).to_string());
-                    out.push('\n');
+            // One frame's value at a time: a tree of them all would take 3× the text's memory.
+            let (open, between, close) = if ext == "jsonl" { ("", "\n", "\n") } else { ("[", ",", "]\n") };
+            out.push_str(open);
+            for (i, r) in rows.iter().enumerate() {
+                if i > 0 {
+                    out.push_str(between);
                 }
-            } else {
-                out.push_str(&serde_json::Value::Array(rows.iter().map(frame).collect()).to_string());
-                out.push('\n');
+                out.push_str(&frame(r).to_string());
             }
+            out.push_str(close);
         }
         other => bail!("--record: unknown file extension `{other}` (use .csv, .jsonl or .json)"),
     }
@@ -152,16 +155,23 @@ fn record(path: &Path, rows: &[Row]) -> Result<()> {
 /// (500 001 frames took 1.37 GB), so this is about 0.55 GB; the flags' own ranges allow 10⁹.
 pub const MAX_RECORDED_FRAMES: u64 = 200_000;
 
+/// Refuses a record of more than [`MAX_RECORDED_FRAMES`] frames: `steps` intervals of
+/// `frames` frames, and the initial state.
+fn check_recorded_frames(steps: u64, frames: u64) -> Result<()> {
+    let total = steps.saturating_mul(frames).saturating_add(1);
+    ensure!(
+        total <= MAX_RECORDED_FRAMES,
+        "--record and --svg keep every frame in memory: {steps} steps of {frames} frames (and the initial state) are \
+         {total} frames, at most {MAX_RECORDED_FRAMES}; record fewer --steps or --frames"
+    );
+    Ok(())
+}
+
 /// Runs `octo simulate`.
 pub fn run(args: &SimulateArgs) -> Result<()> {
-    let frames = args.steps.saturating_mul(args.frames).saturating_add(1);
-    ensure!(
-        (args.record.is_none() && args.svg.is_none()) || frames <= MAX_RECORDED_FRAMES,
-        "--record and --svg keep every frame in memory: {} steps of {} frames (and the initial state) are {frames} \
-         frames, at most {MAX_RECORDED_FRAMES}; record fewer --steps or --frames",
-        args.steps,
-        args.frames
-    );
+    if args.record.is_some() || args.svg.is_some() {
+        check_recorded_frames(args.steps, args.frames)?;
+    }
     let mut config = ArmConfig::preset(args.preset, args.base);
     if let Some(dt) = args.dt {
         config = config.with_dt(dt);
@@ -326,4 +336,21 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The cap counts the initial state: 199 999 intervals of one frame are exactly the
+    /// most, and saturating products of the flags' largest values are refused, not wrapped.
+    #[test]
+    fn the_frame_cap_admits_its_own_value() {
+        check_recorded_frames(MAX_RECORDED_FRAMES - 1, 1).unwrap();
+        check_recorded_frames(1, MAX_RECORDED_FRAMES - 1).unwrap();
+        let over = check_recorded_frames(MAX_RECORDED_FRAMES, 1).unwrap_err().to_string();
+        assert!(over.contains("200001 frames, at most 200000"), "{over}");
+        assert!(check_recorded_frames(99_999, 2).is_ok() && check_recorded_frames(100_000, 2).is_err());
+        assert!(check_recorded_frames(u64::MAX, u64::MAX).unwrap_err().to_string().contains(&u64::MAX.to_string()));
+    }
 }
