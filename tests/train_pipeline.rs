@@ -767,6 +767,17 @@ fn a_run_is_replaced_only_by_the_same_job_or_with_force() {
     let msg = format!("{:#}", execute(&on_a_dangling_link, &mut (), &never()).unwrap_err());
     assert!(msg.contains("exists and is not a directory"), "{msg}");
     assert!(std::fs::symlink_metadata(root.path().join("g")).unwrap().file_type().is_symlink());
+    // An entry that cannot be looked at (here under a file, where `exists` said "absent") is
+    // an error, and so is a link that cannot be followed (a loop).
+    let mut under_a_file = job(&root.path().join("f"), "r", 1, Method::Opi);
+    under_a_file.force = true;
+    let msg = format!("{:#}", under_a_file.check_replace().unwrap_err());
+    assert!(msg.contains("looking at"), "{msg}");
+    std::os::unix::fs::symlink("loop", root.path().join("loop")).unwrap();
+    let mut on_a_loop = job(root.path(), "loop", 1, Method::Opi);
+    on_a_loop.force = true;
+    let msg = format!("{:#}", on_a_loop.check_replace().unwrap_err());
+    assert!(msg.contains("following"), "{msg}");
     assert!(interrupted_runs(root.path()).is_empty(), "the refusal comes before any work");
 }
 

@@ -714,7 +714,7 @@ fn each_configuration_range_is_checked_at_its_ends() {
             }
         }
     }
-    // The largest Monte-Carlo σ² accepted also learns: steps, a terminal and a second
+    // A Monte-Carlo σ² near the largest accepted (≈ 1.34e154) also learns: steps, a terminal and a second
     // episode (with σ⁴ overflowing, every step had failed).
     let mc = LearnerConfig { noise_variance: 1e154, noise: NoiseModel::MonteCarlo, ..base };
     let mut l: L<VecStorage<f64, D>> = Learner::new(gaussian(), mc, VecStorage::new(8));

@@ -69,10 +69,17 @@ impl TrainJob {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
             Err(e) => return Err(e).with_context(|| format!("looking at {}", dir.display())),
         };
+        // Followed through links: a dangling one names no directory, and a link that cannot
+        // be followed is an error, not taken for a file.
+        let is_dir = match std::fs::metadata(&dir) {
+            Ok(meta) => meta.is_dir(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+            Err(e) => return Err(e).with_context(|| format!("following {}", dir.display())),
+        };
         // Not even with --force: a run is moved aside and deleted as a directory, and a file
         // (or a dangling link) moved aside would be left behind, hidden, or lost.
         ensure!(
-            !present || dir.is_dir(),
+            !present || is_dir,
             "{} exists and is not a directory (or a link to one), so it is no run to replace; move it away or \
              write the run elsewhere (`train --name`, `reproduce --out`)",
             dir.display()

@@ -67,17 +67,27 @@ pub fn check_plain_name(what: &str, name: &str) -> Result<()> {
 
 /// The Unicode characters that reorder the text around them (the bidirectional marks,
 /// embeddings, overrides and isolates), that break lines without being control characters
-/// (U+2028, U+2029), or that show nothing (the zero-width space, joiners, word joiner and
-/// byte-order mark): in a name they would make a listing show another name, or none.
+/// (U+2028, U+2029), or that show nothing on their own and can make a name look blank or
+/// like another (the zero-width space, soft hyphen, word joiner and invisible operators,
+/// Hangul fillers, the byte-order mark and the tag characters). Not the zero-width
+/// (non-)joiners U+200C/U+200D, which Persian, Indic scripts and emoji sequences need.
 fn is_invisible_or_reordering(c: char) -> bool {
     matches!(
         c,
-        '\u{061C}'
-            | '\u{200B}'..='\u{200F}'
+        '\u{00AD}'
+            | '\u{061C}'
+            | '\u{115F}'
+            | '\u{1160}'
+            | '\u{200B}'
+            | '\u{200E}'
+            | '\u{200F}'
             | '\u{2028}'..='\u{202E}'
-            | '\u{2060}'
+            | '\u{2060}'..='\u{2064}'
             | '\u{2066}'..='\u{2069}'
+            | '\u{3164}'
             | '\u{FEFF}'
+            | '\u{FFA0}'
+            | '\u{E0000}'..='\u{E007F}'
     )
 }
 
@@ -471,12 +481,19 @@ mod tests {
             "line\u{2028}break",
             "zero\u{200B}width",
             "\u{FEFF}bom",
+            "\u{3164}",
+            "soft\u{00AD}hyphen",
+            "tag\u{E0041}",
         ] {
             let err = check_name(bad).unwrap_err().to_string();
             assert!(err.contains("invalid run name"), "{bad:?}: {err}");
         }
         check_name(&long[1..]).unwrap();
-        check_name("bras-pieuvre-ß-Ω").unwrap();
+        // Ordinary names of other scripts, with the joiners they need, stay valid.
+        for good in ["bras-pieuvre-ß-Ω", "نمی\u{200C}شود", "क्\u{200D}ष", "👩\u{200D}💻", "章鱼", "🐙"]
+        {
+            check_name(good).unwrap();
+        }
     }
 
     #[test]

@@ -351,6 +351,7 @@ mod tests {
         let over = check_recorded_frames(MAX_RECORDED_FRAMES, 1).unwrap_err().to_string();
         assert!(over.contains("200001 frames, at most 200000"), "{over}");
         assert!(check_recorded_frames(99_999, 2).is_ok() && check_recorded_frames(100_000, 2).is_err());
-        assert!(check_recorded_frames(u64::MAX, u64::MAX).unwrap_err().to_string().contains(&u64::MAX.to_string()));
+        let saturated = check_recorded_frames(u64::MAX, 2).unwrap_err().to_string();
+        assert!(saturated.contains(&format!("{} frames, at most", u64::MAX)), "{saturated}");
     }
 }
