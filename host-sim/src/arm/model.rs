@@ -616,9 +616,9 @@ impl ArmModel {
 
     /// Checks that `state` can be integrated by this model: node count, finiteness, no
     /// inverted or twisted compartment, every compartment's area within the configured
-    /// tolerance of its rest area (as every substep checks), and base nodes at centre ± r(cos θ, sin θ) for the
-    /// state's base angle θ, with velocities ω × r (within 1e-9·(1 + r)); a fixed base also
-    /// needs zero base-node velocities and ω = 0.
+    /// tolerance of its rest area (as every substep checks), and base nodes at centre ±
+    /// r(cos θ, sin θ) for the state's base angle θ, with velocities ω × r (within
+    /// 1e-9·(1 + r)); a fixed base also needs zero base-node velocities and ω = 0.
     pub fn check_state(&self, state: &ArmState) -> Result<(), StateError> {
         let nodes = state.nodes();
         if nodes.len() != self.node_count() {
