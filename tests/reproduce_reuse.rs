@@ -127,7 +127,11 @@ fn refused(s: &Scratch, needle: &str) {
 #[test]
 fn the_report_names_each_tasks_test_states() {
     let s = Scratch::new(3);
-    let other = std::fs::read_to_string(s.tasks.join("fixed-zero-g.toml")).unwrap().replace("count = 3", "count = 4");
+    // Task 2 needs a net weight: gravity above the water surface.
+    let other = std::fs::read_to_string(s.tasks.join("fixed-zero-g.toml"))
+        .unwrap()
+        .replace("count = 3", "count = 4")
+        .replace("gravity = 0.01", "gravity = 0.001\nsurface_level = -1000.0");
     write(&s.tasks.join("fixed-gravity.toml"), &other);
     succeeds(&s.reproduce(&["--tasks", "fixed-zero-g,fixed-gravity"]));
     let report = std::fs::read_to_string(s.out.join("report.md")).unwrap();

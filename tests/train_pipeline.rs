@@ -1345,14 +1345,17 @@ fn a_reproduce_that_fails_half_way_leaves_no_report() {
     let first_run = out_dir.join("runs/fixed-zero-g-opi-seed1");
     let episodes_of_first_run = || read_summary(&first_run)["episodes"].as_u64().unwrap();
     std::fs::write(tasks.join("fixed-zero-g.toml"), tiny.replace("episodes = 1", "episodes = 2")).unwrap();
-    // Task 2's random run cannot give this many test states: found before task 1 trains again.
-    std::fs::write(tasks.join("fixed-gravity.toml"), tiny.replace("count = 3", "count = 100000")).unwrap();
+    // Task 2 (with a net weight: gravity above the water surface) whose random run cannot
+    // give this many test states: found before task 1 trains again.
+    let weighed = tiny.replace("gravity = 0.01", "gravity = 0.001\nsurface_level = -1000.0");
+    assert_ne!(weighed, tiny);
+    std::fs::write(tasks.join("fixed-gravity.toml"), weighed.replace("count = 3", "count = 100000")).unwrap();
     let refused = reproduce(&["--force"]);
     assert_fails(&refused, "task fixed-gravity: making the test states: the random run gave only");
     assert!(out_dir.join("report.md").is_file(), "nothing was replaced, so the old report stays");
     assert_eq!(episodes_of_first_run(), 1, "the first task's run was not replaced");
     // A failure half way: task 2 trains, but its curve cannot be written.
-    std::fs::write(tasks.join("fixed-gravity.toml"), &tiny).unwrap();
+    std::fs::write(tasks.join("fixed-gravity.toml"), &weighed).unwrap();
     std::fs::create_dir(out_dir.join("curve-fixed-gravity.svg")).unwrap();
     assert_fails(&reproduce(&["--force"]), "curve-fixed-gravity.svg");
     assert!(!out_dir.join("report.md").exists(), "the old report is gone");

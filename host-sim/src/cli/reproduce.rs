@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail, ensure};
 use clap::Args;
 
 use super::train::{Bar, cancel_flag};
-use crate::arm::{BaseMode, ContactPart, Preset};
+use crate::arm::{BaseMode, ContactPart, GravityModel, Preset};
 use crate::env::Environment;
 use crate::eval::TestSet;
 use crate::pipeline::{
@@ -226,9 +226,19 @@ fn first_at_or_above(curve: &[(f64, f64, f64)], target: f64) -> Option<usize> {
 
 /// The report sets each task beside the paper's experiment of the same name, so a task file
 /// must have that experiment's defining features: a fixed base with contact anywhere for
-/// tasks 1 and 2, a rotating base with tip contact for 3 and 4, an obstacle in 4 only
-/// (gravity is left alone: the rl-competition "zero-g" arm keeps a little, with buoyancy).
+/// tasks 1 and 2, a rotating base with tip contact for 3 and 4, an obstacle in 4 only, and a
+/// net weight on the arm at rest in 2 and 3 only ([`weighs_at_rest`]).
 fn check_experiment(name: &str, task: &TaskSpec) -> Result<()> {
+    let wants_weight = name.ends_with("gravity");
+    let weighs = weighs_at_rest(task)?;
+    ensure!(
+        weighs == wants_weight,
+        "task `{}` given for the paper's `{name}` is not that experiment: the paper's {} gravity, and at rest this \
+         arm {} (`gravity`, and on rl-competition `surface_level`: buoyancy cancels gravity below the surface)",
+        task.name,
+        if wants_weight { "has" } else { "has no" },
+        if weighs { "has a net weight" } else { "weighs nothing" }
+    );
     let rotating = name.starts_with("rotating");
     let (base, contact, obstacle) = if rotating {
         (BaseMode::Rotating, ContactPart::Tip, name == "rotating-obstacle")
@@ -246,6 +256,20 @@ fn check_experiment(name: &str, task: &TaskSpec) -> Result<()> {
         if obstacle { "an" } else { "no" }
     );
     Ok(())
+}
+
+/// Whether gravity moves the task's arm at rest: on `paper-si` a net weight g·(1 − ρ_fluid/ρ_arm)
+/// ≠ 0; on `rl-competition` g > 0 with a node of the initial arm at or above the water
+/// surface (below it buoyancy cancels gravity, so the built-in "zero-g" task's g = 0.01
+/// weighs nothing until the arm rises through the surface).
+fn weighs_at_rest(task: &TaskSpec) -> Result<bool> {
+    let model = task.arm_model()?;
+    Ok(match model.config().gravity {
+        GravityModel::NetWeight { g, arm_density, fluid_density } => g > 0.0 && arm_density != fluid_density,
+        GravityModel::JavaSurface { g, surface_level } => {
+            g > 0.0 && model.initial_state().nodes().iter().any(|node| node[1] >= surface_level)
+        }
+    })
 }
 
 /// Runs `octo reproduce`.
@@ -894,5 +918,30 @@ mod tests {
             "Variance factors (`--freeze-variance`): `model.gptd` carries them on 0 of 1 seed. Mean only: seed 7: no \
              variance check recorded."
         );
+    }
+
+    /// Every shipped task file is the paper's experiment of its name, gravity included, and
+    /// a task with the wrong weight is refused by name: the rl-competition zero-g task
+    /// (g = 0.01, all below the surface) given as task 2, and task 2 given as task 1.
+    #[test]
+    fn each_shipped_task_is_its_experiment_and_a_wrong_weight_is_refused() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../tasks");
+        for (sub, names) in [
+            ("", &["fixed-zero-g", "fixed-gravity", "rotating-gravity", "rotating-obstacle"][..]),
+            ("/paper-si", &["fixed-zero-g", "fixed-gravity"][..]),
+            ("/paper-si-rotating", &["rotating-gravity"][..]),
+            ("/paper-si-obstacle", &["rotating-obstacle"][..]),
+        ] {
+            for name in names {
+                let task = TaskSpec::load(std::path::Path::new(&format!("{dir}{sub}/{name}.toml"))).unwrap();
+                super::check_experiment(name, &task).unwrap();
+            }
+        }
+        let zero_g = TaskSpec::builtin("fixed-zero-g").unwrap();
+        let err = super::check_experiment("fixed-gravity", &zero_g).unwrap_err().to_string();
+        assert!(err.contains("the paper's has gravity, and at rest this arm weighs nothing"), "{err}");
+        let gravity = TaskSpec::builtin("fixed-gravity").unwrap();
+        let err = super::check_experiment("fixed-zero-g", &gravity).unwrap_err().to_string();
+        assert!(err.contains("the paper's has no gravity, and at rest this arm has a net weight"), "{err}");
     }
 }
