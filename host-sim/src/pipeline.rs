@@ -244,10 +244,10 @@ fn variance_check(
         f32_refusals: 0,
         f64_refusals: 0,
     };
+    let bound = gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32);
     let shipped = match (candidate, relative_pivot) {
         (Ok(bytes), Some(_)) => ModelRef::parse(bytes)?,
-        (Err(_), Some(r)) if r < gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32) => {
-            let bound = gptd_core::frozen::min_relative_pivot(gptd_core::ScalarKind::F32);
+        (Err(_), Some(r)) if r < bound => {
             check.withheld_because =
                 Some(format!("the dictionary's relative pivot {r:.2e} is below f32's bound of {bound:e}"));
             return Ok(check);

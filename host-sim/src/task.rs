@@ -12,7 +12,7 @@ use anyhow::{Context, Result, bail, ensure};
 use serde::{Deserialize, Serialize};
 
 use crate::arm::contact::{arm_touches, tip_touches};
-use crate::arm::{Activations, ArmConfig, ArmModel, BaseMode, Circle, ContactPart, GravityModel, Preset};
+use crate::arm::{Activations, ArmConfig, ArmModel, BaseMode, Circle, ContactPart, Preset};
 use crate::train::{Method, TrainSettings, storable_positive};
 
 /// The built-in tasks, in the paper's order.
@@ -620,10 +620,9 @@ impl TaskSpec {
         if let Some(dt) = self.arm.dt {
             config = config.with_dt(dt);
         }
-        if let (Some(level), GravityModel::JavaSurface { surface_level, .. }) =
-            (self.arm.surface_level, &mut config.gravity)
-        {
-            *surface_level = level;
+        if let Some(level) = self.arm.surface_level {
+            // `validate` refuses a surface level on a preset without a surface.
+            config.set_surface_level(level);
         }
         if self.arm.base_torque.is_some() || self.arm.base_damping.is_some() {
             let torque = self.arm.base_torque.unwrap_or(config.base.torque_coefficient);

@@ -619,6 +619,17 @@ impl ArmConfig {
         self
     }
 
+    /// Sets the water surface height of the Java surface model (rl-competition's
+    /// `surfaceLevel`); false, changing nothing, for a gravity model without a surface
+    /// (paper-si's net weight).
+    pub fn set_surface_level(&mut self, level: f64) -> bool {
+        match &mut self.gravity {
+            GravityModel::JavaSurface { surface_level, .. } => *surface_level = level,
+            GravityModel::NetWeight { .. } => return false,
+        }
+        true
+    }
+
     /// Sets the base mode.
     pub fn with_base_mode(mut self, mode: BaseMode) -> Self {
         self.base.mode = mode;

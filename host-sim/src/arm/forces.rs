@@ -19,6 +19,12 @@ fn add(out: &mut [[f64; 2]], k: usize, f: (f64, f64)) {
     out[k][1] += f.1;
 }
 
+/// Whether a node at height `y` lies below the water surface `level` of the Java surface
+/// model, where its buoyancy cancels its weight.
+fn submerged(level: f64, y: f64) -> bool {
+    level - y > 0.0
+}
+
 /// Result of one force evaluation besides the node forces.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct ForceSummary {
@@ -29,6 +35,18 @@ pub struct ForceSummary {
 }
 
 impl ArmModel {
+    /// The net downward pull of gravity and buoyancy on the arm at `nodes` (the sum over the
+    /// nodes of what the force evaluation adds to their y components, negated): 0 when they
+    /// cancel on every node, as below the rl-competition arm's water surface.
+    pub fn net_weight(&self, nodes: &[[f64; 4]]) -> f64 {
+        match self.gravity {
+            Gravity::Surface { g, level } => {
+                nodes.iter().zip(&self.mass).filter(|(node, _)| !submerged(level, node[1])).map(|(_, m)| g * m).sum()
+            }
+            Gravity::Net => self.weight.iter().sum(),
+        }
+    }
+
     /// Evaluates the net force on every node for node states `nodes` (pair-major
     /// `[x, y, vx, vy]`) and activations `act` (3N + 2 values, already validated), writing
     /// them to `out` (2N + 2 entries). Returns the muscle power and the base torque. No
@@ -133,7 +151,7 @@ impl ArmModel {
                 for (k, f) in out.iter_mut().enumerate() {
                     let m = self.mass[k];
                     f[1] += -g * m;
-                    if level - nodes[k][1] > 0.0 {
+                    if submerged(level, nodes[k][1]) {
                         f[1] += g * m;
                     }
                 }

@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail, ensure};
 use clap::Args;
 
 use super::train::{Bar, cancel_flag};
-use crate::arm::{BaseMode, ContactPart, GravityModel, Preset};
+use crate::arm::{BaseMode, ContactPart, Preset};
 use crate::env::Environment;
 use crate::eval::TestSet;
 use crate::pipeline::{
@@ -261,15 +261,13 @@ fn check_experiment(name: &str, task: &TaskSpec) -> Result<()> {
 /// Whether gravity moves the task's arm at rest: on `paper-si` a net weight g·(1 − ρ_fluid/ρ_arm)
 /// ≠ 0; on `rl-competition` g > 0 with a node of the initial arm at or above the water
 /// surface (below it buoyancy cancels gravity, so the built-in "zero-g" task's g = 0.01
-/// weighs nothing until the arm rises through the surface).
+/// weighs nothing until the arm rises through the surface): [`ArmModel::net_weight`] of the
+/// initial arm.
+///
+/// [`ArmModel::net_weight`]: crate::arm::ArmModel::net_weight
 fn weighs_at_rest(task: &TaskSpec) -> Result<bool> {
     let model = task.arm_model()?;
-    Ok(match model.config().gravity {
-        GravityModel::NetWeight { g, arm_density, fluid_density } => g > 0.0 && arm_density != fluid_density,
-        GravityModel::JavaSurface { g, surface_level } => {
-            g > 0.0 && model.initial_state().nodes().iter().any(|node| node[1] >= surface_level)
-        }
-    })
+    Ok(model.net_weight(model.initial_state().nodes()) != 0.0)
 }
 
 /// Runs `octo reproduce`.

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail, ensure};
 use clap::Args;
 use serde_json::json;
 
-use crate::arm::{ACTION_NAMES, Activations, ArmConfig, ArmModel, ArmState, BaseMode, Circle, GravityModel, Preset};
+use crate::arm::{ACTION_NAMES, Activations, ArmConfig, ArmModel, ArmState, BaseMode, Circle, Preset};
 use crate::render::{RenderOptions, trajectory_svg};
 
 /// Arguments of `octo simulate`.
@@ -180,10 +180,7 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
         config = config.with_gravity(g);
     }
     if let Some(level) = args.surface_level {
-        let GravityModel::JavaSurface { surface_level, .. } = &mut config.gravity else {
-            bail!("--surface-level applies to the rl-competition preset only");
-        };
-        *surface_level = level;
+        ensure!(config.set_surface_level(level), "--surface-level applies to the rl-competition preset only");
     }
     for (flag, path) in [("--record", &args.record), ("--svg", &args.svg)] {
         if let Some(path) = path {
